@@ -1,0 +1,64 @@
+"""Configuration of the robot_localization-style EKF (graphloc.ekf)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import field_validator
+
+from graphloc.config.base import Model
+
+# robot_localization's default process noise (ekf.yaml / filter_base defaults), diagonal.
+DEFAULT_PROCESS_NOISE = (
+    0.05, 0.05, 0.06, 0.03, 0.03, 0.06, 0.025, 0.025, 0.04, 0.01, 0.01, 0.02, 0.01, 0.01, 0.015,
+)
+
+
+def _square15(value: object, name: str) -> tuple[tuple[float, ...], ...]:
+    a = np.asarray(value, dtype=float)
+    if a.shape == (15,):
+        a = np.diag(a)
+    elif a.shape == (225,):
+        a = a.reshape(15, 15)
+    if a.shape != (15, 15):
+        raise ValueError(f"{name} needs 15 diagonal values or 225 (15x15) values, got {a.size}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} has non-finite values")
+    return tuple(tuple(float(v) for v in row) for row in a)
+
+
+class EkfConfig(Model):
+    """frequency (Hz) of the prediction timer, sensor_timeout (s), and the 15x15 matrices."""
+
+    frequency: float = 30.0
+    sensor_timeout: float | None = None  # None: 1 / frequency, as robot_localization
+    process_noise_covariance: tuple[tuple[float, ...], ...] = _square15(
+        DEFAULT_PROCESS_NOISE, "process_noise_covariance"
+    )
+    initial_estimate_covariance: tuple[tuple[float, ...], ...] = _square15(
+        [1e-9] * 15, "initial_estimate_covariance"
+    )
+    dynamic_process_noise_covariance: bool = False
+
+    @field_validator("process_noise_covariance", "initial_estimate_covariance", mode="before")
+    @classmethod
+    def _matrix(cls, v: object, info) -> tuple[tuple[float, ...], ...]:  # noqa: ANN001
+        return _square15(v, info.field_name)
+
+    @field_validator("frequency")
+    @classmethod
+    def _positive(cls, v: float) -> float:
+        if not v > 0:
+            raise ValueError("must be > 0")
+        return v
+
+    @property
+    def Q(self) -> np.ndarray:  # noqa: N802 - the field's own symbol
+        return np.array(self.process_noise_covariance)
+
+    @property
+    def P0(self) -> np.ndarray:  # noqa: N802
+        return np.array(self.initial_estimate_covariance)
+
+    @property
+    def timeout(self) -> float:
+        return self.sensor_timeout if self.sensor_timeout is not None else 1.0 / self.frequency

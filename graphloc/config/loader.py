@@ -1,0 +1,109 @@
+"""Load a configuration file, graphloc YAML or robot_localization parameters, into ``Config``.
+
+Only ``yaml.safe_load`` touches a file: nothing from a configuration is ever executed.
+Paths inside a configuration are resolved relative to that file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+from graphloc.config.models import Config, StaticTransform
+from graphloc.config.robot_localization import is_robot_localization, read_robot_localization
+from graphloc.errors import ConfigError
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("file not found", path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read: {exc}", path) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark else None
+        raise ConfigError(f"not valid YAML: {getattr(exc, 'problem', exc)}", path, where) from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError("the top level must be a mapping", path)
+    return data
+
+
+def _validation_error(exc: ValidationError, path: Path) -> ConfigError:
+    err = exc.errors()[0]
+    key = ".".join(str(p) for p in err["loc"]) or None
+    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    return ConfigError(f"{err['msg']}{more}", path, key)
+
+
+def load_static_transforms(path: str | Path) -> list[StaticTransform]:
+    """Read a YAML file with a ``static_transforms:`` list (parent, child, translation, rpy)."""
+    path = Path(path)
+    data = read_yaml(path)
+    if "static_transforms" not in data:
+        raise ConfigError("no 'static_transforms' list", path, "static_transforms")
+    items = data["static_transforms"] or []
+    if not isinstance(items, list):
+        raise ConfigError("must be a list", path, "static_transforms")
+    out = []
+    for i, item in enumerate(items):
+        try:
+            out.append(StaticTransform.model_validate(item))
+        except ValidationError as exc:
+            err = _validation_error(exc, path)
+            err.key = f"static_transforms.{i}" + (f".{err.key}" if err.key else "")
+            raise ConfigError(err.message, path, err.key) from None
+    return out
+
+
+def _graphloc_dict(data: dict[str, Any], path: Path, node: str | None) -> dict[str, Any]:
+    """A graphloc YAML, which may start from a robot_localization file and add to it."""
+    base_file = data.pop("robot_localization", None)
+    if base_file is None:
+        return data
+    base_path = (path.parent / str(base_file)).resolve()
+    base = read_robot_localization(read_yaml(base_path), base_path, node)
+    extra_sensors = data.pop("sensors", []) or []
+    merged = {**base, **{k: v for k, v in data.items() if k not in ("ekf", "frames")}}
+    merged["sensors"] = base["sensors"] + list(extra_sensors)
+    for section in ("ekf", "frames"):
+        merged[section] = {**base.get(section, {}), **(data.get(section) or {})}
+    return merged
+
+
+def load_config(
+    path: str | Path,
+    static_transforms: str | Path | None = None,
+    node: str | None = None,
+) -> Config:
+    """Read ``path`` (graphloc or robot_localization YAML) and, optionally, a static transform
+    file whose transforms are added to the configuration's own."""
+    path = Path(path)
+    data = read_yaml(path)
+    if is_robot_localization(data) and "sensors" not in data:
+        raw = read_robot_localization(data, path, node)
+    else:
+        raw = _graphloc_dict(dict(data), path, node)
+    transforms_file = raw.pop("static_transforms_file", None)
+    extra: list[StaticTransform] = []
+    if transforms_file is not None:
+        extra += load_static_transforms((path.parent / str(transforms_file)).resolve())
+    if static_transforms is not None:
+        extra += load_static_transforms(static_transforms)
+    try:
+        config = Config.model_validate({**raw, "source": path})
+    except ValidationError as exc:
+        raise _validation_error(exc, path) from None
+    if extra:
+        config = config.model_copy(update={"static_transforms": config.static_transforms
+                                           + tuple(extra)})
+    return config

@@ -1,0 +1,196 @@
+"""The graphloc configuration: sensors, frames, datum, vehicle, and the estimator sections."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+
+from graphloc.config.base import Model
+from graphloc.config.ekf import EkfConfig
+from graphloc.config.graph import GraphConfig
+
+# The 15 state fields robot_localization's _config vectors address, in its order.
+STATE_FIELDS = (
+    "x", "y", "z", "roll", "pitch", "yaw",
+    "vx", "vy", "vz", "vroll", "vpitch", "vyaw",
+    "ax", "ay", "az",
+)
+
+SensorKind = Literal["imu", "gnss", "odometry", "pose", "twist", "accel", "ackermann"]
+
+_DEFAULT_FUSE: dict[str, tuple[str, ...]] = {
+    "imu": ("roll", "pitch", "yaw", "vroll", "vpitch", "vyaw", "ax", "ay", "az"),
+    "gnss": ("x", "y", "z"),
+    "odometry": ("vx", "vy", "vz", "vroll", "vpitch", "vyaw"),
+    "pose": ("x", "y", "z", "roll", "pitch", "yaw"),
+    "twist": ("vx", "vy", "vz", "vroll", "vpitch", "vyaw"),
+    "accel": ("ax", "ay", "az"),
+    "ackermann": ("vx", "vy", "vyaw"),
+}
+
+# How many variances a covariance override lists, per kind (the message's diagonal).
+COVARIANCE_SIZES = {
+    "imu": 9,  # orientation (3), angular velocity (3), linear acceleration (3)
+    "gnss": 3,  # east, north, up
+    "odometry": 12,  # pose (6), twist (6)
+    "pose": 6,
+    "twist": 6,
+    "accel": 6,
+    "ackermann": 2,  # speed, steering angle
+}
+
+
+class ImuNoise(Model):
+    """Continuous-time IMU noise for preintegration (defaults: the KITTI metadata file)."""
+
+    accel_noise_density: float = 0.01  # m/s^2/sqrt(Hz)
+    gyro_noise_density: float = 0.000175  # rad/s/sqrt(Hz)
+    accel_bias_random_walk: float = 0.000167  # m/s^3/sqrt(Hz)
+    gyro_bias_random_walk: float = 2.91e-6  # rad/s^2/sqrt(Hz)
+
+
+class Sensor(Model):
+    """One input: a topic of one kind, which state fields it fuses, and how."""
+
+    name: str
+    kind: SensorKind
+    topic: str
+    fuse: tuple[bool, ...] = Field(default=None, validate_default=True)  # type: ignore[assignment]
+    covariance: tuple[float, ...] | None = None  # variances overriding the message's
+    frame: str | None = None  # overrides the messages' frame_id
+    timeout: float | None = None  # s of silence before the sensor counts as timed out
+    differential: bool = False
+    relative: bool = False
+    pose_rejection_threshold: float = math.inf  # Mahalanobis distance, not squared
+    twist_rejection_threshold: float = math.inf
+    angular_velocity_rejection_threshold: float = math.inf
+    linear_acceleration_rejection_threshold: float = math.inf
+    remove_gravitational_acceleration: bool = False
+    gravity: float = 9.80665
+    imu_noise: ImuNoise = ImuNoise()
+    # Ackermann chassis report: the message has no covariance.
+    speed_stddev: float = 0.1  # m/s
+    steering_stddev: float = 0.02  # rad
+    lateral_stddev: float = 0.05  # m/s, side slip the no-slip constraint admits
+    # GNSS
+    min_fix_status: int = 0  # NavSatStatus: fixes below this are not fused
+    robust_kernel: Literal["none", "huber", "cauchy"] = "none"
+    robust_kernel_width: float = 1.345
+
+    @field_validator("fuse", mode="before")
+    @classmethod
+    def _fuse(cls, v: object, info) -> tuple[bool, ...]:  # noqa: ANN001
+        if v is None:
+            names = _DEFAULT_FUSE[info.data.get("kind", "odometry")]
+            return tuple(f in names for f in STATE_FIELDS)
+        v = list(v)  # type: ignore[arg-type]
+        if all(isinstance(x, str) for x in v):
+            unknown = [x for x in v if x not in STATE_FIELDS]
+            if unknown:
+                raise ValueError(f"unknown state fields {unknown}; known: {list(STATE_FIELDS)}")
+            return tuple(f in v for f in STATE_FIELDS)
+        if len(v) != 15 or not all(isinstance(x, bool) for x in v):
+            raise ValueError("needs 15 booleans (x y z roll pitch yaw vx vy vz vroll vpitch "
+                             "vyaw ax ay az) or a list of those field names")
+        return tuple(v)
+
+    @model_validator(mode="after")
+    def _covariance_size(self) -> Sensor:
+        n = COVARIANCE_SIZES[self.kind]
+        if self.covariance is not None:
+            if len(self.covariance) != n:
+                raise ValueError(f"covariance of a {self.kind} sensor lists {n} variances")
+            if not all(math.isfinite(c) and c > 0 for c in self.covariance):
+                raise ValueError("covariance variances must be finite and > 0")
+        return self
+
+    @property
+    def fused(self) -> tuple[str, ...]:
+        return tuple(f for f, on in zip(STATE_FIELDS, self.fuse, strict=True) if on)
+
+
+class StaticTransform(Model):
+    """parent <- child: the child frame's pose in the parent (translation m, rpy rad)."""
+
+    parent: str
+    child: str
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] | None = None
+    quaternion: tuple[float, float, float, float] | None = None  # x, y, z, w
+
+    @model_validator(mode="after")
+    def _one_rotation(self) -> StaticTransform:
+        if self.rpy is not None and self.quaternion is not None:
+            raise ValueError("give rpy or quaternion, not both")
+        return self
+
+
+class Frames(Model):
+    """REP-105 frame names, as robot_localization names them."""
+
+    map_frame: str = "map"
+    odom_frame: str = "odom"
+    base_link_frame: str = "base_link"
+    world_frame: str = "odom"
+
+
+class Datum(Model):
+    """Origin of the local ENU world frame (WGS84 degrees, ellipsoidal metres)."""
+
+    latitude: float
+    longitude: float
+    altitude: float = 0.0
+
+
+class Vehicle(Model):
+    wheelbase: float = 2.7  # m, rear axle to front axle
+
+    @field_validator("wheelbase")
+    @classmethod
+    def _positive(cls, v: float) -> float:
+        if not v > 0:
+            raise ValueError("must be > 0")
+        return v
+
+
+class Drop(Model):
+    """Withhold one sensor (or '*' for all) from ``start`` to ``end`` s after the log starts."""
+
+    sensor: str
+    start: float
+    end: float
+
+
+class StreamConfig(Model):
+    reorder_window: float = 0.5  # s: messages up to this late are put back in stamp order
+    drops: tuple[Drop, ...] = ()
+
+
+class Config(Model):
+    sensors: tuple[Sensor, ...]
+    frames: Frames = Frames()
+    static_transforms: tuple[StaticTransform, ...] = ()
+    datum: Datum | None = None  # None: the first valid GNSS fix
+    two_d_mode: bool = False
+    vehicle: Vehicle = Vehicle()
+    stream: StreamConfig = StreamConfig()
+    ekf: EkfConfig = EkfConfig()
+    graph: GraphConfig = GraphConfig()
+    source: Path | None = None  # the file this was loaded from (set by load_config)
+
+    @model_validator(mode="after")
+    def _unique_names(self) -> Config:
+        names = [s.name for s in self.sensors]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"sensor names must be unique, repeated: {dupes}")
+        return self
+
+    def sensor(self, name: str) -> Sensor:
+        for s in self.sensors:
+            if s.name == name:
+                return s
+        raise KeyError(name)

@@ -1,0 +1,157 @@
+"""Read a robot_localization parameter file (ROS 2 ``ros__parameters`` or plain ROS 1 YAML).
+
+Only what ekf_node reads is mapped; parameters it has that graphloc does not use (queue
+sizes, debug output, tf publishing) are accepted and ignored, and anything else is an error
+naming the key, so a typo is not silently lost.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+from graphloc.errors import ConfigError
+
+_SENSOR_KINDS = {"odom": "odometry", "imu": "imu", "pose": "pose", "twist": "twist"}
+_SENSOR_KEY = re.compile(r"^(odom|imu|pose|twist)(\d+)(?:_(.+))?$")
+
+# Per-sensor suffixes robot_localization reads.
+_SENSOR_SUFFIXES = {
+    "config": "fuse",
+    "differential": "differential",
+    "relative": "relative",
+    "rejection_threshold": None,  # old single threshold: pose and twist alike
+    "pose_rejection_threshold": "pose_rejection_threshold",
+    "twist_rejection_threshold": "twist_rejection_threshold",
+    "angular_velocity_rejection_threshold": "angular_velocity_rejection_threshold",
+    "linear_acceleration_rejection_threshold": "linear_acceleration_rejection_threshold",
+    "remove_gravitational_acceleration": "remove_gravitational_acceleration",
+}
+_IGNORED_SENSOR_SUFFIXES = {"queue_size", "nodelay", "pose_use_child_frame"}
+
+_FILTER_KEYS = {
+    "frequency": ("ekf", "frequency"),
+    "sensor_timeout": ("ekf", "sensor_timeout"),
+    "process_noise_covariance": ("ekf", "process_noise_covariance"),
+    "initial_estimate_covariance": ("ekf", "initial_estimate_covariance"),
+    "dynamic_process_noise_covariance": ("ekf", "dynamic_process_noise_covariance"),
+    "two_d_mode": ("two_d_mode",),
+    "map_frame": ("frames", "map_frame"),
+    "odom_frame": ("frames", "odom_frame"),
+    "base_link_frame": ("frames", "base_link_frame"),
+    "world_frame": ("frames", "world_frame"),
+    "gravitational_acceleration": ("gravity",),
+}
+# Parameters of ekf_node that do not change the estimate graphloc computes.
+_IGNORED_KEYS = {
+    "use_sim_time", "clear_params", "filter_type", "transform_time_offset", "transform_timeout",
+    "print_diagnostics", "debug", "debug_out_file", "publish_tf", "publish_acceleration",
+    "permit_corrected_publication", "reset_on_time_jump", "predict_to_current_time",
+    "smooth_lagged_data", "history_length", "disabled_at_startup", "base_link_frame_output",
+    "use_control", "stamped_control", "control_timeout", "control_config",
+    "acceleration_limits", "acceleration_gains", "deceleration_limits", "deceleration_gains",
+    "print_diagnostics", "tf_prefix", "reset_on_time_jump",
+}
+
+
+def is_robot_localization(data: dict[str, Any]) -> bool:
+    """Does this YAML look like a robot_localization parameter file?"""
+    return _find_params(data) is not None
+
+
+def _looks_like_params(d: object) -> bool:
+    return isinstance(d, dict) and any(
+        isinstance(k, str) and (_SENSOR_KEY.match(k) or k in _FILTER_KEYS) for k in d
+    )
+
+
+def _find_params(data: dict[str, Any]) -> list[tuple[str, dict[str, Any]]] | None:
+    """The (node name, parameters) blocks of a ROS 2 or ROS 1 parameter file."""
+    if _looks_like_params(data):
+        return [("", data)]
+    found = []
+    for name, block in data.items():
+        if isinstance(block, dict) and isinstance(block.get("ros__parameters"), dict):
+            block = block["ros__parameters"]
+        if _looks_like_params(block):
+            found.append((str(name), block))
+    return found or None
+
+
+def _suggest(key: str, known: list[str]) -> str:
+    close = difflib.get_close_matches(key, known, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def read_robot_localization(
+    data: dict[str, Any], path: Path, node: str | None = None
+) -> dict[str, Any]:
+    """Turn robot_localization parameters into a graphloc configuration dictionary."""
+    blocks = _find_params(data)
+    if not blocks:
+        raise ConfigError("no robot_localization parameters found", path)
+    if node is not None:
+        blocks = [b for b in blocks if b[0] == node]
+        if not blocks:
+            raise ConfigError(f"no parameters for node '{node}'", path, node)
+    elif len(blocks) > 1:
+        # The husky file also holds the test's own pose parameters; pick the filter's block.
+        filters = [b for b in blocks if any(_SENSOR_KEY.match(k) for k in b[1])]
+        if len(filters) != 1:
+            names = ", ".join(b[0] for b in blocks)
+            raise ConfigError(f"several nodes ({names}); choose one with --node", path)
+        blocks = filters
+    node_name, params = blocks[0]
+    prefix = f"{node_name}.ros__parameters." if node_name else ""
+
+    out: dict[str, Any] = {"sensors": [], "ekf": {}, "frames": {}}
+    sensors: dict[str, dict[str, Any]] = {}
+    gravity = None
+    known = list(_FILTER_KEYS) + list(_IGNORED_KEYS)
+    for key, value in params.items():
+        m = _SENSOR_KEY.match(str(key))
+        if m:
+            kind, index, suffix = m.group(1), m.group(2), m.group(3)
+            name = f"{kind}{index}"
+            sensor = sensors.setdefault(name, {"name": name, "kind": _SENSOR_KINDS[kind]})
+            if suffix is None:
+                sensor["topic"] = str(value)
+            elif suffix in _IGNORED_SENSOR_SUFFIXES:
+                continue
+            elif suffix not in _SENSOR_SUFFIXES:
+                hint = _suggest(suffix, list(_SENSOR_SUFFIXES) + list(_IGNORED_SENSOR_SUFFIXES))
+                raise ConfigError(f"unknown sensor parameter{hint}", path, prefix + key)
+            elif suffix == "rejection_threshold":
+                sensor.setdefault("pose_rejection_threshold", float(value))
+                sensor.setdefault("twist_rejection_threshold", float(value))
+            else:
+                sensor[_SENSOR_SUFFIXES[suffix]] = value
+            continue
+        if key in _IGNORED_KEYS:
+            continue
+        if key not in _FILTER_KEYS:
+            raise ConfigError(f"unknown robot_localization parameter{_suggest(key, known)}",
+                              path, prefix + key)
+        target = _FILTER_KEYS[key]
+        if target == ("gravity",):
+            gravity = float(value)
+        elif len(target) == 1:
+            out[target[0]] = value
+        else:
+            out[target[0]][target[1]] = value
+
+    for name, sensor in sorted(sensors.items()):
+        if "topic" not in sensor:
+            raise ConfigError("sensor parameters without a topic", path, prefix + name)
+        for k, v in list(sensor.items()):
+            if k.endswith("rejection_threshold") and not math.isfinite(float(v)):
+                sensor[k] = math.inf
+        if gravity is not None and sensor["kind"] == "imu":
+            sensor["gravity"] = gravity
+        out["sensors"].append(sensor)
+    if not out["sensors"]:
+        raise ConfigError("no sensors (odomN, imuN, poseN, twistN) configured", path)
+    return out

@@ -1,0 +1,206 @@
+"""Estimated states and trajectories, and their TUM and CSV files.
+
+A ``State`` is one estimate the way nav_msgs/Odometry carries it: the pose of base_link in
+the world frame, the twist in base_link, covariances in ROS order. A ``Trajectory`` holds
+many states as numpy arrays (one row per state) for evaluation and plotting.
+
+TUM files (``t x y z qx qy qz qw``, space separated) are what evo reads. The CSV adds the
+velocities and the diagonal of the pose covariance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from graphloc.errors import LogError
+
+CSV_COLUMNS = (
+    "t,x,y,z,qx,qy,qz,qw,vx,vy,vz,wx,wy,wz,"
+    "var_x,var_y,var_z,var_roll,var_pitch,var_yaw"
+).split(",")
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """One estimate of base_link at time ``t``.
+
+    position: (3,) in the world frame (m); orientation: (4,) world <- base_link, (x, y, z, w);
+    linear_velocity, angular_velocity: (3,) in base_link; pose_covariance: 6x6 over
+    (x, y, z, roll, pitch, yaw), position in the world frame; twist_covariance: 6x6 over
+    (vx, vy, vz, wx, wy, wz) in base_link. Covariances are None where an estimator has none.
+    """
+
+    t: float
+    position: np.ndarray
+    orientation: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+    pose_covariance: np.ndarray | None = None
+    twist_covariance: np.ndarray | None = None
+
+
+@dataclass(slots=True)
+class Trajectory:
+    """States as arrays: t (N,), position (N, 3), orientation (N, 4) xyzw, and the rest."""
+
+    t: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray
+    linear_velocity: np.ndarray
+    angular_velocity: np.ndarray
+    pose_covariance: np.ndarray | None = None  # (N, 6, 6)
+
+    @classmethod
+    def empty(cls) -> Trajectory:
+        z3 = np.zeros((0, 3))
+        return cls(np.zeros(0), z3, np.zeros((0, 4)), z3.copy(), z3.copy(), None)
+
+    @classmethod
+    def from_states(cls, states: Iterable[State]) -> Trajectory:
+        states = list(states)
+        if not states:
+            return cls.empty()
+        covs = [s.pose_covariance for s in states]
+        cov = None if any(c is None for c in covs) else np.stack(covs)
+        return cls(
+            t=np.array([s.t for s in states], dtype=float),
+            position=np.stack([s.position for s in states]).astype(float),
+            orientation=np.stack([s.orientation for s in states]).astype(float),
+            linear_velocity=np.stack([s.linear_velocity for s in states]).astype(float),
+            angular_velocity=np.stack([s.angular_velocity for s in states]).astype(float),
+            pose_covariance=cov,
+        )
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def state(self, i: int) -> State:
+        return State(
+            t=float(self.t[i]),
+            position=self.position[i],
+            orientation=self.orientation[i],
+            linear_velocity=self.linear_velocity[i],
+            angular_velocity=self.angular_velocity[i],
+            pose_covariance=None if self.pose_covariance is None else self.pose_covariance[i],
+        )
+
+    def slice(self, index: np.ndarray | slice) -> Trajectory:
+        """The states selected by a boolean mask, index array or slice."""
+        return Trajectory(
+            self.t[index],
+            self.position[index],
+            self.orientation[index],
+            self.linear_velocity[index],
+            self.angular_velocity[index],
+            None if self.pose_covariance is None else self.pose_covariance[index],
+        )
+
+
+def tum_line(state: State) -> str:
+    """One TUM row: ``t x y z qx qy qz qw``."""
+    values = [state.t, *state.position, *state.orientation]
+    return " ".join(f"{v:.9f}" if i == 0 else f"{v:.6f}" for i, v in enumerate(values)) + "\n"
+
+
+def csv_line(state: State) -> str:
+    cov = state.pose_covariance
+    variances = np.full(6, np.nan) if cov is None else np.diag(cov)
+    values = [
+        state.t,
+        *state.position,
+        *state.orientation,
+        *state.linear_velocity,
+        *state.angular_velocity,
+        *variances,
+    ]
+    return ",".join(f"{v:.9f}" if i == 0 else f"{v:.6g}" for i, v in enumerate(values)) + "\n"
+
+
+class TrajectoryWriter:
+    """Writes a TUM and a CSV file state by state, so a long run never gathers them in memory.
+
+    Each row is flushed as it is written: a run that stops early leaves complete files.
+    """
+
+    def __init__(self, tum_path: Path | None, csv_path: Path | None):
+        self._tum = None if tum_path is None else open(tum_path, "w", encoding="utf-8")  # noqa: SIM115
+        self._csv = None if csv_path is None else open(csv_path, "w", encoding="utf-8")  # noqa: SIM115
+        if self._tum:
+            self._tum.write("# t x y z qx qy qz qw\n")
+        if self._csv:
+            self._csv.write(",".join(CSV_COLUMNS) + "\n")
+        self.count = 0
+
+    def write(self, state: State) -> None:
+        if self._tum:
+            self._tum.write(tum_line(state))
+            self._tum.flush()
+        if self._csv:
+            self._csv.write(csv_line(state))
+            self._csv.flush()
+        self.count += 1
+
+    def close(self) -> None:
+        for f in (self._tum, self._csv):
+            if f:
+                f.close()
+
+    def __enter__(self) -> TrajectoryWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_tum(path: str | Path, trajectory: Trajectory | Sequence[State]) -> None:
+    states = trajectory if not isinstance(trajectory, Trajectory) else (
+        trajectory.state(i) for i in range(len(trajectory))
+    )
+    with TrajectoryWriter(Path(path), None) as w:
+        for s in states:
+            w.write(s)
+
+
+def write_csv(path: str | Path, trajectory: Trajectory | Sequence[State]) -> None:
+    states = trajectory if not isinstance(trajectory, Trajectory) else (
+        trajectory.state(i) for i in range(len(trajectory))
+    )
+    with TrajectoryWriter(None, Path(path)) as w:
+        for s in states:
+            w.write(s)
+
+
+def read_tum(path: str | Path) -> Trajectory:
+    """Read a TUM file (comments with #). Velocities are unknown and set to zero."""
+    path = Path(path)
+    try:
+        data = np.loadtxt(path, comments="#", ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise LogError(f"cannot read TUM trajectory: {exc}", path) from None
+    if data.size == 0:
+        return Trajectory.empty()
+    if data.shape[1] != 8:
+        raise LogError(f"a TUM row has 8 columns, found {data.shape[1]}", path)
+    z3 = np.zeros((len(data), 3))
+    return Trajectory(data[:, 0], data[:, 1:4], data[:, 4:8], z3, z3.copy(), None)
+
+
+def read_csv(path: str | Path) -> Trajectory:
+    """Read a trajectory CSV written by graphloc (pose covariance: diagonal only)."""
+    path = Path(path)
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise LogError(f"cannot read trajectory CSV: {exc}", path) from None
+    if data.size == 0:
+        return Trajectory.empty()
+    variances = data[:, 14:20]
+    cov = None
+    if np.all(np.isfinite(variances)):
+        cov = np.zeros((len(data), 6, 6))
+        cov[:, range(6), range(6)] = variances
+    return Trajectory(data[:, 0], data[:, 1:4], data[:, 4:8], data[:, 8:11], data[:, 11:14], cov)
