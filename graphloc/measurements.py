@@ -68,7 +68,7 @@ class Gnss:
 
 @dataclass(frozen=True, slots=True)
 class Odometry:
-    """nav_msgs/Odometry: pose of ``child_frame_id`` in ``frame_id``, twist in ``child_frame_id``."""
+    """nav_msgs/Odometry: pose of ``child_frame_id`` in ``frame_id``, twist in the child frame."""
 
     t: float
     sensor: str

@@ -53,7 +53,7 @@ _IGNORED_KEYS = {
     "smooth_lagged_data", "history_length", "disabled_at_startup", "base_link_frame_output",
     "use_control", "stamped_control", "control_timeout", "control_config",
     "acceleration_limits", "acceleration_gains", "deceleration_limits", "deceleration_gains",
-    "print_diagnostics", "tf_prefix", "reset_on_time_jump",
+    "tf_prefix",
 }
 
 

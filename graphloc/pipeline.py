@@ -1,0 +1,185 @@
+"""Stream -> estimator -> trajectory and output files, timed, with a progress bar.
+
+This is the whole of ``graphloc run``: every estimator sees the same measurements, and
+every estimator writes the same files into the output folder:
+
+    <estimator>.online.tum / .online.csv      the filtered states, written as produced
+    <estimator>.smoothed.tum / .smoothed.csv  after the stream, for offline estimators
+    <estimator>.bag/ (ROS 2 MCAP)             nav_msgs/Odometry on /odometry/filtered
+    <estimator>.summary.json                  counts per sensor, drops and why, timing
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graphloc.estimator import OFFLINE, Estimator
+from graphloc.measurements import Measurement
+from graphloc.trajectory import State, Trajectory, TrajectoryWriter
+
+ODOMETRY_TOPIC = "/odometry/filtered"
+
+
+@dataclass
+class RunResult:
+    name: str
+    online: Trajectory
+    smoothed: Trajectory | None
+    summary: dict[str, Any]
+    latencies: np.ndarray  # s per process() call that returned a state
+    wall_time: float  # s spent inside the estimator
+    log_duration: float  # s of log covered
+    files: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def final(self) -> Trajectory:
+        """The best trajectory this estimator has: smoothed if it has one."""
+        return self.smoothed if self.smoothed is not None else self.online
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.log_duration / self.wall_time if self.wall_time > 0 else float("inf")
+
+
+class _Outputs:
+    """The files one estimator writes while it runs; each state is written as it arrives."""
+
+    def __init__(self, out_dir: Path, name: str, frames: tuple[str, str]):
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.dir, self.name, self.frames = out_dir, name, frames
+        self.files = {
+            "online_tum": str(out_dir / f"{name}.online.tum"),
+            "online_csv": str(out_dir / f"{name}.online.csv"),
+        }
+        self.online = TrajectoryWriter(Path(self.files["online_tum"]),
+                                       Path(self.files["online_csv"]))
+        self.bag = None
+        try:
+            from graphloc.bagwriter import OdometryBag
+
+            path = out_dir / f"{name}.bag"
+            self.bag = OdometryBag(path, ODOMETRY_TOPIC, *frames)
+            self.files["bag"] = str(path)
+        except ImportError:  # pragma: no cover - bag writing is part of the package
+            self.bag = None
+
+    def write(self, state: State) -> None:
+        self.online.write(state)
+        if self.bag is not None:
+            self.bag.write(state)
+
+    def close(self, smoothed: Trajectory | None, summary: dict[str, Any]) -> None:
+        self.online.close()
+        if self.bag is not None:
+            self.bag.close()
+        if smoothed is not None:
+            tum = self.dir / f"{self.name}.smoothed.tum"
+            csv = self.dir / f"{self.name}.smoothed.csv"
+            with TrajectoryWriter(tum, csv) as w:
+                for i in range(len(smoothed)):
+                    w.write(smoothed.state(i))
+            self.files.update(smoothed_tum=str(tum), smoothed_csv=str(csv))
+        path = self.dir / f"{self.name}.summary.json"
+        self.files["summary"] = str(path)
+        path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def run_estimator(
+    measurements: Iterable[Measurement],
+    estimator: Estimator,
+    out_dir: Path | None = None,
+    progress: Callable[[float], None] | None = None,
+    frames: tuple[str, str] = ("odom", "base_link"),
+    stream_report: Callable[[], dict[str, Any]] | None = None,
+) -> RunResult:
+    """Feed every measurement to ``estimator``; collect (and write) what it produces.
+
+    ``progress`` is called with the stamp of each measurement; ``frames`` are the
+    (world, base_link) frame names of the output odometry; ``stream_report`` returns the
+    stream's counts (read, passed, dropped and why), asked for once the stream is spent.
+    """
+    outputs = _Outputs(out_dir, estimator.name, frames) if out_dir is not None else None
+    states: list[State] = []
+    latencies: list[float] = []
+    t_first = t_last = None
+    busy = 0.0
+    try:
+        for m in measurements:
+            if t_first is None:
+                t_first = m.t
+            t_last = m.t if t_last is None else max(t_last, m.t)
+            start = time.perf_counter()
+            state = estimator.process(m)
+            elapsed = time.perf_counter() - start
+            busy += elapsed
+            if state is not None:
+                latencies.append(elapsed)
+                states.append(state)
+                if outputs:
+                    outputs.write(state)
+            if progress is not None:
+                progress(m.t)
+        start = time.perf_counter()
+        final = estimator.finish()
+        finish_time = time.perf_counter() - start
+        busy += finish_time
+    except BaseException:
+        if outputs:  # what was written so far stays complete and readable
+            outputs.close(None, {"estimator": estimator.name, "error": "run interrupted"})
+        raise
+    smoothed = final if estimator.name in OFFLINE else None
+    duration = 0.0 if t_first is None else float(t_last - t_first)
+    lat = np.array(latencies)
+    summary: dict[str, Any] = {
+        "estimator": estimator.name,
+        "log_duration_s": duration,
+        "online_states": len(states),
+        "smoothed_states": None if smoothed is None else len(smoothed),
+        "timing": {
+            "wall_time_s": busy,
+            "finish_s": finish_time,
+            "real_time_factor": duration / busy if busy > 0 else None,
+            "update_latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if len(lat) else None,
+            "update_latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if len(lat) else None,
+        },
+        "stream": stream_report() if stream_report else {},
+        "estimator_summary": estimator.summary(),
+    }
+    result = RunResult(
+        name=estimator.name,
+        online=Trajectory.from_states(states),
+        smoothed=smoothed,
+        summary=summary,
+        latencies=lat,
+        wall_time=busy,
+        log_duration=duration,
+    )
+    if outputs:
+        outputs.close(smoothed, summary)
+        result.files = outputs.files
+    return result
+
+
+def run_many(
+    measurements: Sequence[Measurement],
+    estimators: Iterable[Estimator],
+    out_dir: Path | None = None,
+    **kwargs: Any,
+) -> list[RunResult]:
+    """The same measurements through several estimators, one after the other."""
+    return [run_estimator(measurements, e, out_dir, **kwargs) for e in estimators]
