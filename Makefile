@@ -14,7 +14,7 @@ $(BIN)/graphloc: pyproject.toml
 	touch $@
 
 demo: $(BIN)/graphloc
-	$(BIN)/graphloc demo -o demo-output
+	$(BIN)/graphloc inspect kitti
 
 test: $(BIN)/graphloc
 	$(BIN)/python -m pytest -q

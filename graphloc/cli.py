@@ -151,6 +151,151 @@ def run(
     _print_run(result)
 
 
+@app.command()
+@_cli_errors
+def simulate(
+    scenario: Annotated[str | None, typer.Argument(help="scenario name or YAML file")] = None,
+    output: Annotated[Path, typer.Option("--output", "-o", help="log to write")] = Path(
+        "run.mcap"
+    ),
+    seed: Annotated[int, typer.Option(help="random seed: the same seed gives the same log")] = 0,
+    duration: Annotated[float | None, typer.Option(help="s; overrides the scenario's")] = None,
+    fmt: Annotated[str, typer.Option("--format", help="mcap | ros1 | sqlite3")] = "mcap",
+    overwrite: Annotated[bool, typer.Option(help="replace an existing log")] = False,
+    list_: Annotated[bool, typer.Option("--list", help="list the scenarios and exit")] = False,
+) -> None:
+    """Simulate a scenario into a log, with its ground truth and a configuration to run it."""
+    from graphloc.sim import list_scenarios
+    from graphloc.sim import simulate as simulate_log
+
+    if list_ or scenario is None:
+        from rich.table import Table
+
+        table = Table(title="scenarios (config/scenarios)")
+        table.add_column("name")
+        table.add_column("what")
+        for name, description in list_scenarios():
+            table.add_row(name, description)
+        out.print(table)
+        return
+    if fmt not in ("mcap", "ros1", "sqlite3"):
+        raise GraphlocError("choose mcap, ros1 or sqlite3", key="--format")
+    with _progress() as bar:
+        task = bar.add_task(f"simulate {scenario}", total=1.0)
+        result = simulate_log(
+            scenario, output, seed=seed, duration=duration, fmt=fmt, overwrite=overwrite,
+            progress=lambda f: bar.update(task, completed=f),
+        )
+    out.print(f"{result.duration:.0f} s simulated in {result.seconds:.1f} s")
+    for topic, n in sorted(result.counts.items()):
+        out.print(f"  {topic:28s} {n:8d} messages")
+    out.print(f"  log           {result.log}\n  configuration {result.config}\n"
+              f"  ground truth  {result.truth_tum}")
+
+
+DEFAULT_COMPARE = "ekf,ekf_rts,isam2,fixed_lag,batch"
+
+
+def _compare(log: str, cfg, drops, names: list[str], reference: str | None, output: Path,
+             align: bool) -> None:
+    """Read the log once, run every estimator on it, measure and write the report."""
+    from graphloc.estimator import make_estimator
+    from graphloc.evaluation import compare as compare_runs
+    from graphloc.evaluation import dropout_windows, gnss_lever_arm, load_reference
+    from graphloc.sources import open_stream
+
+    unknown = [n for n in names if n not in ESTIMATORS]
+    if unknown:
+        raise GraphlocError(f"unknown estimator(s) {unknown}; choose from {', '.join(ESTIMATORS)}",
+                            key="--estimators")
+    stream = open_stream(log, cfg, drops=drops)
+    with _progress() as bar:
+        read = bar.add_task(f"read {Path(log).name}", total=None)
+        measurements = list(stream)
+        bar.update(read, total=len(measurements), completed=len(measurements))
+        t0 = measurements[0].t if measurements else 0.0
+        span = max(measurements[-1].t - t0, 1e-9) if measurements else 1.0
+        tasks = {n: bar.add_task(n, total=span) for n in names}
+        windows = dropout_windows(stream.drops, stream.start_time)
+        ref = (load_reference(reference, log, stream.withheld, measurements)
+               if reference else None)
+        kind, _, sensor = (reference or "").partition(":")
+        body = (gnss_lever_arm(list(stream.withheld) + measurements, stream.frames,
+                               cfg.frames.base_link_frame, sensor or None)
+                if kind in ("withheld", "gnss") else None)
+        result = compare_runs(
+            measurements,
+            {n: (lambda n=n: make_estimator(n, cfg, stream.frames)) for n in names},
+            ref, windows, output,
+            progress=lambda name, t: bar.update(tasks[name], completed=t - t0),
+            align=align, body_point=body,
+            frames=(cfg.frames.world_frame, cfg.frames.base_link_frame),
+            stream_report=lambda: stream.report.to_dict(),
+        )
+    _print_comparison(result, output)
+
+
+def _print_comparison(result, output: Path) -> None:
+    from rich.table import Table
+
+    table = Table(title="against the reference" if result.reference is not None else "runs")
+    for col in ("estimate", "ATE RMSE (m)", "max (m)", "in dropouts (m)", "final (m)",
+                "RTF", "p99 (ms)"):
+        table.add_column(col, justify="right" if col != "estimate" else "left")
+    for ev in result.evaluated:
+        m = ev.metrics
+        run = result.runs[ev.name]
+        p99 = run.summary["timing"]["update_latency_ms_p99"]
+        if m is None:
+            table.add_row(ev.label, ev.error or "-", "", "", "", f"{run.real_time_factor:.0f}x",
+                          "" if p99 is None else f"{p99:.2f}")
+            continue
+        inside = ((m.dropouts or {}).get("inside") or {}).get("rmse")
+        table.add_row(
+            ev.label, f"{m.ate['rmse']:.3f}", f"{m.ate['max']:.3f}",
+            "-" if inside is None else f"{inside:.3f}", f"{m.final_drift:.3f}",
+            f"{run.real_time_factor:.0f}x", "" if p99 is None else f"{p99:.2f}",
+        )
+    out.print(table)
+    out.print(f"report: {output / 'report.md'}")
+
+
+@app.command()
+@_cli_errors
+def compare(
+    log: LogArg,
+    config: ConfigOpt = None,
+    estimators: Annotated[str, typer.Option(help="comma-separated names")] = DEFAULT_COMPARE,
+    reference: Annotated[
+        str | None,
+        typer.Option(help="TUM/CSV file, a topic of the log, 'withheld[:SENSOR]' or "
+                          "'gnss[:SENSOR]'"),
+    ] = None,
+    output: OutOpt = Path("compare"),
+    static_transforms: TransformsOpt = None,
+    node: NodeOpt = None,
+    drop: DropOpt = None,
+    align: Annotated[bool, typer.Option(help="SE(3)-align before measuring")] = False,
+) -> None:
+    """Run several estimators on the same stream; metrics, plots and report.md."""
+    cfg = _load(log, config, static_transforms, node)
+    names = [n.strip() for n in estimators.split(",") if n.strip()]
+    _compare(log, cfg, _drops(drop), names, reference, output, align)
+
+
+DEMO_OUTAGE = "gps:200-260"
+
+
+@app.command()
+@_cli_errors
+def demo(output: OutOpt = Path("demo-output")) -> None:
+    """The KITTI drive shipped with gtsam, GPS withheld for 60 s: every estimator compared."""
+    cfg = _load("kitti", None, None, None)
+    out.print(f"KITTI drive with GNSS withheld over {DEMO_OUTAGE} s; reference: every fix")
+    _compare("kitti", cfg, _drops([DEMO_OUTAGE]), DEFAULT_COMPARE.split(","), "gnss", output,
+             align=False)
+
+
 def _print_run(result) -> None:
     from rich.table import Table
 

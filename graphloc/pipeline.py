@@ -5,7 +5,7 @@ every estimator writes the same files into the output folder:
 
     <estimator>.online.tum / .online.csv      the filtered states, written as produced
     <estimator>.smoothed.tum / .smoothed.csv  after the stream, for offline estimators
-    <estimator>.bag/ (ROS 2 MCAP)             nav_msgs/Odometry on /odometry/filtered
+    <estimator>.mcap (ROS 2 MCAP)             nav_msgs/Odometry on /odometry/filtered
     <estimator>.summary.json                  counts per sensor, drops and why, timing
 """
 
@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from graphloc.bagwriter import ODOMETRY, BagWriter
 from graphloc.estimator import OFFLINE, Estimator
 from graphloc.measurements import Measurement
 from graphloc.trajectory import State, Trajectory, TrajectoryWriter
@@ -60,25 +61,20 @@ class _Outputs:
         }
         self.online = TrajectoryWriter(Path(self.files["online_tum"]),
                                        Path(self.files["online_csv"]))
-        self.bag = None
-        try:
-            from graphloc.bagwriter import OdometryBag
-
-            path = out_dir / f"{name}.bag"
-            self.bag = OdometryBag(path, ODOMETRY_TOPIC, *frames)
-            self.files["bag"] = str(path)
-        except ImportError:  # pragma: no cover - bag writing is part of the package
-            self.bag = None
+        # A single MCAP file: Foxglove opens it, `ros2 bag play` plays it for RViz.
+        self.files["bag"] = str(out_dir / f"{name}.mcap")
+        if Path(self.files["bag"]).exists():
+            Path(self.files["bag"]).unlink()  # a re-run replaces its own outputs
+        self.bag = BagWriter(self.files["bag"], "mcap")
 
     def write(self, state: State) -> None:
         self.online.write(state)
-        if self.bag is not None:
-            self.bag.write(state)
+        msg = self.bag.msg.odometry_from_state(state, *self.frames)
+        self.bag.write(ODOMETRY_TOPIC, ODOMETRY, msg, state.t)
 
     def close(self, smoothed: Trajectory | None, summary: dict[str, Any]) -> None:
         self.online.close()
-        if self.bag is not None:
-            self.bag.close()
+        self.bag.close()
         if smoothed is not None:
             tum = self.dir / f"{self.name}.smoothed.tum"
             csv = self.dir / f"{self.name}.smoothed.csv"

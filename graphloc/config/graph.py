@@ -11,8 +11,35 @@ Backend = Literal["isam2", "fixed_lag", "batch", "batch_fixed_lag"]
 
 class GraphConfig(Model):
     backend: Backend = "isam2"
-    keyframe_period: float = 0.1  # s between keyframes
-    lag: float = 5.0  # s, fixed-lag window
+    # Keyframes: one every keyframe_period, and one at each GNSS fix unless the previous
+    # keyframe is closer than min_keyframe_gap (then the fix is attached to that keyframe,
+    # moved by the motion preintegrated since it). Short gaps make near-degenerate IMU factors.
+    keyframe_period: float = 0.1  # s
+    gnss_keyframes: bool = True
+    min_keyframe_gap: float = 0.05  # s
+    lag: float = 5.0  # s, fixed-lag window (also the window kept for recovery)
     factorization: Literal["QR", "CHOLESKY"] = "QR"  # CHOLESKY fails on IMU graphs (notes)
     relinearize_threshold: float = 0.1
-    relinearize_skip: int = 1
+    relinearize_skip: int = 10
+    batch_max_iterations: int = 100
+    # Start-up: GNSS heading needs this much antenna motion between two fixes.
+    heading_baseline: float = 5.0  # m
+    gravity_window: float = 1.0  # s of IMU averaged for roll/pitch at start-up
+    # Priors on the first state.
+    init_position_sigma: float = 1e-3  # m, when no absolute position is configured (odom frame)
+    init_yaw_sigma: float = 1e-3  # rad, when no heading source is configured (odom frame)
+    init_gnss_yaw_sigma: float = 0.2  # rad, heading from GNSS motion
+    init_roll_pitch_sigma: float = 0.05  # rad, from the mean specific force
+    init_velocity_sigma: float = 1.0  # m/s
+    init_accel_bias_sigma: float = 0.2  # m/s^2
+    init_gyro_bias_sigma: float = 0.01  # rad/s
+    # Odometry between-factors: directions a twist sensor does not fuse, and the
+    # out-of-plane directions of the Ackermann increment (z, roll, pitch), get these rates.
+    unfused_twist_sigma: float = 10.0  # m/s or rad/s
+    ackermann_out_of_plane_sigma: float = 0.2  # m/s or rad/s
+    twist_min_sigma: float = 1e-3  # floor on twist standard deviations
+    # two_d_mode: a loose prior on z, roll and pitch at every keyframe.
+    planar_z_sigma: float = 0.05  # m about the first keyframe's height
+    planar_roll_pitch_sigma: float = 0.01  # rad
+    # Records smoothed and filtered covariances (marginals cost ~0.1 ms per keyframe).
+    covariances: bool = True

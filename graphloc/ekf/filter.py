@@ -1,0 +1,267 @@
+"""The 15-state EKF of robot_localization: omnidirectional kinematic model, partial updates.
+
+State (robot_localization's order): x y z roll pitch yaw in the world frame; vx vy vz
+vroll vpitch vyaw ax ay az in base_link. Euler angles are ZYX: R = Rz(yaw) Ry(pitch) Rx(roll).
+
+Prediction over dt (no gravity, no omega x v term, rates and accelerations constant):
+
+    p   <- p + R (v dt + a dt^2 / 2)
+    rpy <- rpy + E(roll, pitch) w dt          E: the Euler-rate matrix (tan, 1/cos pitch)
+    v   <- v + a dt
+    P   <- F P F^T + dt Q                     F: the full analytic Jacobian, angles included
+
+Correction of the fields ``idx`` with measurement z and covariance Rm:
+
+    S = H P H^T + Rm,  K = P H^T S^-1,  gate on  y^T S^-1 y >= threshold^2
+    x <- x + K y,      P <- (I - K H) P (I - K H)^T + K Rm K^T   (Joseph form, not symmetrized)
+
+Hot loops use Python floats for the scalar trigonometry and a handful of small numpy ops:
+the filter runs hundreds of times faster than real time on one core.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+N = 15
+X, Y, Z, ROLL, PITCH, YAW, VX, VY, VZ, VROLL, VPITCH, VYAW, AX, AY, AZ = range(N)
+ANGLES = (ROLL, PITCH, YAW)
+_PI = math.pi
+_TAU = 2.0 * math.pi
+FLOOR = 1e-9  # robot_localization's floor for measurement variances
+
+
+def wrap(a: float) -> float:
+    """An angle in [-pi, pi] (robot_localization's clampRotation)."""
+    if -_PI <= a <= _PI:
+        return a
+    return (a + _PI) % _TAU - _PI
+
+
+def rotation_and_derivatives(
+    roll: float, pitch: float, yaw: float
+) -> tuple[list[list[float]], list[list[float]], list[list[float]], list[list[float]]]:
+    """R = Rz Ry Rx and its derivatives with respect to roll, pitch and yaw (row lists)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    r = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    d_roll = [
+        [0.0, cy * sp * cr + sy * sr, -cy * sp * sr + sy * cr],
+        [0.0, sy * sp * cr - cy * sr, -sy * sp * sr - cy * cr],
+        [0.0, cp * cr, -cp * sr],
+    ]
+    d_pitch = [
+        [-cy * sp, cy * cp * sr, cy * cp * cr],
+        [-sy * sp, sy * cp * sr, sy * cp * cr],
+        [-cp, -sp * sr, -sp * cr],
+    ]
+    d_yaw = [
+        [-sy * cp, -sy * sp * sr - cy * cr, -sy * sp * cr + cy * sr],
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [0.0, 0.0, 0.0],
+    ]
+    return r, d_roll, d_pitch, d_yaw
+
+
+def _mv(m: list[list[float]], v: tuple[float, float, float]) -> list[float]:
+    return [m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+            m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+            m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2]]
+
+
+# Flat positions in F of the entries the prediction fills (the rest is the identity).
+_F_ENTRIES = (
+    [(i, j) for i in range(3) for j in (ROLL, PITCH, YAW)]
+    + [(i, VX + j) for i in range(3) for j in range(3)]
+    + [(i, AX + j) for i in range(3) for j in range(3)]
+    + [(ROLL, ROLL), (ROLL, PITCH), (ROLL, VROLL), (ROLL, VPITCH), (ROLL, VYAW),
+       (PITCH, ROLL), (PITCH, VPITCH), (PITCH, VYAW),
+       (YAW, ROLL), (YAW, PITCH), (YAW, VPITCH), (YAW, VYAW),
+       (VX, AX), (VY, AY), (VZ, AZ)]
+)
+_F_FLAT = np.array([i * N + j for i, j in _F_ENTRIES], dtype=np.intp)
+_EYE = np.eye(N)
+
+
+def inverse(s: np.ndarray) -> np.ndarray:
+    """S^-1; closed form up to 3x3 (numpy's inv costs more than the maths at this size)."""
+    m = s.shape[0]
+    if m == 1:
+        return 1.0 / s
+    if m == 2:
+        (a, b), (c, d) = s.tolist()
+        det = a * d - b * c
+        if det != 0.0:
+            return np.array([[d, -b], [-c, a]]) / det
+    if m == 3:
+        (a, b, c), (d, e, f), (g, h, i) = s.tolist()
+        ca, cb, cc = e * i - f * h, f * g - d * i, d * h - e * g
+        det = a * ca + b * cb + c * cc
+        if det != 0.0:
+            return np.array([[ca, c * h - b * i, b * f - c * e],
+                             [cb, a * i - c * g, c * d - a * f],
+                             [cc, b * g - a * h, a * e - b * d]]) / det
+    return np.linalg.inv(s)
+
+
+def transition(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The predicted state after dt (angles wrapped) and the Jacobian F of the prediction."""
+    px, py, pz, r, p, y, vx, vy, vz, wr, wp, wy, ax, ay, az = x.tolist()
+    rot, d_r, d_p, d_y = rotation_and_derivatives(r, p, y)
+    h = 0.5 * dt * dt
+    d = (vx * dt + ax * h, vy * dt + ay * h, vz * dt + az * h)  # body-frame displacement
+    move = _mv(rot, d)
+    cr, sr = math.cos(r), math.sin(r)
+    cp = math.cos(p)
+    tp = math.tan(p)
+    cpi = 1.0 / cp
+    new = np.array([
+        px + move[0], py + move[1], pz + move[2],
+        wrap(r + dt * (wr + sr * tp * wp + cr * tp * wy)),
+        wrap(p + dt * (cr * wp - sr * wy)),
+        wrap(y + dt * (sr * cpi * wp + cr * cpi * wy)),
+        vx + ax * dt, vy + ay * dt, vz + az * dt,
+        wr, wp, wy, ax, ay, az,
+    ])
+    g_r, g_p, g_y = _mv(d_r, d), _mv(d_p, d), _mv(d_y, d)
+    r0, r1, r2 = rot
+    values = [
+        g_r[0], g_p[0], g_y[0], g_r[1], g_p[1], g_y[1], g_r[2], g_p[2], g_y[2],
+        r0[0] * dt, r0[1] * dt, r0[2] * dt, r1[0] * dt, r1[1] * dt, r1[2] * dt,
+        r2[0] * dt, r2[1] * dt, r2[2] * dt,
+        r0[0] * h, r0[1] * h, r0[2] * h, r1[0] * h, r1[1] * h, r1[2] * h,
+        r2[0] * h, r2[1] * h, r2[2] * h,
+        # roll' = roll + dt (wr + sr tp wp + cr tp wy)
+        1.0 + dt * (cr * tp * wp - sr * tp * wy), dt * (sr * wp + cr * wy) * cpi * cpi,
+        dt, dt * sr * tp, dt * cr * tp,
+        # pitch' = pitch + dt (cr wp - sr wy)
+        dt * (-sr * wp - cr * wy), dt * cr, -dt * sr,
+        # yaw' = yaw + dt (sr wp + cr wy) / cp
+        dt * (cr * wp - sr * wy) * cpi, dt * (sr * wp + cr * wy) * tp * cpi,
+        dt * sr * cpi, dt * cr * cpi,
+        dt, dt, dt,
+    ]
+    f = _EYE.copy()
+    f.put(_F_FLAT, values)
+    return new, f
+
+
+class Filter:
+    """State, covariance and time of the filter; predict and correct as the equations read."""
+
+    def __init__(self, process_noise: np.ndarray, initial_covariance: np.ndarray,
+                 initial_state: np.ndarray | None = None, dynamic_process_noise: bool = False):
+        self.Q = np.array(process_noise, dtype=float)
+        self.x = np.zeros(N) if initial_state is None else np.array(initial_state, dtype=float)
+        self.P = np.array(initial_covariance, dtype=float)
+        self.time = math.nan  # robot_localization's lastMeasurementTime
+        self.initialized = False
+        self.dynamic_process_noise = dynamic_process_noise
+
+    def process_noise(self) -> tuple[np.ndarray, float]:
+        """Q, and the factor its pose block was scaled by (dynamic_process_noise_covariance:
+        the squared norm of the body twist, so a robot at rest does not drift)."""
+        if not self.dynamic_process_noise:
+            return self.Q, 1.0
+        scale = float(np.dot(self.x[VX:AX], self.x[VX:AX]))
+        q = self.Q.copy()
+        q[:6, :6] *= scale
+        return q, scale
+
+    def predict(self, dt: float) -> tuple[np.ndarray, float]:
+        """Advance by dt; returns F and the pose-block noise scale (for a smoother)."""
+        self.x, f = transition(self.x, dt)
+        q, scale = self.process_noise()
+        self.P = f.dot(self.P).dot(f.T) + dt * q
+        return f, scale
+
+    def innovation(self, idx: np.ndarray, z: np.ndarray, angle_pos: tuple[int, ...] | None,
+                   lever: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
+        """y = z - h(x) (angle components wrapped), and the dense H when h is not a selection.
+
+        ``lever`` = (lever arm in base_link, rows of z that carry it): those rows measure a
+        point at p + R(rpy) lever (a GNSS antenna), not base_link itself.
+        """
+        y = z - self.x.take(idx)
+        if angle_pos is not None:
+            for k in angle_pos:
+                v = y.item(k)
+                if not -_PI <= v <= _PI:
+                    y[k] = wrap(v)
+        if lever is None:
+            return y, None
+        arm, rows = lever
+        rot, d_r, d_p, d_y = rotation_and_derivatives(*self.x[ROLL:VX].tolist())
+        t = tuple(arm.tolist())
+        ra, ga, gb, gc = _mv(rot, t), _mv(d_r, t), _mv(d_p, t), _mv(d_y, t)
+        h = np.zeros((len(idx), N))
+        h[np.arange(len(idx)), idx] = 1.0
+        for k in rows:
+            c = int(idx[k])  # X, Y or Z
+            y[k] -= ra[c]
+            h[k, ROLL], h[k, PITCH], h[k, YAW] = ga[c], gb[c], gc[c]
+        return y, h
+
+    def correct(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray, threshold: float,
+                angle_pos: tuple[int, ...] | None = None,
+                lever: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
+        """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
+        threshold^2. Returns whether it was fused."""
+        dg = rm.diagonal()
+        if dg.min() < FLOOR:  # negative variances flip sign, tiny ones are floored
+            rm = rm.copy()
+            np.fill_diagonal(rm, np.maximum(np.abs(dg), FLOOR))
+        y, h = self.innovation(idx, z, angle_pos, lever)
+        p = self.P
+        if h is None:  # H selects fields: P H^T and H P are columns and rows of P
+            pht = p.take(idx, 1)
+            s = pht.take(idx, 0) + rm
+        else:
+            pht = p.dot(h.T)
+            s = h.dot(pht) + rm
+        s_inv = inverse(s)
+        if float(y.dot(s_inv.dot(y))) >= threshold * threshold:
+            return False
+        k = pht.dot(s_inv)
+        x = self.x + k.dot(y)
+        for a in ANGLES:
+            v = x.item(a)
+            if not -_PI <= v <= _PI:
+                x[a] = wrap(v)
+        self.x = x
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T multiplied out by associativity (exact,
+        # no symmetry assumed): with A = I - KH, A P = P - K (H P) and
+        # (A P) A^T + K R K^T = A P - (A P H^T - K R) K^T.
+        if h is None:
+            ap = p - k.dot(p.take(idx, 0))
+            self.P = ap - (ap.take(idx, 1) - k.dot(rm)).dot(k.T)
+        else:
+            ap = p - k.dot(h.dot(p))
+            self.P = ap - (ap.dot(h.T) - k.dot(rm)).dot(k.T)
+        return True
+
+    def initialize(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray,
+                   lever: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """robot_localization's start: the measured entries of x and P take the measurement's
+        values (its covariance as given, no floors); everything else keeps its initial value."""
+        x = self.x.copy()
+        x[idx] = z
+        if lever is not None:  # the antenna was measured: base_link sits a lever arm away
+            arm, rows = lever
+            rot, *_ = rotation_and_derivatives(*self.x[ROLL:VX].tolist())
+            ra = _mv(rot, tuple(arm.tolist()))
+            for k in rows:
+                x[idx[k]] -= ra[int(idx[k])]
+        self.x = x
+        p = self.P.copy()
+        p[np.ix_(idx, idx)] = rm
+        self.P = p
+        self.initialized = True

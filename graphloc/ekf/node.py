@@ -1,0 +1,267 @@
+"""``Ekf``: robot_localization's ekf_node, replayed on an offline measurement stream.
+
+ekf_node queues incoming measurements and works through them on a timer (``frequency``):
+at each tick it processes, in stamp order, every queued measurement stamped up to the tick
+time, then publishes the state stamped with the filter's last measurement time. A tick
+with an empty queue predicts up to the tick time once the filter has been silent for
+``sensor_timeout``. Offline, a measurement "arrives" at its stamp: it is prepared (frames,
+lever arms from the filter's current rates) when the stream delivers it and fused at the
+first tick at or after its stamp.
+
+Per measurement (filter_base's processMeasurement): the first one initializes the fields
+it measures; later ones predict to their stamp when it is ahead of the filter (dt > 0),
+and one older than the filter is corrected without prediction (time does not move back).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from graphloc.config import Config
+from graphloc.ekf.filter import PITCH, ROLL, VX, YAW, Filter
+from graphloc.ekf.rts import RtsHistory
+from graphloc.ekf.sensors import Part, SensorModels
+from graphloc.frames import FrameTree
+from graphloc.measurements import Measurement
+from graphloc.trajectory import State, Trajectory
+
+_MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
+
+
+def rpy_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll), as tf2's setRPY."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                  cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
+    return -q if q[3] < 0 else q
+
+
+@dataclass
+class SensorStats:
+    timeout: float
+    messages: int = 0
+    fused: int = 0
+    rejected: int = 0
+    nan_fields_dropped: int = 0
+    older_than_filter: int = 0
+    timeout_ticks: int = 0
+    longest_silence: float = 0.0
+    last_stamp: float | None = None
+    by_part: dict[str, int] = field(default_factory=dict)
+
+
+class Ekf:
+    """The robot_localization-style 15-state EKF (``rts=True``: plus an RTS smoother)."""
+
+    def __init__(self, config: Config, frames: FrameTree, rts: bool = False):
+        self.name = "ekf_rts" if rts else "ekf"
+        self.config = config
+        ekf = config.ekf
+        initial = getattr(ekf, "initial_state", None)
+        self.filter = Filter(ekf.Q, ekf.P0, None if initial is None else np.array(initial),
+                             ekf.dynamic_process_noise_covariance)
+        self.models = SensorModels(config, frames)
+        self.period = 1.0 / ekf.frequency
+        self.sensor_timeout = ekf.timeout
+        self._queue: list[tuple[float, int, Part]] = []
+        self._seq = 0
+        self._t0: float | None = None
+        self._k = 0  # next tick: t0 + k * period
+        self._last_published = -math.inf
+        self._states: list[State] = []
+        self._history = RtsHistory(ekf.Q) if rts else None
+        self._nodes: list[int] = []  # RTS node of each published state
+        self._finished: Trajectory | None = None
+        self.ticks = 0
+        self.timeout_predictions = 0
+        self.stats = {s.name: SensorStats(s.timeout if s.timeout is not None
+                                          else self.sensor_timeout)
+                      for s in config.sensors}
+
+    # -- the Estimator interface ---------------------------------------------------------------
+    def process(self, m: Measurement) -> State | None:
+        """Queue m; run the timer ticks that fall before its stamp. The newest published
+        state, if a tick published one."""
+        if self._t0 is None:
+            self._t0 = m.t
+        out = None
+        if not self.filter.initialized and not self._queue:
+            # Nothing to do before the first measurement: skip idle ticks in one go.
+            self._k = max(self._k, math.ceil((m.t - self._t0) / self.period - 1e-9))
+        while self._tick_time() < m.t:
+            out = self._tick() or out
+        st = self.stats.get(m.sensor)
+        if st is None:
+            st = self.stats[m.sensor] = SensorStats(self.sensor_timeout)
+        st.messages += 1
+        if st.last_stamp is not None:
+            st.longest_silence = max(st.longest_silence, m.t - st.last_stamp)
+        st.last_stamp = m.t if st.last_stamp is None else max(st.last_stamp, m.t)
+        for part in self.models.parts(m, self.filter.x):
+            heapq.heappush(self._queue, (part.t, self._seq, part))
+            self._seq += 1
+        return out
+
+    def estimate(self) -> State | None:
+        return self._state() if self.filter.initialized else None
+
+    def finish(self) -> Trajectory:
+        """Run the ticks that fuse what is still queued; the filtered trajectory, or the
+        RTS-smoothed one at the same stamps."""
+        if self._finished is not None:
+            return self._finished
+        while self._queue:
+            self._tick()
+        if self._history is None or not self._states:
+            self._finished = Trajectory.from_states(self._states)
+            return self._finished
+        self._history.close(self.filter.x, self.filter.P)
+        xs, ps = self._history.smooth()
+        self._finished = Trajectory.from_states(
+            self._make_state(s.t, xs[k], ps[k]) for s, k in zip(self._states, self._nodes,
+                                                                 strict=True))
+        return self._finished
+
+    def trajectory(self) -> Trajectory:
+        """The filtered (published) history so far."""
+        return Trajectory.from_states(self._states)
+
+    def summary(self) -> dict[str, Any]:
+        sensors = {}
+        for name, st in self.stats.items():
+            sensors[name] = {
+                "messages": st.messages,
+                "fused": st.fused,
+                "rejected_by_gate": st.rejected,
+                "nan_fields_dropped": st.nan_fields_dropped,
+                "older_than_filter": st.older_than_filter,
+                "timeout_ticks": st.timeout_ticks,
+                "timeout": st.timeout,
+                "longest_silence": st.longest_silence,
+                "fused_by_part": dict(st.by_part),
+                "skipped": dict(self.models.skipped.get(name, {})),
+            }
+        return {
+            "estimator": self.name,
+            "ticks": self.ticks,
+            "published": len(self._states),
+            "timeout_predictions": self.timeout_predictions,
+            "smoother_nodes": 0 if self._history is None else len(self._history),
+            "sensors": sensors,
+        }
+
+    # -- ekf_node's timer -------------------------------------------------------------------------
+    def _tick_time(self) -> float:
+        return self._t0 + self._k * self.period  # type: ignore[operator]
+
+    def _tick(self) -> State | None:
+        now = self._tick_time()
+        self._k += 1
+        self.ticks += 1
+        f = self.filter
+        q = self._queue
+        if q:
+            while q and q[0][0] <= now:
+                self._process(heapq.heappop(q)[2])
+        elif f.initialized and now - f.time >= self.sensor_timeout:
+            self._predict(now - f.time)
+            f.time = now
+            self.timeout_predictions += 1
+        for st in self.stats.values():
+            last = st.last_stamp if st.last_stamp is not None else self._t0
+            if now - last > st.timeout:  # type: ignore[operator]
+                st.timeout_ticks += 1
+                st.longest_silence = max(st.longest_silence, now - last)  # type: ignore[operator]
+        # ekf_node does not republish a stamp it has already published.
+        if f.initialized and f.time > self._last_published:
+            state = self._state()
+            self._last_published = f.time
+            self._states.append(state)
+            if self._history is not None:
+                self._nodes.append(self._history.current)
+            return state
+        return None
+
+    # -- filter_base::processMeasurement -----------------------------------------------------
+    def _process(self, part: Part) -> None:
+        f = self.filter
+        st = self.stats[part.sensor]
+        finite = np.isfinite(part.z)
+        if not finite.all():
+            st.nan_fields_dropped += int((~finite).sum())
+            part = _subset(part, finite)
+            if part is None:
+                return
+        if not f.initialized:
+            f.initialize(part.idx, part.z, part.R, part.lever)
+            f.time = part.t
+            if self._history is not None:
+                self._history.open()
+            self._count(st, part)
+            return
+        dt = part.t - f.time
+        if dt > 0:
+            self._predict(dt)
+        elif dt < 0:
+            st.older_than_filter += 1
+        if f.correct(part.idx, part.z, part.R, part.threshold, part.angle_pos, part.lever):
+            self._count(st, part)
+        else:
+            st.rejected += 1
+        if dt >= 0:
+            f.time = part.t
+
+    def _predict(self, dt: float) -> None:
+        if dt > _MAX_DELTA:
+            dt = 0.01
+        h = self._history
+        if h is not None:
+            h.close(self.filter.x, self.filter.P)
+        jac, scale = self.filter.predict(dt)
+        if h is not None:
+            h.open(jac, dt, scale, self.filter.x)
+
+    @staticmethod
+    def _count(st: SensorStats, part: Part) -> None:
+        st.fused += 1
+        st.by_part[part.group] = st.by_part.get(part.group, 0) + 1
+
+    # -- output -----------------------------------------------------------------------------------
+    def _state(self) -> State:
+        return self._make_state(self.filter.time, self.filter.x, self.filter.P)
+
+    @staticmethod
+    def _make_state(t: float, x: np.ndarray, p: np.ndarray) -> State:
+        return State(
+            t=float(t),
+            position=x[:3].copy(),
+            orientation=rpy_quaternion(float(x[ROLL]), float(x[PITCH]), float(x[YAW])),
+            linear_velocity=x[VX:VX + 3].copy(),
+            angular_velocity=x[VX + 3:VX + 6].copy(),
+            pose_covariance=p[:6, :6].copy(),
+            twist_covariance=p[VX:VX + 6, VX:VX + 6].copy(),
+        )
+
+
+def _subset(part: Part, keep: np.ndarray) -> Part | None:
+    """The part without the fields whose values are NaN/Inf (None when nothing is left)."""
+    pos = np.flatnonzero(keep)
+    if len(pos) == 0:
+        return None
+    remap = {int(old): new for new, old in enumerate(pos)}
+    angle_pos = None
+    if part.angle_pos is not None:
+        angle_pos = tuple(remap[k] for k in part.angle_pos if k in remap) or None
+    lever = None
+    if part.lever is not None:
+        rows = [remap[int(k)] for k in part.lever[1] if int(k) in remap]
+        lever = (part.lever[0], np.array(rows, dtype=np.intp)) if rows else None
+    return Part(part.t, part.sensor, part.group, part.idx[pos], part.z[pos],
+                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever)

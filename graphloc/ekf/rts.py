@@ -1,0 +1,84 @@
+"""Rauch-Tung-Striebel smoothing of the EKF's forward run.
+
+The forward pass records one node per prediction: the posterior (mean, covariance) the node
+ends with, and the transition into it (Jacobian F, dt, the predicted mean). The predicted
+covariance is not stored: it is F P F^T + dt Q again, recomputed in the backward pass.
+Backward, with C = P_k F^T P_{k+1|k}^{-1}:
+
+    x_k^s = x_k + C (x_{k+1}^s - x_{k+1|k})        (angle differences wrapped)
+    P_k^s = P_k + C (P_{k+1}^s - P_{k+1|k}) C^T
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graphloc.ekf.filter import ANGLES, wrap
+
+
+class RtsHistory:
+    """The forward run, lean: float64 arrays appended to lists, 2 x 15x15 per node."""
+
+    def __init__(self, process_noise: np.ndarray):
+        self.Q = np.array(process_noise, dtype=float)
+        self.x_post: list[np.ndarray] = []
+        self.p_post: list[np.ndarray] = []
+        self.f: list[np.ndarray | None] = []  # f[k]: transition from node k-1 into node k
+        self.dt: list[float] = []
+        self.q_scale: list[float] = []  # pose-block scale of Q (dynamic process noise)
+        self.x_prior: list[np.ndarray | None] = []
+
+    def __len__(self) -> int:
+        return len(self.f)
+
+    @property
+    def current(self) -> int:
+        """Index of the node the filter is in now."""
+        return len(self.f) - 1
+
+    def open(self, f: np.ndarray | None = None, dt: float = 0.0, q_scale: float = 1.0,
+             x_prior: np.ndarray | None = None) -> None:
+        """Start a node: the first (at initialization) or one reached by a prediction."""
+        self.f.append(f)
+        self.dt.append(dt)
+        self.q_scale.append(q_scale)
+        self.x_prior.append(None if x_prior is None else x_prior.copy())
+
+    def close(self, x: np.ndarray, p: np.ndarray) -> None:
+        """The posterior the open node ends with (the filter never mutates P in place)."""
+        self.x_post.append(x.copy())
+        self.p_post.append(p)
+
+    def _q(self, k: int) -> np.ndarray:
+        if self.q_scale[k] == 1.0:
+            return self.Q
+        q = self.Q.copy()
+        q[:6, :6] *= self.q_scale[k]
+        return q
+
+    def smooth(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Smoothed means and covariances of every node."""
+        n = len(self.x_post)
+        if n == 0:
+            return [], []
+        xs: list[np.ndarray] = [np.empty(0)] * n
+        ps: list[np.ndarray] = [np.empty(0)] * n
+        xs[-1], ps[-1] = self.x_post[-1], self.p_post[-1]
+        for k in range(n - 2, -1, -1):
+            f = self.f[k + 1]
+            pk = self.p_post[k]
+            fp = f @ pk
+            p_prior = fp @ f.T + self.dt[k + 1] * self._q(k + 1)
+            try:
+                c = np.linalg.solve(p_prior, fp).T  # P_k F^T P_prior^-1 (P_prior symmetric)
+            except np.linalg.LinAlgError:
+                c = (np.linalg.pinv(p_prior) @ fp).T
+            d = xs[k + 1] - self.x_prior[k + 1]
+            for a in ANGLES:
+                d[a] = wrap(float(d[a]))
+            x = self.x_post[k] + c @ d
+            for a in ANGLES:
+                x[a] = wrap(float(x[a]))
+            xs[k] = x
+            ps[k] = pk + c @ (ps[k + 1] - p_prior) @ c.T
+        return xs, ps

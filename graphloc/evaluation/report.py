@@ -1,0 +1,256 @@
+"""The comparison written out: report.md, metrics.json, the plots, and the trajectories.
+
+Files in the output folder:
+
+    report.md                      tables (accuracy, dropouts, consistency, run time), plots
+    metrics.json                   every figure of the report, and each run's summary
+    trajectories.png, errors.png, ate.png
+    <estimator>.online.tum         as ``graphloc run`` names them (written by the pipeline
+    <estimator>.smoothed.tum       when it ran with this folder; here otherwise)
+    reference.tum                  the reference (identity orientation where it has none)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graphloc.evaluation import plots
+from graphloc.evaluation.compare import ComparisonResult
+from graphloc.evaluation.metrics import Metrics, has_orientation, timing
+from graphloc.trajectory import Trajectory, write_tum
+
+
+def write_report(result: ComparisonResult, out_dir: str | Path) -> dict[str, str]:
+    """Write everything into ``out_dir``; returns the files written (also in result.files)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = write_trajectories(result, out)
+
+    named = {e.label: e.trajectory for e in result.evaluated if len(e.trajectory)}
+    files["trajectories_png"] = str(
+        plots.plot_trajectories(out / "trajectories.png", named, result.reference, result.windows)
+    )
+    measured = result.metrics()
+    if measured:
+        series: dict[str, dict] = {}
+        for e in result.evaluated:
+            if e.metrics is not None:
+                series.setdefault(e.estimator, {})[e.kind] = e.metrics.series
+        files["errors_png"] = str(
+            plots.plot_errors(out / "errors.png", series, result.windows, result.t0)
+        )
+        files["ate_png"] = str(plots.plot_ate_bars(out / "ate.png", measured))
+
+    files["metrics_json"] = str(out / "metrics.json")
+    files["report_md"] = str(out / "report.md")
+    result.files.update(files)
+    doc = metrics_document(result)
+    (out / "metrics.json").write_text(json.dumps(_jsonable(doc), indent=2) + "\n")
+    (out / "report.md").write_text(markdown(result))
+    return files
+
+
+def write_trajectories(result: ComparisonResult, out: Path) -> dict[str, str]:
+    """TUM files of each run not already written into ``out``, and of the reference."""
+    files: dict[str, str] = {}
+    for name, run in result.runs.items():
+        for kind, traj in (("online", run.online), ("smoothed", run.smoothed)):
+            if traj is None:
+                continue
+            path = out / f"{name}.{kind}.tum"
+            if run.files.get(f"{kind}_tum") != str(path):
+                write_tum(path, traj)
+            files[f"{name}.{kind}"] = str(path)
+    if result.reference is not None and len(result.reference):
+        ref = result.reference
+        if not has_orientation(ref):  # evo reads no NaN; translation metrics ignore it
+            q = np.tile([0.0, 0.0, 0.0, 1.0], (len(ref), 1))
+            ref = Trajectory(ref.t, ref.position, q, ref.linear_velocity, ref.angular_velocity)
+        write_tum(out / "reference.tum", ref)
+        files["reference"] = str(out / "reference.tum")
+    return files
+
+
+def metrics_document(result: ComparisonResult) -> dict[str, Any]:
+    """The content of metrics.json."""
+    ref = result.reference
+    return {
+        "reference": None
+        if ref is None
+        else {
+            "poses": len(ref),
+            "has_orientation": has_orientation(ref),
+            "start": float(ref.t[0]) if len(ref) else None,
+            "end": float(ref.t[-1]) if len(ref) else None,
+        },
+        "windows": [list(w) for w in result.windows],
+        "alignment": "se3" if result.align else "none",
+        "t0": result.t0,
+        "trajectories": {
+            e.label: {
+                "estimator": e.estimator,
+                "kind": e.kind,
+                "states": len(e.trajectory),
+                "metrics": None if e.metrics is None else e.metrics.to_dict(),
+                "error": e.error,
+            }
+            for e in result.evaluated
+        },
+        "runs": {
+            name: {
+                "timing": timing(run.latencies, run.wall_time, run.log_duration),
+                "summary": run.summary,
+            }
+            for name, run in result.runs.items()
+        },
+        "files": result.files,
+    }
+
+
+# --- Markdown ----------------------------------------------------------------------------
+
+
+def _f(value: float | None, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _accuracy_table(measured: dict[str, Metrics]) -> str:
+    deltas = list(next(iter(measured.values())).rpe)
+    header = ["trajectory", "matched", "ATE RMSE (m)", "mean", "median", "max", "std",
+              "final drift (m)"] + [f"RPE {d} (%)" for d in deltas]
+    rows = []
+    for label, m in measured.items():
+        a = m.ate
+        rows.append(
+            [label, str(m.matched)]
+            + [_f(a[k]) for k in ("rmse", "mean", "median", "max", "std")]
+            + [_f(m.final_drift)]
+            + [_f(None if m.rpe[d] is None else m.rpe[d]["mean_pct"], 2) for d in deltas]
+        )
+    return _table(header, rows)
+
+
+def _dropout_table(measured: dict[str, Metrics], t0: float) -> str:
+    windows = next(iter(measured.values())).dropouts["windows"]
+    header = ["trajectory", "outside: RMSE (m)", "inside: RMSE (m)"] + [
+        f"window {i + 1} [{w['start'] - t0:.1f}, {w['end'] - t0:.1f}] s: RMSE / max / end (m)"
+        for i, w in enumerate(windows)
+    ]
+    rows = []
+    for label, m in measured.items():
+        d = m.dropouts
+        row = [label, _f(d["outside"] and d["outside"]["rmse"]),
+               _f(d["inside"] and d["inside"]["rmse"])]
+        for w in d["windows"]:
+            a = w["ate"]
+            row.append("–" if a is None else f"{_f(a['rmse'])} / {_f(a['max'])} / {_f(a['final'])}")
+        rows.append(row)
+    return _table(header, rows)
+
+
+def _consistency_table(measured: dict[str, Metrics]) -> str:
+    header = ["trajectory", "NEES xyz mean (ideal 3)", "in 95% bound (ideal 0.95)",
+              "NEES xy mean (ideal 2)", "in 95% bound"]
+    rows = []
+    for label, m in measured.items():
+        row = [label]
+        for n in (m.nees, m.nees_xy):
+            row += ["–", "–"] if not n or not n.get("count") else [_f(n["mean"], 2),
+                                                                  _f(n["in_95"], 3)]
+        rows.append(row)
+    return _table(header, rows)
+
+
+def _timing_table(result: ComparisonResult) -> str:
+    header = ["estimator", "real-time factor", "wall time (s)", "latency p50 (ms)",
+              "latency p99 (ms)", "online states", "smoothed states"]
+    rows = []
+    for name, run in result.runs.items():
+        t = timing(run.latencies, run.wall_time, run.log_duration)
+        rows.append([
+            name, _f(t["real_time_factor"], 1), _f(t["wall_time_s"], 2),
+            _f(t["latency_ms_p50"], 3), _f(t["latency_ms_p99"], 3), str(len(run.online)),
+            "–" if run.smoothed is None else str(len(run.smoothed)),
+        ])
+    return _table(header, rows)
+
+
+def markdown(result: ComparisonResult) -> str:
+    """report.md: what was compared, the tables, the plots."""
+    measured = result.metrics()
+    parts = ["# graphloc comparison\n"]
+    ref = result.reference
+    if ref is None or not len(ref):
+        parts.append("No reference trajectory: accuracy metrics are not available.\n")
+    else:
+        what = "poses" if has_orientation(ref) else "positions only (translation metrics)"
+        parts.append(
+            f"Reference: {len(ref)} {what}, {ref.t[-1] - ref.t[0]:.1f} s. Alignment: "
+            f"{'SE(3) Umeyama' if result.align else 'none'}. The estimates are interpolated at "
+            "the reference stamps. Times count from "
+            f"{result.t0:.3f} s.\n"
+        )
+    if result.windows:
+        t0 = result.t0
+        spans = ", ".join(f"[{a - t0:.1f}, {b - t0:.1f}] s" for a, b in result.windows)
+        parts.append(f"Dropout windows: {spans}.\n")
+    for e in result.evaluated:
+        if e.error:
+            parts.append(f"- {e.label}: not measured: {e.error}\n")
+    if measured:
+        parts.append("## Accuracy\n")
+        parts.append(
+            "ATE: absolute translation error (evo APE, translation part). RPE: relative "
+            "translation error over segments of the reference path, in % of their length.\n"
+        )
+        parts.append(_accuracy_table(measured))
+        if result.windows:
+            parts.append("\n## Dropouts\n")
+            parts.append(_dropout_table(measured, result.t0))
+        parts.append("\n## Consistency\n")
+        parts.append(
+            "NEES of the position against the estimate's covariance (plus the reference's, "
+            "if it has one); the fraction of stamps inside the chi-square 95% bound.\n"
+        )
+        parts.append(_consistency_table(measured))
+        notes = [f"- {label}: {n}" for label, m in measured.items() for n in m.notes]
+        if notes:
+            parts.append("\nNotes:\n\n" + "\n".join(notes) + "\n")
+    parts.append("\n## Run time\n")
+    parts.append("Real-time factor: log seconds per second spent in the estimator.\n")
+    parts.append(_timing_table(result))
+    parts.append("\n## Plots\n")
+    parts.append("![trajectories](trajectories.png)\n")
+    if measured:
+        parts.append("\n![errors](errors.png)\n\n![ATE](ate.png)\n")
+    return "\n".join(parts)
+
+
+def _jsonable(o: Any) -> Any:
+    """numpy scalars and arrays to Python, non-finite floats to null."""
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _jsonable(o.tolist())
+    if isinstance(o, np.generic):
+        return _jsonable(o.item())
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if o is None or isinstance(o, str | int | bool):
+        return o
+    return str(o)

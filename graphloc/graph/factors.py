@@ -1,0 +1,99 @@
+"""Measurements -> native GTSAM factors (no Python CustomFactor: 24 us vs 2 us each).
+
+Key layout: X(i) pose of base_link at keyframe i, V(i) its world-frame velocity, B(i) the
+IMU bias.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from graphloc.graph.conversions import rpy_covariance_to_body
+
+__all__ = ["B", "V", "X"]
+
+BIG_VARIANCE = 1e6  # "not measured": a direction the factor leaves practically free
+
+
+def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
+    """A full Gaussian from a covariance (symmetrized, tiny eigenvalues lifted)."""
+    cov = 0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T)
+    if np.count_nonzero(cov - np.diag(np.diag(cov))) == 0:
+        return gtsam.noiseModel.Diagonal.Variances(np.maximum(np.diag(cov), 1e-12))
+    w, u = np.linalg.eigh(cov)
+    cov = (u * np.maximum(w, 1e-12)) @ u.T
+    return gtsam.noiseModel.Gaussian.Covariance(cov)
+
+
+def robust(model: gtsam.noiseModel.Base, kernel: str, width: float) -> gtsam.noiseModel.Base:
+    """Wrap a noise model in a Huber or Cauchy M-estimator (width in sigmas)."""
+    if kernel == "huber":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(width), model)
+    if kernel == "cauchy":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(width), model)
+    return model
+
+
+def gnss_factor(
+    key: int, antenna_world: np.ndarray, cov: np.ndarray, lever_arm: np.ndarray,
+    kernel: str = "none", width: float = 1.345,
+) -> gtsam.NonlinearFactor:
+    """Antenna position in the world. GPSFactorArm when the antenna is off base_link."""
+    model = robust(gaussian(cov), kernel, width)
+    if np.allclose(lever_arm, 0.0):
+        return gtsam.GPSFactor(key, np.asarray(antenna_world, float), model)
+    return gtsam.GPSFactorArm(key, np.asarray(antenna_world, float), np.asarray(lever_arm, float),
+                              model)
+
+
+def rotation_prior(
+    key: int, rot: gtsam.Rot3, cov_rpy: np.ndarray, fused: tuple[bool, bool, bool]
+) -> gtsam.NonlinearFactor:
+    """Prior on a pose's orientation; unfused angles among (roll, pitch, yaw) get a huge variance.
+
+    The roll/pitch/yaw covariance is mapped into GTSAM's body-frame rotation tangent.
+    """
+    c = np.array(cov_rpy, dtype=float)
+    for i, on in enumerate(fused):
+        if not on:
+            c[i, :] = 0.0
+            c[:, i] = 0.0
+            c[i, i] = BIG_VARIANCE
+    return gtsam.PoseRotationPrior3D(key, rot, gaussian(rpy_covariance_to_body(rot, c)))
+
+
+def translation_prior(
+    key: int, position: np.ndarray, cov: np.ndarray, fused: tuple[bool, bool, bool]
+) -> gtsam.NonlinearFactor:
+    """Prior on a pose's world position; unfused axes get a huge variance."""
+    c = np.array(cov, dtype=float)
+    for i, on in enumerate(fused):
+        if not on:
+            c[i, :] = 0.0
+            c[:, i] = 0.0
+            c[i, i] = BIG_VARIANCE
+    return gtsam.PoseTranslationPrior3D(key, np.asarray(position, float), gaussian(c))
+
+
+def planar_prior(
+    key: int, guess: gtsam.Pose3, z: float, z_sigma: float, roll_pitch_sigma: float
+) -> gtsam.NonlinearFactor:
+    """two_d_mode: a loose prior holding z, roll and pitch near (z, 0, 0).
+
+    A PriorFactorPose3 about the pose's own x, y and yaw, with those three left free
+    (huge sigma): a native factor acting only on the out-of-plane directions.
+    """
+    free = np.sqrt(BIG_VARIANCE)
+    t = guess.translation()
+    target = gtsam.Pose3(gtsam.Rot3.Rz(guess.rotation().yaw()), np.array([t[0], t[1], z]))
+    sigmas = np.array([roll_pitch_sigma, roll_pitch_sigma, free, free, free, z_sigma])
+    return gtsam.PriorFactorPose3(key, target, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
+
+
+def between_factor(
+    key_from: int, key_to: int, increment: gtsam.Pose3, cov: np.ndarray
+) -> gtsam.NonlinearFactor:
+    """Relative pose (GTSAM tangent order: rotation, translation; right perturbation)."""
+    return gtsam.BetweenFactorPose3(key_from, key_to, increment, gaussian(cov))

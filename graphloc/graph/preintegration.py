@@ -1,0 +1,184 @@
+"""What happens between two keyframes: IMU preintegration and odometry increments.
+
+Every input is held constant from its stamp until the next sample (zero-order hold), so an
+interval can be split at any time: at a keyframe, or at a GNSS fix between IMU samples.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+
+from graphloc import kinematics
+from graphloc.config import ImuNoise
+
+# ---------------------------------------------------------------------------------------
+# IMU
+
+
+def imu_params(
+    noise: ImuNoise, gravity: float, body_p_sensor: gtsam.Pose3 | None
+) -> gtsam.PreintegrationCombinedParams:
+    """Continuous-time noise densities and bias random walks; gravity along -z (ENU)."""
+    p = gtsam.PreintegrationCombinedParams.MakeSharedU(gravity)
+    p.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_density**2)
+    p.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density**2)
+    p.setIntegrationCovariance(np.eye(3) * 1e-8)
+    p.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
+    p.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_random_walk**2)
+    if body_p_sensor is not None:
+        p.setBodyPSensor(body_p_sensor)
+    return p
+
+
+def noise_from_messages(
+    noise: ImuNoise, gyro_cov: np.ndarray | None, accel_cov: np.ndarray | None, rate: float
+) -> ImuNoise:
+    """Noise densities from per-sample message variances: density = sigma / sqrt(rate)."""
+    update = {}
+    if gyro_cov is not None and np.trace(gyro_cov) > 0:
+        update["gyro_noise_density"] = math.sqrt(float(np.max(np.diag(gyro_cov))) / rate)
+    if accel_cov is not None and np.trace(accel_cov) > 0:
+        update["accel_noise_density"] = math.sqrt(float(np.max(np.diag(accel_cov))) / rate)
+    return noise.model_copy(update=update)
+
+
+def roll_pitch_from_gravity(mean_specific_force_body: np.ndarray) -> tuple[float, float]:
+    """At rest the accelerometer reads +g along the body's up axis: roll and pitch from it."""
+    fx, fy, fz = mean_specific_force_body
+    return math.atan2(fy, fz), math.atan2(-fx, math.hypot(fy, fz))
+
+
+class ImuPreintegrator:
+    """Preintegrated combined IMU measurements since the last keyframe, with a held sample."""
+
+    def __init__(self, params: gtsam.PreintegrationCombinedParams):
+        self.params = params
+        self.pim = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
+        self.t = None  # time integrated up to
+        self.acc: np.ndarray | None = None
+        self.gyro: np.ndarray | None = None
+
+    def hold(self, t: float, acc: np.ndarray, gyro: np.ndarray) -> None:
+        """A new sample: integrate the previous one up to ``t``, then hold this one."""
+        self.integrate_to(t)
+        self.t = t
+        self.acc, self.gyro = acc, gyro
+
+    def integrate_to(self, t: float) -> None:
+        if self.acc is not None and self.t is not None and t > self.t:
+            self.pim.integrateMeasurement(self.acc, self.gyro, t - self.t)
+        if self.t is None or t > self.t:
+            self.t = t
+
+    def reset(self, bias: gtsam.imuBias.ConstantBias) -> None:
+        self.pim.resetIntegrationAndSetBias(bias)
+
+    @property
+    def dt(self) -> float:
+        return self.pim.deltaTij()
+
+
+# ---------------------------------------------------------------------------------------
+# Body twist (odometry, twist messages) -> relative pose
+
+
+def _small_adjoint_propagation(step: gtsam.Pose3, cov: np.ndarray, step_cov: np.ndarray):
+    """Right-perturbation covariance of T * step: Ad(step^-1) cov Ad(step^-1)^T + step_cov."""
+    ad = step.inverse().AdjointMap()
+    return ad @ cov @ ad.T + step_cov
+
+
+class TwistIntegrator:
+    """Integrates a held body twist (base_link) into a Pose3 increment and its covariance.
+
+    ``cov`` of a sample is the 6x6 twist covariance in GTSAM order (angular, linear). Each
+    sample's error is taken as independent of the others, as kinematics.preintegrate does.
+    """
+
+    def __init__(self):
+        self.t: float | None = None
+        self.xi: np.ndarray | None = None  # (wx, wy, wz, vx, vy, vz)
+        self.xi_cov: np.ndarray | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.increment = gtsam.Pose3()
+        self.cov = np.zeros((6, 6))
+        self.duration = 0.0
+
+    def hold(self, t: float, xi: np.ndarray, xi_cov: np.ndarray) -> None:
+        self.integrate_to(t)
+        self.t = t
+        self.xi, self.xi_cov = xi, xi_cov
+
+    def integrate_to(self, t: float) -> None:
+        if self.xi is not None and self.t is not None and t > self.t:
+            dt = t - self.t
+            step = gtsam.Pose3.Expmap(self.xi * dt)
+            self.cov = _small_adjoint_propagation(step, self.cov, self.xi_cov * dt * dt)
+            self.increment = self.increment.compose(step)
+            self.duration += dt
+        if self.t is None or t > self.t:
+            self.t = t
+
+
+class AckermannIntegrator:
+    """Collects held (speed, steering, dt) samples; kinematics.preintegrate does the arc."""
+
+    def __init__(self, wheelbase: float):
+        self.wheelbase = wheelbase
+        self.t: float | None = None
+        self.sample: tuple[float, float, float, float] | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.samples: list[tuple[float, float, float]] = []
+
+    def hold(self, t: float, speed: float, steering: float, speed_var: float, steer_var: float):
+        self.integrate_to(t)
+        self.t = t
+        self.sample = (speed, steering, speed_var, steer_var)
+
+    def integrate_to(self, t: float) -> None:
+        if self.sample is not None and self.t is not None and t > self.t:
+            self.samples.append((self.sample[0], self.sample[1], t - self.t))
+        if self.t is None or t > self.t:
+            self.t = t
+
+    def increment(self, lateral_variance: float, out_of_plane_sigma: float):
+        """Pose3 increment with z/roll/pitch loosely constrained, and its 6x6 covariance."""
+        speed_var = self.sample[2] if self.sample else 0.01
+        steer_var = self.sample[3] if self.sample else 1e-4
+        inc, cov3 = kinematics.preintegrate(
+            self.samples, self.wheelbase, speed_var, steer_var, lateral_variance
+        )
+        return planar_increment_to_pose3(inc, cov3, out_of_plane_sigma, self.duration)
+
+    @property
+    def duration(self) -> float:
+        return float(sum(s[2] for s in self.samples))
+
+
+def planar_increment_to_pose3(
+    inc: np.ndarray, cov3: np.ndarray, out_of_plane_sigma: float, duration: float
+) -> tuple[gtsam.Pose3, np.ndarray]:
+    """(dx, dy, dyaw) in the start frame + covariance -> Pose3 and GTSAM-tangent covariance.
+
+    The tangent of T * Exp(d) perturbs the translation in the END frame, so the (dx, dy)
+    covariance is turned by -dyaw; z, roll and pitch get ``out_of_plane_sigma`` per second.
+    """
+    pose = gtsam.Pose3(gtsam.Rot3.Rz(inc[2]), np.array([inc[0], inc[1], 0.0]))
+    c, s = math.cos(inc[2]), math.sin(inc[2])
+    # rows: tangent (rx, ry, rz, tx, ty, tz); columns: (dx, dy, dyaw)
+    j = np.zeros((6, 3))
+    j[2, 2] = 1.0
+    j[3:5, 0:2] = np.array([[c, s], [-s, c]])
+    cov = j @ cov3 @ j.T
+    loose = (out_of_plane_sigma * max(duration, 1e-3)) ** 2
+    cov[0, 0] += loose
+    cov[1, 1] += loose
+    cov[5, 5] += loose
+    return pose, cov

@@ -1,0 +1,865 @@
+"""The factor-graph smoother: keyframes, start-up, factors, and recovery from solver failures.
+
+States per keyframe i: X(i) the Pose3 of base_link in the world, and, when an IMU is
+preintegrated, V(i) its world-frame velocity and B(i) the IMU bias.
+
+Keyframes. Inputs are held from their stamp to the next sample (zero-order hold), so the
+motion between keyframes can be cut at any time. A keyframe is made when a measurement
+arrives ``keyframe_period`` or more after the last one, and at every GNSS fix (absolute
+pose likewise) unless the last keyframe is closer than ``min_keyframe_gap``: then the fix
+is attached to that keyframe, moved back by the motion preintegrated since it (a
+sub-centimetre-uncertain shift over < 0.05 s), because a 0.01 s keyframe gap makes a
+near-degenerate IMU factor (notes).
+
+Start-up. Nothing reaches the solver until every variable of the first keyframe is
+determined: the first IMU sample (gravity gives roll and pitch), a GNSS fix when GNSS is
+configured, and the heading: the IMU's orientation when it is fused, else two GNSS fixes
+``heading_baseline`` apart (the direction of travel, driving forwards). Until then
+measurements are buffered; the first keyframe is made at the fix (or measurement) that
+completes them, with priors from what was buffered.
+
+Recovery. GTSAM raises RuntimeError ("Indeterminate linear system") and the solver is
+useless afterwards. The smoother keeps its own copy of the last ``lag`` seconds of
+keyframes (factors and last good estimates and marginals), builds a new solver from them
+with priors on the oldest one, and retries the update; if that fails again it drops the new
+keyframe's measurement factors, then keeps only a prior from the prediction. A run never
+dies of it; ``summary()["recoveries"]`` counts them.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from graphloc.config import Config, Sensor
+from graphloc.frames import FrameTree, Transform, quat_to_matrix
+from graphloc.graph import factors as F
+from graphloc.graph.backends import Backend, Batch, make_backend
+from graphloc.graph.conversions import make_state, pose_covariance_to_ros
+from graphloc.graph.factors import B, V, X
+from graphloc.graph.preintegration import (
+    AckermannIntegrator,
+    ImuPreintegrator,
+    TwistIntegrator,
+    imu_params,
+    noise_from_messages,
+    roll_pitch_from_gravity,
+)
+from graphloc.measurements import Accel, Ackermann, Gnss, Imu, Measurement, Odometry, Pose, Twist
+from graphloc.trajectory import State, Trajectory
+
+_MOTION = {"imu", "odometry", "ackermann", "link"}  # factors that chain keyframes
+
+
+@dataclass
+class Keyframe:
+    index: int
+    t: float
+    pose: gtsam.Pose3
+    velocity: np.ndarray  # world frame (zeros without IMU)
+    bias: gtsam.imuBias.ConstantBias
+    omega: np.ndarray  # body angular velocity at the keyframe
+    covariances: dict[str, np.ndarray] = field(default_factory=dict)  # GTSAM order, per key kind
+    factors: list[tuple[str, gtsam.NonlinearFactor]] = field(default_factory=list)
+    state: State | None = None  # the online estimate, as returned
+
+
+@dataclass
+class _Batch:
+    """One update: the new keyframe (or None) and factors for existing keyframes."""
+
+    t: float
+    keyframe: Keyframe | None
+    factors: list[tuple[str, gtsam.NonlinearFactor, int]]  # (kind, factor, keyframe index)
+    values: gtsam.Values
+    stamps: dict[int, float]
+
+
+class GraphSmoother:
+    """GNSS, IMU, odometry, Ackermann, pose: one factor graph, four backends."""
+
+    def __init__(self, config: Config, frames: FrameTree, backend: str = "isam2"):
+        self.config = config
+        self.cfg = config.graph
+        self.frames = frames
+        self.name = backend
+        self.backend: Backend = make_backend(backend, self.cfg)
+        self.base = config.frames.base_link_frame
+        self.sensors: dict[str, Sensor] = {s.name: s for s in config.sensors}
+        imus = [s for s in config.sensors if s.kind == "imu" and _fuses_any(s, _IMU_MOTION)]
+        self.imu_sensor: Sensor | None = imus[0] if imus else None
+        self.gnss_configured = any(s.kind == "gnss" for s in config.sensors)
+        self.position_configured = self.gnss_configured or any(
+            s.kind in ("pose", "odometry") and _fuses_any(s, ("x", "y")) for s in config.sensors)
+        self.heading_sensor = next((s for s in config.sensors if s.kind in ("imu", "pose", "odometry")
+                                    and _fuses_any(s, ("yaw",))), None)
+        self._transforms: dict[str, Transform] = {}
+        # Integrators between keyframes.
+        self.imu: ImuPreintegrator | None = None
+        self.twists: dict[str, TwistIntegrator] = {}
+        self.ackermanns: dict[str, AckermannIntegrator] = {}
+        self._orientation: dict[str, tuple[float, gtsam.Rot3, np.ndarray, tuple]] = {}
+        # Start-up buffer.
+        self._gravity: deque[tuple[float, np.ndarray]] = deque()
+        self._imu_dts: list[float] = []
+        self._fixes: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._last_imu: Imu | None = None
+        # Keyframes.
+        self.kf: Keyframe | None = None
+        self.keyframes: list[Keyframe] = []
+        self.window: deque[Keyframe] = deque()
+        self._smoothed: dict[int, State] = {}
+        self._z0 = 0.0
+        self._last_reset: tuple[float, np.ndarray] | None = None  # batch dead reckoning
+        self._fault = 0
+        # Counts.
+        self.counts: dict[str, Counter] = {}
+        self.factor_counts: Counter = Counter()
+        self.skipped_fixes = 0
+        self.recoveries = 0
+        self.recovery_log: list[str] = []
+        self.latencies: list[float] = []
+        self._finished: Trajectory | None = None
+
+    # ------------------------------------------------------------------ public API
+
+    def process(self, m: Measurement) -> State | None:
+        sensor = self.sensors.get(m.sensor)
+        if sensor is None:
+            self._count(m.sensor, "unknown sensor")
+            return None
+        if self.kf is None:
+            return self._startup(m, sensor)
+        if m.t < self.kf.t:
+            self._count(sensor.name, "older than the last keyframe")
+            return None
+        if isinstance(m, Imu):
+            return self._imu_measurement(m, sensor)
+        if isinstance(m, Gnss):
+            return self._gnss(m, sensor)
+        if isinstance(m, (Odometry, Twist)):
+            return self._twist_or_odometry(m, sensor)
+        if isinstance(m, Ackermann):
+            return self._ackermann(m, sensor)
+        if isinstance(m, Pose):
+            return self._pose(m, sensor)
+        if isinstance(m, Accel):
+            self._count(sensor.name, "accel not used by the graph")
+            return None
+        self._count(sensor.name, "unsupported")
+        return None
+
+    def estimate(self) -> State | None:
+        if self.kf is None:
+            return None
+        return self._predicted(self.imu.t if self.imu is not None and self.imu.t else self.kf.t)
+
+    def finish(self) -> Trajectory:
+        """Every keyframe's final estimate (fixed-lag: as each state left the window)."""
+        if self._finished is not None:
+            return self._finished
+        if not self.keyframes:
+            self._finished = Trajectory.empty()
+            return self._finished
+        values = None
+        if isinstance(self.backend, Batch):
+            try:
+                values = self.backend.optimize()
+            except RuntimeError as exc:  # keep the online guesses rather than die
+                self._recovered(f"batch optimize failed: {exc}")
+                values = self.backend.values
+        else:
+            try:
+                values = self.backend.estimate()
+            except RuntimeError as exc:
+                self._recovered(f"final estimate failed: {exc}")
+        states = []
+        for kf in self.keyframes:
+            if kf.index in self._smoothed:
+                states.append(self._smoothed[kf.index])
+                continue
+            pose, vel = kf.pose, kf.velocity
+            if values is not None and values.exists(X(kf.index)):
+                pose = values.atPose3(X(kf.index))
+                if values.exists(V(kf.index)):
+                    vel = np.asarray(values.atVector(V(kf.index)))
+            cov = kf.covariances.get("x")
+            states.append(make_state(kf.t, pose, vel, kf.omega,
+                                     None if cov is None else pose_covariance_to_ros(pose, cov)))
+        if any(s.pose_covariance is None for s in states):
+            states = [_without_cov(s) for s in states]
+        self._finished = Trajectory.from_states(states)
+        return self._finished
+
+    def trajectory(self) -> Trajectory:
+        """The online history: each keyframe's estimate as it was returned."""
+        states = [kf.state for kf in self.keyframes if kf.state is not None]
+        if any(s.pose_covariance is None for s in states):
+            states = [_without_cov(s) for s in states]
+        return Trajectory.from_states(states)
+
+    def summary(self) -> dict[str, Any]:
+        lat = np.array(self.latencies) if self.latencies else np.zeros(1)
+        return {
+            "backend": self.name,
+            "keyframes": len(self.keyframes),
+            "sensors": {k: dict(v) for k, v in self.counts.items()},
+            "factors": dict(self.factor_counts),
+            "skipped_fixes": self.skipped_fixes,
+            "recoveries": self.recoveries,
+            "recovery_log": list(self.recovery_log),
+            "update_ms_p50": float(np.percentile(lat, 50) * 1e3),
+            "update_ms_p99": float(np.percentile(lat, 99) * 1e3),
+        }
+
+    def inject_fault(self) -> None:
+        """Test hook: the next update carries a degenerate factor (a pose with no rotation
+        constraint), which makes GTSAM raise 'Indeterminate linear system'."""
+        self._fault += 1
+
+    # ------------------------------------------------------------------ helpers
+
+    def _count(self, sensor: str, what: str) -> None:
+        self.counts.setdefault(sensor, Counter())[what] += 1
+
+    def _transform(self, frame: str) -> Transform:
+        """base_link <- frame; a frame nobody defined is taken as base_link itself."""
+        frame = frame.lstrip("/")
+        if frame not in self._transforms:
+            if frame == self.base or not self.frames.has(frame):
+                self._transforms[frame] = Transform.identity()
+            else:
+                self._transforms[frame] = self.frames.lookup(self.base, frame)
+        return self._transforms[frame]
+
+    def _frame(self, sensor: Sensor, frame_id: str) -> str:
+        return sensor.frame or frame_id
+
+    def _imu_orientation(self, m: Imu, sensor: Sensor):
+        """The IMU's reported orientation as base_link's: R_wb = R_wi R_bi^T."""
+        if m.orientation is None or not _fuses_any(sensor, ("roll", "pitch", "yaw")):
+            return None
+        tf = self._transform(self._frame(sensor, m.frame_id))
+        r_wb = quat_to_matrix(m.orientation) @ tf.rotation.T
+        cov = m.orientation_covariance if m.orientation_covariance is not None else np.eye(3) * 1e-2
+        cov = tf.rotation @ cov @ tf.rotation.T
+        mask = tuple(sensor.fuse[3:6])
+        return gtsam.Rot3(r_wb), cov, mask
+
+    def _gnss_usable(self, m: Gnss, sensor: Sensor) -> bool:
+        if m.position is None or not np.all(np.isfinite(m.position)):
+            self.skipped_fixes += 1
+            self._count(sensor.name, "no position")
+            return False
+        if int(m.status) < sensor.min_fix_status:
+            self.skipped_fixes += 1
+            self._count(sensor.name, "fix status below min_fix_status")
+            return False
+        return True
+
+    def _gnss_cov(self, m: Gnss, sensor: Sensor) -> np.ndarray:
+        if sensor.covariance is not None:
+            return np.diag(sensor.covariance)
+        return np.asarray(m.covariance, dtype=float)
+
+    # ------------------------------------------------------------------ start-up
+
+    def _startup(self, m: Measurement, sensor: Sensor) -> State | None:
+        """Buffer until every variable of the first keyframe is determined, then make it."""
+        self._count(sensor.name, "buffered before start-up")
+        if isinstance(m, Imu):
+            self._hold_imu_startup(m, sensor)
+        elif isinstance(m, (Odometry, Twist)):
+            self._hold_twist(m, sensor, startup=True)
+        elif isinstance(m, Ackermann):
+            self._hold_ackermann(m, sensor, startup=True)
+        elif isinstance(m, Gnss) and self._gnss_usable(m, sensor):
+            tf = self._transform(self._frame(sensor, m.frame_id))
+            self._fixes.append((m.t, np.asarray(m.position, float), self._gnss_cov(m, sensor)))
+            self._fixes = self._fixes[-50:]
+            self._arm = tf.translation
+        if self.imu_sensor is not None and self._last_imu is None:
+            return None
+        if self.gnss_configured and not (isinstance(m, Gnss) and self._fixes
+                                         and self._fixes[-1][0] == m.t):
+            return None  # the first keyframe sits on a fix
+        # Heading.
+        yaw, yaw_sigma, rot_from_sensor = 0.0, self.cfg.init_yaw_sigma, None
+        velocity = np.zeros(3)
+        orient = next(iter(self._orientation.values()), None)
+        if orient is not None and orient[3][2]:
+            rot_from_sensor = orient
+        elif self.gnss_configured:
+            t1, p1, _ = self._fixes[-1]
+            far = [f for f in self._fixes if np.linalg.norm(p1[:2] - f[1][:2])
+                   >= self.cfg.heading_baseline]
+            if not far:
+                return None
+            t0, p0, _ = far[-1]
+            d = p1 - p0
+            yaw, yaw_sigma = math.atan2(d[1], d[0]), self.cfg.init_gnss_yaw_sigma
+            velocity = d / max(t1 - t0, 1e-3)
+        elif self.heading_sensor is not None and orient is None:
+            return None  # wait for the orientation
+        self._initialize(m.t, yaw, yaw_sigma, rot_from_sensor, velocity)
+        self._count(sensor.name, "start-up")
+        return self.kf.state
+
+    def _hold_imu_startup(self, m: Imu, sensor: Sensor) -> None:
+        o = self._imu_orientation(m, sensor)
+        if o is not None:
+            self._orientation[sensor.name] = (m.t, *o)
+        if sensor is not self.imu_sensor or m.linear_acceleration is None \
+                or m.angular_velocity is None:
+            return
+        if self._last_imu is not None and m.t > self._last_imu.t:
+            self._imu_dts.append(m.t - self._last_imu.t)
+            self._imu_dts = self._imu_dts[-200:]
+        self._last_imu = m
+        tf = self._transform(self._frame(sensor, m.frame_id))
+        self._gravity.append((m.t, tf.rotation @ m.linear_acceleration))
+        while self._gravity and self._gravity[0][0] < m.t - self.cfg.gravity_window:
+            self._gravity.popleft()
+
+    def _initialize(self, t: float, yaw: float, yaw_sigma: float, rot_from_sensor,
+                    velocity: np.ndarray) -> None:
+        cfg = self.cfg
+        # Orientation: the IMU's when fused, else gravity for roll/pitch and the given yaw.
+        if rot_from_sensor is not None:
+            _, rot, cov_rpy, mask = rot_from_sensor
+            rp = np.array([rot.roll(), rot.pitch()])
+            yaw = rot.yaw()
+            rp_sigma = math.sqrt(max(cov_rpy[0, 0], 1e-6)) if mask[0] else cfg.init_roll_pitch_sigma
+            yaw_sigma = math.sqrt(max(cov_rpy[2, 2], 1e-6))
+            if not (mask[0] and mask[1]) and self._gravity:
+                rp = np.array(roll_pitch_from_gravity(np.mean([g for _, g in self._gravity], 0)))
+        elif self._gravity:
+            rp = np.array(roll_pitch_from_gravity(np.mean([g for _, g in self._gravity], 0)))
+            rp_sigma = cfg.init_roll_pitch_sigma
+        else:
+            rp, rp_sigma = np.zeros(2), cfg.init_yaw_sigma
+        rot = gtsam.Rot3.Ypr(yaw, rp[1], rp[0])
+        if self.gnss_configured:
+            _, antenna, pos_cov = self._fixes[-1]
+            position = antenna - rot.matrix() @ self._arm
+        else:
+            position, pos_cov = np.zeros(3), np.eye(3) * cfg.init_position_sigma**2
+        pose = gtsam.Pose3(rot, position)
+        self._z0 = float(position[2])
+        # Prior covariance in GTSAM's body tangent (rotation, translation).
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = np.diag([rp_sigma**2, rp_sigma**2, yaw_sigma**2])
+        cov[3:, 3:] = rot.matrix().T @ pos_cov @ rot.matrix()
+        kf = Keyframe(0, t, pose, velocity, gtsam.imuBias.ConstantBias(), np.zeros(3))
+        batch = _Batch(t, kf, [], gtsam.Values(), {X(0): t})
+        batch.values.insert(X(0), pose)
+        batch.factors.append(("prior", gtsam.PriorFactorPose3(X(0), pose, F.gaussian(cov)), 0))
+        if self.imu_sensor is not None:
+            last = self._last_imu
+            noise = self.imu_sensor.imu_noise
+            if "imu_noise" not in self.imu_sensor.model_fields_set and self._imu_dts:
+                # The configuration says nothing: the message's per-sample variances.
+                rate = 1.0 / statistics.median(self._imu_dts)
+                noise = noise_from_messages(noise, last.angular_velocity_covariance,
+                                            last.linear_acceleration_covariance, rate)
+            tf = self._transform(self._frame(self.imu_sensor, last.frame_id))
+            body_p_sensor = None if tf.is_identity else gtsam.Pose3(gtsam.Rot3(tf.rotation),
+                                                                    tf.translation)
+            params = imu_params(noise, self.imu_sensor.gravity, body_p_sensor)
+            self.imu = ImuPreintegrator(params)
+            self.imu.hold(last.t, last.linear_acceleration, last.angular_velocity)
+            self.imu.t = t
+            self.imu.reset(gtsam.imuBias.ConstantBias())
+            if not np.any(velocity) and self.twists:
+                tw = next(iter(self.twists.values()))
+                if tw.xi is not None:
+                    velocity = rot.matrix() @ tw.xi[3:]
+            kf.velocity = velocity
+            batch.values.insert(V(0), velocity)
+            batch.values.insert(B(0), gtsam.imuBias.ConstantBias())
+            batch.stamps.update({V(0): t, B(0): t})
+            batch.factors.append(("prior", gtsam.PriorFactorVector(
+                V(0), velocity, gtsam.noiseModel.Isotropic.Sigma(3, cfg.init_velocity_sigma)), 0))
+            bias_sigmas = np.array([cfg.init_accel_bias_sigma] * 3 + [cfg.init_gyro_bias_sigma] * 3)
+            batch.factors.append(("prior", gtsam.PriorFactorConstantBias(
+                B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)),
+                0))
+        for integ in (*self.twists.values(), *self.ackermanns.values()):
+            integ.t = t
+            integ.reset()
+        self._last_reset = (t, position)
+        self._commit(batch)
+
+    # ------------------------------------------------------------------ measurements
+
+    def _imu_measurement(self, m: Imu, sensor: Sensor) -> State | None:
+        o = self._imu_orientation(m, sensor)
+        if o is not None:
+            self._orientation[sensor.name] = (m.t, *o)
+        if sensor is self.imu_sensor and m.linear_acceleration is not None \
+                and m.angular_velocity is not None:
+            self._advance(m.t)
+            self.imu.hold(m.t, m.linear_acceleration, m.angular_velocity)
+            self._count(sensor.name, "preintegrated")
+        elif o is not None:
+            self._count(sensor.name, "orientation")
+        else:
+            self._count(sensor.name, "unused")
+        if m.t - self.kf.t >= self.cfg.keyframe_period:
+            return self._keyframe(m.t, [])
+        return self._predicted(m.t)
+
+    def _hold_twist(self, m: Odometry | Twist, sensor: Sensor, startup: bool = False) -> bool:
+        """Body twist (masked fields) into base_link, held until the next sample."""
+        lin, ang = m.linear_velocity, m.angular_velocity
+        cov = m.twist_covariance if isinstance(m, Odometry) else m.covariance
+        fuse = sensor.fuse[6:12]
+        if lin is None and ang is None or not any(fuse):
+            return False
+        lin = np.zeros(3) if lin is None else np.asarray(lin, float)
+        ang = np.zeros(3) if ang is None else np.asarray(ang, float)
+        cov = np.eye(6) * 1e-2 if cov is None else np.array(cov, dtype=float)
+        if sensor.covariance is not None and isinstance(m, Twist):
+            cov = np.diag(sensor.covariance)
+        free = self.cfg.unfused_twist_sigma**2
+        floor = self.cfg.twist_min_sigma**2
+        for i, on in enumerate(fuse):
+            if not on or (i < 3 and m.linear_velocity is None) or (i >= 3 and m.angular_velocity
+                                                                   is None):
+                cov[i, :] = 0.0
+                cov[:, i] = 0.0
+                cov[i, i] = free
+                (lin if i < 3 else ang)[i % 3] = 0.0
+        cov += np.eye(6) * floor
+        frame = self._frame(sensor, m.child_frame_id if isinstance(m, Odometry) else m.frame_id)
+        tf = self._transform(frame)
+        if not tf.is_identity:
+            ang_b = tf.rotation @ ang
+            lin = tf.rotation @ lin + np.cross(tf.translation, ang_b)
+            ang = ang_b
+            cov = tf.rotate_covariance(cov)
+        # GTSAM order: (angular, linear)
+        xi = np.concatenate([ang, lin])
+        perm = [3, 4, 5, 0, 1, 2]
+        xi_cov = cov[np.ix_(perm, perm)]
+        integ = self.twists.setdefault(sensor.name, TwistIntegrator())
+        if startup:
+            integ.t, integ.xi, integ.xi_cov = m.t, xi, xi_cov
+        else:
+            self._advance(m.t)
+            integ.hold(m.t, xi, xi_cov)
+        return True
+
+    def _twist_or_odometry(self, m: Odometry | Twist, sensor: Sensor) -> State | None:
+        used = self._hold_twist(m, sensor)
+        extra = []
+        if isinstance(m, Odometry) and _fuses_any(sensor, ("x", "y", "z", "roll", "pitch", "yaw")):
+            extra = self._pose_factors(sensor, m.position, m.orientation, m.pose_covariance)
+        if not used and not extra:
+            self._count(sensor.name, "nothing fused")
+            return None
+        self._count(sensor.name, "fused")
+        if extra:
+            return self._absolute(m.t, extra)
+        if m.t - self.kf.t >= self.cfg.keyframe_period:
+            return self._keyframe(m.t, [])
+        return self._predicted(m.t)
+
+    def _hold_ackermann(self, m: Ackermann, sensor: Sensor, startup: bool = False) -> None:
+        integ = self.ackermanns.setdefault(
+            sensor.name, AckermannIntegrator(self.config.vehicle.wheelbase))
+        sv = m.speed_variance if m.speed_variance > 0 else sensor.speed_stddev**2
+        st = m.steering_variance if m.steering_variance > 0 else sensor.steering_stddev**2
+        if startup:
+            integ.t, integ.sample = m.t, (m.speed, m.steering_angle, sv, st)
+        else:
+            self._advance(m.t)
+            integ.hold(m.t, m.speed, m.steering_angle, sv, st)
+
+    def _ackermann(self, m: Ackermann, sensor: Sensor) -> State | None:
+        self._hold_ackermann(m, sensor)
+        self._count(sensor.name, "fused")
+        if m.t - self.kf.t >= self.cfg.keyframe_period:
+            return self._keyframe(m.t, [])
+        return self._predicted(m.t)
+
+    def _gnss(self, m: Gnss, sensor: Sensor) -> State | None:
+        if not self._gnss_usable(m, sensor):
+            return None
+        arm = self._transform(self._frame(sensor, m.frame_id)).translation
+        cov = self._gnss_cov(m, sensor)
+        pos = np.asarray(m.position, float)
+        self._count(sensor.name, "fused")
+
+        def build(key: int, shift: np.ndarray) -> tuple[str, gtsam.NonlinearFactor]:
+            return "gnss", F.gnss_factor(key, pos - shift, cov, arm, sensor.robust_kernel,
+                                         sensor.robust_kernel_width)
+
+        return self._absolute(m.t, [build], antenna=(pos, arm))
+
+    def _pose(self, m: Pose, sensor: Sensor) -> State | None:
+        extra = self._pose_factors(sensor, m.position, m.orientation, m.covariance)
+        if not extra:
+            self._count(sensor.name, "nothing fused")
+            return None
+        self._count(sensor.name, "fused")
+        return self._absolute(m.t, extra)
+
+    def _pose_factors(self, sensor: Sensor, position, orientation, cov) -> list:
+        """Partial pose priors: translation and rotation, masked by the sensor's fuse fields."""
+        out = []
+        cov = np.eye(6) * 1e-2 if cov is None else np.asarray(cov, float)
+        pmask, rmask = tuple(sensor.fuse[0:3]), tuple(sensor.fuse[3:6])
+        if position is not None and any(pmask):
+            p = np.asarray(position, float)
+            c = cov[:3, :3].copy()
+            out.append(lambda key, shift: ("pose", F.translation_prior(key, p - shift, c, pmask)))
+        if orientation is not None and any(rmask):
+            r = gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float)))
+            c = cov[3:, 3:].copy()
+            out.append(lambda key, shift: ("orientation", F.rotation_prior(key, r, c, rmask)))
+        return out
+
+    def _absolute(self, t: float, builders: list, antenna=None) -> State | None:
+        """An absolute measurement: a keyframe at its stamp, or attached to the last one."""
+        self._advance(t)
+        if self.cfg.gnss_keyframes and t - self.kf.t >= self.cfg.min_keyframe_gap:
+            return self._keyframe(t, builders, antenna)
+        # Attach to the last keyframe, moved back by the motion since it (position only).
+        pred = self._predict_pose(t)
+        shift = pred.translation() - self.kf.pose.translation()
+        if antenna is not None:
+            arm = antenna[1]
+            shift = shift + pred.rotation().matrix() @ arm - self.kf.pose.rotation().matrix() @ arm
+        items = [b(X(self.kf.index), shift) for b in builders]
+        batch = _Batch(t, None, [(k, f, self.kf.index) for k, f in items], gtsam.Values(), {})
+        if isinstance(self.backend, Batch) and antenna is not None:
+            self._dead_reckon_reset(self.kf, antenna[0] - shift, antenna[1])
+        self._commit(batch)
+        return self._predicted(t)
+
+    # ------------------------------------------------------------------ keyframes
+
+    def _advance(self, t: float) -> None:
+        """Integrate every held input up to ``t``."""
+        if self.imu is not None:
+            self.imu.integrate_to(t)
+        for integ in self.twists.values():
+            integ.integrate_to(t)
+        for integ in self.ackermanns.values():
+            integ.integrate_to(t)
+
+    def _predict_pose(self, t: float) -> gtsam.Pose3:
+        return self._predict(t)[0]
+
+    def _predict(self, t: float) -> tuple[gtsam.Pose3, np.ndarray]:
+        """The pose and world velocity at the time integrated to, from the last keyframe."""
+        kf = self.kf
+        if self.imu is not None and self.imu.dt > 0:
+            nav = self.imu.pim.predict(gtsam.NavState(kf.pose, kf.velocity), kf.bias)
+            return nav.pose(), np.asarray(nav.velocity())
+        inc, dur = self._odometry_increment()
+        if inc is None or dur <= 0:
+            return kf.pose, kf.velocity
+        pose = kf.pose.compose(inc)
+        return pose, kf.pose.rotation().matrix() @ (np.asarray(inc.translation()) / dur)
+
+    def _odometry_increment(self) -> tuple[gtsam.Pose3 | None, float]:
+        for integ in self.twists.values():
+            if integ.duration > 0:
+                return integ.increment, integ.duration
+        for integ in self.ackermanns.values():
+            if integ.duration > 0:
+                pose, _ = integ.increment(0.0, 0.0)
+                return pose, integ.duration
+        return None, 0.0
+
+    def _omega(self) -> np.ndarray:
+        if self.imu is not None and self.imu.gyro is not None:
+            tf = self._transform(self._frame(self.imu_sensor, self._last_imu.frame_id))
+            return tf.rotation @ (self.imu.gyro - self.kf.bias.gyroscope())
+        for integ in self.twists.values():
+            if integ.xi is not None:
+                return integ.xi[:3]
+        for integ in self.ackermanns.values():
+            if integ.sample is not None:
+                from graphloc.kinematics import yaw_rate
+                return np.array([0, 0, yaw_rate(integ.sample[0], integ.sample[1],
+                                                self.config.vehicle.wheelbase)])
+        return np.zeros(3)
+
+    def _predicted(self, t: float) -> State:
+        """IMU-rate (or odometry-rate) prediction; covariance: the last keyframe's."""
+        pose, vel = self._predict(t)
+        return make_state(t, pose, vel, self._omega(), self.kf.state.pose_covariance
+                          if self.kf.state is not None else None)
+
+    def _keyframe(self, t: float, builders: list, antenna=None) -> State:
+        self._advance(t)
+        prev = self.kf
+        i = prev.index + 1
+        pose, vel = self._predict(t)
+        kf = Keyframe(i, t, pose, vel, prev.bias, self._omega())
+        batch = _Batch(t, kf, [], gtsam.Values(), {X(i): t})
+        batch.values.insert(X(i), pose)
+        motion = False
+        if self.imu is not None:
+            batch.factors.append(("imu", gtsam.CombinedImuFactor(
+                X(prev.index), V(prev.index), X(i), V(i), B(prev.index), B(i), self.imu.pim), i))
+            batch.values.insert(V(i), vel)
+            batch.values.insert(B(i), prev.bias)
+            batch.stamps.update({V(i): t, B(i): t})
+            motion = True
+        for integ in self.twists.values():
+            if integ.duration > 0:
+                batch.factors.append(("odometry", F.between_factor(
+                    X(prev.index), X(i), integ.increment, integ.cov + np.eye(6) * 1e-9), i))
+                motion = True
+        for sensor_name, integ in self.ackermanns.items():
+            if integ.duration > 0:
+                s = self.sensors[sensor_name]
+                inc, cov = integ.increment(s.lateral_stddev**2, self.cfg.ackermann_out_of_plane_sigma)
+                batch.factors.append(("ackermann", F.between_factor(X(prev.index), X(i), inc, cov),
+                                      i))
+                motion = True
+        if not motion:
+            # Nothing moved us since the last keyframe: a loose "stay" link keeps the graph
+            # connected (never an unconstrained variable in the solver).
+            sig = np.array([0.5] * 3 + [5.0] * 3) * max(t - prev.t, 0.01)
+            batch.factors.append(("link", gtsam.BetweenFactorPose3(
+                X(prev.index), X(i), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)), i))
+        for name, (ot, rot, cov, mask) in self._orientation.items():
+            if t - ot <= max(self.cfg.keyframe_period, 0.2):
+                batch.factors.append(("orientation", F.rotation_prior(X(i), rot, cov, mask), i))
+                self._count(name, "orientation prior")
+        if self.config.two_d_mode:
+            batch.factors.append(("planar", F.planar_prior(
+                X(i), pose, self._z0, self.cfg.planar_z_sigma, self.cfg.planar_roll_pitch_sigma),
+                i))
+        for b in builders:
+            kind, f = b(X(i), np.zeros(3))
+            batch.factors.append((kind, f, i))
+        if isinstance(self.backend, Batch):
+            # Batch's online output is dead reckoning; keep its guesses near the fixes.
+            for name, (_ot, rot, _c, mask) in self._orientation.items():
+                if all(mask):
+                    kf.pose = gtsam.Pose3(rot, kf.pose.translation())
+                    batch.values.update(X(i), kf.pose)
+            if antenna is not None:
+                self._dead_reckon_reset(kf, antenna[0], antenna[1], batch.values)
+        self._commit(batch)
+        if self.imu is not None:
+            self.imu.reset(self.kf.bias)
+        for integ in self.twists.values():
+            integ.reset()
+        for integ in self.ackermanns.values():
+            integ.reset()
+        return self.kf.state
+
+    def _dead_reckon_reset(self, kf: Keyframe, antenna: np.ndarray, arm: np.ndarray,
+                           values: gtsam.Values | None = None) -> None:
+        """Batch only: snap the guess to the fix, and nudge its velocity (alpha-beta)."""
+        position = antenna - kf.pose.rotation().matrix() @ arm
+        err = position - np.asarray(kf.pose.translation())
+        if self._last_reset is not None and kf.t - self._last_reset[0] > 0.2:
+            kf.velocity = kf.velocity + err / max(kf.t - self._last_reset[0], 1.0)
+        kf.pose = gtsam.Pose3(kf.pose.rotation(), position)
+        self._last_reset = (kf.t, position)
+        if values is not None:
+            values.update(X(kf.index), kf.pose)
+            if values.exists(V(kf.index)):
+                values.update(V(kf.index), kf.velocity)
+        else:
+            self.backend.set_initial(X(kf.index), kf.pose)
+            if self.imu is not None:
+                self.backend.set_initial(V(kf.index), kf.velocity)
+
+    # ------------------------------------------------------------------ solver
+
+    def _graph(self, items) -> gtsam.NonlinearFactorGraph:
+        g = gtsam.NonlinearFactorGraph()
+        for _kind, f, *_ in items:
+            g.add(f)
+        return g
+
+    def _commit(self, batch: _Batch) -> None:
+        """Hand one update to the backend; on failure rebuild and retry (see the module doc)."""
+        import time
+
+        # Record the states the fixed-lag smoother is about to marginalize.
+        for key in self.backend.leaving(batch.t):
+            if gtsam.Symbol(key).chr() == ord("x"):
+                self._record_smoothed(gtsam.Symbol(key).index())
+        if self._fault:
+            self._fault -= 1
+            z = gtsam.symbol("z", len(self.keyframes) + self.recoveries)
+            batch.values.insert(z, gtsam.Pose3())
+            batch.stamps[z] = batch.t
+            batch.factors.append(("fault", gtsam.PoseTranslationPrior3D(
+                z, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)), -1))
+        start = time.perf_counter()
+        try:
+            self.backend.update(self._graph(batch.factors), batch.values, batch.stamps)
+            self._read(batch)
+        except (RuntimeError, IndexError) as exc:
+            self._recover(batch, str(exc))
+        self.latencies.append(time.perf_counter() - start)
+
+    def _record_smoothed(self, index: int) -> None:
+        if index in self._smoothed or index >= len(self.keyframes):
+            return
+        kf = self.keyframes[index]
+        try:
+            pose = self.backend.pose(X(index))
+            vel = self.backend.velocity(V(index)) if self.imu is not None else kf.velocity
+            cov = self.backend.covariance(X(index)) if self.cfg.covariances else None
+        except (RuntimeError, IndexError):
+            pose, vel, cov = kf.pose, kf.velocity, kf.covariances.get("x")
+        self._smoothed[index] = make_state(kf.t, pose, vel, kf.omega,
+                                           None if cov is None else pose_covariance_to_ros(pose,
+                                                                                          cov))
+
+    def _read(self, batch: _Batch) -> None:
+        """Read back only the newest keyframe (never every value: that grows with history)."""
+        kf = batch.keyframe if batch.keyframe is not None else self.kf
+        i = kf.index
+        kf.pose = self.backend.pose(X(i))
+        if self.imu is not None:
+            kf.velocity = self.backend.velocity(V(i))
+            kf.bias = self.backend.bias(B(i))
+        if self.cfg.covariances and self.backend.has_marginals:
+            kf.covariances["x"] = self.backend.covariance(X(i))
+            if self.imu is not None:
+                kf.covariances["v"] = self.backend.covariance(V(i))
+                kf.covariances["b"] = self.backend.covariance(B(i))
+        self._accept(batch, kf)
+
+    def _accept(self, batch: _Batch, kf: Keyframe) -> None:
+        for kind, f, idx in batch.factors:
+            self.factor_counts[kind] += 1
+            owner = kf if idx == kf.index or idx < 0 else self.keyframes[idx]
+            if kind != "fault":
+                owner.factors.append((kind, f))
+        if batch.keyframe is not None:
+            self.keyframes.append(kf)
+            self.window.append(kf)
+            while self.window and self.window[0].t < kf.t - self.cfg.lag:
+                self.window.popleft()
+        self.kf = kf
+        cov = kf.covariances.get("x")
+        kf.state = make_state(kf.t, kf.pose, kf.velocity, kf.omega,
+                              None if cov is None else pose_covariance_to_ros(kf.pose, cov),
+                              kf.covariances.get("v"))
+
+    def _recovered(self, message: str) -> None:
+        self.recoveries += 1
+        self.recovery_log.append(message.strip().splitlines()[0][:200] if message.strip()
+                                 else "failure")
+
+    def _recover(self, batch: _Batch, message: str) -> None:
+        """Rebuild the solver from our copy of the window; retry with less and less."""
+        t_fail = batch.t
+        self._recovered(f"t={t_fail:.2f}: {message}")
+        motion_only = [(k, f, i) for k, f, i in batch.factors if k in _MOTION or k == "prior"]
+        attempts = [batch.factors, motion_only, "prediction"]
+        for attempt in attempts:
+            new = make_backend(self.name, self.cfg)
+            graph, values, stamps = self._window_graph()
+            sub = _Batch(batch.t, batch.keyframe, [], gtsam.Values(), {})
+            for key in batch.values.keys():
+                if gtsam.Symbol(key).chr() == ord("z"):
+                    continue  # values that only the injected fault used
+                sub.values.insert(key, batch.values.atPose3(key) if gtsam.Symbol(key).chr()
+                                  == ord("x") else _value(batch.values, key))
+                sub.stamps[key] = batch.stamps.get(key, batch.t)
+            if attempt == "prediction" and batch.keyframe is not None:
+                kf = batch.keyframe
+                sub.factors = [("prior", f, kf.index) for f in self._priors(kf, loose=True)]
+            elif attempt != "prediction":
+                sub.factors = list(attempt)
+            for k, f, _ in sub.factors:
+                graph.add(f)
+            values.insert(sub.values)
+            stamps.update(sub.stamps)
+            try:
+                new.update(graph, values, stamps)
+                self.backend = new
+                self._read(sub)
+                return
+            except (RuntimeError, IndexError) as exc:
+                self.recovery_log.append(f"  retry failed: {str(exc).splitlines()[0][:120]}")
+        # Nothing worked: keep the prediction as the estimate and start over from it next time.
+        self.backend = make_backend(self.name, self.cfg)
+        kf = batch.keyframe or self.kf
+        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        for f in self._priors(kf, loose=False):
+            graph.add(f)
+        values.insert(X(kf.index), kf.pose)
+        stamps[X(kf.index)] = kf.t
+        if self.imu is not None:
+            values.insert(V(kf.index), kf.velocity)
+            values.insert(B(kf.index), kf.bias)
+            stamps.update({V(kf.index): kf.t, B(kf.index): kf.t})
+        self.backend.update(graph, values, stamps)
+        self.window.clear()
+        self._accept(_Batch(batch.t, batch.keyframe, [], gtsam.Values(), {}), kf)
+
+    def _priors(self, kf: Keyframe, loose: bool) -> list[gtsam.NonlinearFactor]:
+        """Priors on a keyframe from its last good marginals (or loose defaults)."""
+        scale = 10.0 if loose else 1.0
+        cx = kf.covariances.get("x", np.diag([1e-2] * 3 + [1.0] * 3)) * scale
+        out = [gtsam.PriorFactorPose3(X(kf.index), kf.pose, F.gaussian(cx))]
+        if self.imu is not None:
+            cv = kf.covariances.get("v", np.eye(3) * 0.25) * scale
+            cb = kf.covariances.get("b", np.diag([self.cfg.init_accel_bias_sigma**2] * 3
+                                                 + [self.cfg.init_gyro_bias_sigma**2] * 3))
+            out.append(gtsam.PriorFactorVector(V(kf.index), kf.velocity, F.gaussian(cv)))
+            out.append(gtsam.PriorFactorConstantBias(B(kf.index), kf.bias, F.gaussian(cb)))
+        return out
+
+    def _window_graph(self):
+        """Our copy of the window: last good values, priors on its oldest keyframe, factors."""
+        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        window = list(self.window)
+        if not window:
+            return graph, values, stamps
+        first = window[0]
+        for f in self._priors(first, loose=False):
+            graph.add(f)
+        for kf in window:
+            values.insert(X(kf.index), kf.pose)
+            stamps[X(kf.index)] = kf.t
+            if self.imu is not None:
+                values.insert(V(kf.index), kf.velocity)
+                values.insert(B(kf.index), kf.bias)
+                stamps.update({V(kf.index): kf.t, B(kf.index): kf.t})
+        for kf in window[1:]:
+            for _kind, f in kf.factors:
+                graph.add(f)
+        return graph, values, stamps
+
+
+_IMU_MOTION = ("vroll", "vpitch", "vyaw", "ax", "ay", "az")
+
+
+def _fuses_any(sensor: Sensor, fields: tuple[str, ...]) -> bool:
+    return any(f in sensor.fused for f in fields)
+
+
+def _value(values: gtsam.Values, key: int):
+    c = chr(gtsam.Symbol(key).chr())
+    if c == "v":
+        return values.atVector(key)
+    if c == "b":
+        return values.atConstantBias(key)
+    return values.atPose3(key)
+
+
+def _without_cov(s: State) -> State:
+    return State(s.t, s.position, s.orientation, s.linear_velocity, s.angular_velocity, None, None)

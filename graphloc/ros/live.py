@@ -1,0 +1,283 @@
+"""The node's core without ROS: a queue of measurements, fused on a timer, with counts.
+
+robot_localization's ekf_node runs a timer at ``frequency``; each tick it fuses the
+measurements queued since the last tick in stamp order, then publishes. ``LiveFilter`` is
+that loop with the ROS parts passed in (a transform lookup, the clocks), so it is tested
+without a ROS installation and the node (graphloc.ros.node) is only wiring.
+
+Ordering. The estimators take measurements in non-decreasing stamp order. A tick fuses
+everything queued up to ``newest stamp - reorder_window`` (0 by default, the way
+robot_localization fuses each tick). A message stamped before one already fused (the husky
+IMU arrives ~26 ms after its stamp, the wheel odometry at once) is ``late``: with
+``late="fuse"`` it is given to the estimator all the same (graphloc's Ekf then corrects
+without predicting, as ekf_node does; counted as the issue ``late_fused``), with
+``late="drop"`` (estimators that need stamp order: the smoothers) it is dropped and counted.
+A window of ~0.05 s keeps them in order at the cost of that much latency.
+
+Validation is the offline Stream's own (graphloc.sources.stream.validate and the sensor's
+covariance override), with the Stream's drop reasons; GNSS fixes get their ENU position about
+the configured datum or the first valid fix, as offline.
+
+Frames. Sensor mounts come from the configuration and, live, from tf (/tf_static, /tf).
+Nothing is fused until every configured sensor has been heard with its mount known, or
+``tf_wait`` seconds after the first message; the estimator is then built on that FrameTree.
+A sensor frame first seen later is looked up then; one tf cannot resolve is dropped
+(``no_transform``).
+
+Latency: the wall time from a message's arrival in its callback to the publication of the
+first estimate stamped at or after it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from graphloc.config import Config, Datum
+from graphloc.errors import ConfigError
+from graphloc.estimator import Estimator
+from graphloc.frames import FrameTree, Transform
+from graphloc.geodetic import LocalTangentPlane
+from graphloc.measurements import Gnss, Measurement
+from graphloc.ros.convert import sensor_frames
+from graphloc.sources.stream import StreamReport, _override, validate
+from graphloc.trajectory import State
+
+EstimatorFactory = Callable[[Config, FrameTree], Estimator]
+TransformLookup = Callable[[str, str], Transform | None]  # (target, source) -> target<-source
+
+DEFAULT_SENSOR_TIMEOUT = 1.0  # s without a message before a sensor is reported timed out
+
+
+class LiveValidator:
+    """The Stream's per-message checks (graphloc.sources.stream), one message at a time."""
+
+    def __init__(self, config: Config, report: StreamReport):
+        self.sensors = {s.name: s for s in config.sensors}
+        self.report = report
+        self.datum: Datum | None = config.datum
+        self._ltp = LocalTangentPlane(self.datum) if self.datum is not None else None
+
+    def __call__(self, m: Measurement) -> Measurement | None:
+        sensor = self.sensors[m.sensor]
+        findings: list[str] = []
+        out = validate(_override(m, sensor), findings)
+        for f in findings:
+            self.report.issue(m.sensor, f)
+        if out is None:
+            self.report.drop(m.sensor, "no_usable_field")
+            return None
+        if isinstance(out, Gnss):
+            if int(out.status) < sensor.min_fix_status:
+                self.report.drop(m.sensor, "no_fix")
+                return None
+            if out.position is None:
+                if self._ltp is None:
+                    self.datum = Datum(latitude=out.latitude, longitude=out.longitude,
+                                       altitude=out.altitude)
+                    self._ltp = LocalTangentPlane(self.datum)
+                out = dataclasses.replace(
+                    out, position=self._ltp.to_enu(out.latitude, out.longitude, out.altitude))
+        return out
+
+
+@dataclasses.dataclass(order=True)
+class _Queued:
+    t: float
+    seq: int
+    m: Measurement = dataclasses.field(compare=False)
+    arrival: float = dataclasses.field(compare=False)  # wall clock (perf_counter), s
+    arrival_ros: float = dataclasses.field(compare=False)  # ROS (maybe sim) time, s
+
+
+class LiveFilter:
+    """Queue -> (tick) validate, fuse in stamp order -> the estimate to publish."""
+
+    def __init__(
+        self,
+        config: Config,
+        factory: EstimatorFactory,
+        lookup: TransformLookup | None = None,
+        reorder_window: float = 0.0,
+        late: str = "drop",
+        tf_wait: float = 1.0,
+        clock: Callable[[], float] = time.perf_counter,
+    ):
+        self.config = config
+        self.factory = factory
+        self.lookup = lookup
+        self.window = float(reorder_window)
+        if late not in ("drop", "fuse"):
+            raise ValueError(f"late must be 'drop' or 'fuse', not {late!r}")
+        self.late = late
+        self.tf_wait = float(tf_wait)
+        self.clock = clock
+        self.base_link = config.frames.base_link_frame
+        self.report = StreamReport()
+        for s in config.sensors:
+            self.report[s.name]  # every configured sensor appears, also with no messages
+        self.validate = LiveValidator(config, self.report)
+        self.frames = FrameTree(config.static_transforms)
+        self.estimator: Estimator | None = None
+        self._lock = threading.Lock()
+        self._queue: list[_Queued] = []
+        self._seq = 0
+        self._newest = -math.inf
+        self._fused = -math.inf  # stamp of the last measurement given to the estimator
+        self._last_stamp: dict[str, float] = {}
+        self._first_arrival_ros: float | None = None
+        self.last_arrival_ros: dict[str, float] = {}
+        self._unpublished: deque[tuple[float, float]] = deque()  # (stamp, arrival) fused
+        self.latencies: list[float] = []  # s, arrival -> publication
+        self.published: State | None = None
+        self.tick_times: list[float] = []  # s of wall time per tick that fused something
+
+    # -- callback side -------------------------------------------------------------------
+
+    def push(self, m: Measurement, arrival: float | None = None,
+             arrival_ros: float = math.nan) -> None:
+        """Queue one converted message (any thread)."""
+        arrival = self.clock() if arrival is None else arrival
+        with self._lock:
+            self.report[m.sensor].read += 1
+            self.last_arrival_ros[m.sensor] = arrival_ros
+            if self._first_arrival_ros is None:
+                self._first_arrival_ros = arrival_ros
+            if not math.isfinite(m.t):
+                self.report.drop(m.sensor, "nan_stamp")
+                return
+            if self._last_stamp.get(m.sensor) == m.t:
+                self.report.drop(m.sensor, "duplicate")
+                return
+            self._last_stamp[m.sensor] = m.t
+            self._newest = max(self._newest, m.t)
+            heapq.heappush(self._queue, _Queued(m.t, self._seq, m, arrival, arrival_ros))
+            self._seq += 1
+
+    def drop(self, sensor: str, reason: str) -> None:
+        """Count a message the callback could not convert (any thread)."""
+        with self._lock:
+            self.report[sensor].read += 1
+            self.report.drop(sensor, reason)
+
+    # -- timer side ----------------------------------------------------------------------
+
+    def _resolve(self, frame: str) -> bool:
+        """Is ``frame`` connected to base_link (configuration first, then tf)?"""
+        frame = frame.lstrip("/")
+        if frame in ("", self.base_link):
+            return True
+        if self.frames.has(frame):
+            try:
+                self.frames.lookup(self.base_link, frame)
+                return True
+            except ConfigError:
+                pass
+        if self.lookup is None:
+            return False
+        tf = self.lookup(self.base_link, frame)
+        if tf is None:
+            return False
+        self.frames.add(self.base_link, frame, tf)
+        return True
+
+    def _ready(self, now_ros: float) -> bool:
+        """Build the estimator now? Every sensor heard with its mount known, or tf_wait."""
+        heard = {q.m.sensor for q in self._queue}
+        resolved = all(self._resolve(f) for q in self._queue for f in sensor_frames(q.m))
+        if resolved and heard >= set(self.validate.sensors):
+            return True
+        first = self._first_arrival_ros
+        return first is not None and now_ros - first >= self.tf_wait
+
+    def tick(self, now_ros: float = math.inf) -> State | None:
+        """Fuse what is due; the estimate to publish, if there is a new one."""
+        with self._lock:
+            if self.estimator is None:
+                if not self._queue or not self._ready(now_ros):
+                    return None
+                self.estimator = self.factory(self.config, self.frames)
+            due: list[_Queued] = []
+            while self._queue and self._queue[0].t <= self._newest - self.window:
+                due.append(heapq.heappop(self._queue))
+        if not due:
+            return None
+        start = self.clock()
+        for q in due:
+            self._fuse(q)
+        self.tick_times.append(self.clock() - start)
+        state = self.estimator.estimate()
+        if state is None or (self.published is not None and state.t <= self.published.t):
+            return None
+        return state
+
+    def _fuse(self, q: _Queued) -> None:
+        m = q.m
+        late = m.t < self._fused
+        if late and self.late == "drop":
+            self.report.drop(m.sensor, "late")
+            return
+        if not all(self._resolve(f) for f in sensor_frames(m)):
+            self.report.drop(m.sensor, "no_transform")
+            return
+        out = self.validate(m)
+        if out is None:
+            return
+        self.report[m.sensor].passed += 1
+        if late:
+            self.report.issue(m.sensor, "late_fused")
+        self._fused = max(self._fused, m.t)
+        assert self.estimator is not None
+        self.estimator.process(out)
+        self._unpublished.append((m.t, q.arrival))
+
+    def mark_published(self, state: State, wall: float | None = None) -> None:
+        """The node published ``state``: the latency of every measurement it includes."""
+        wall = self.clock() if wall is None else wall
+        self.published = state
+        while self._unpublished and self._unpublished[0][0] <= state.t:
+            _, arrival = self._unpublished.popleft()
+            self.latencies.append(wall - arrival)
+
+    # -- reporting -----------------------------------------------------------------------
+
+    def latency_ms(self) -> dict[str, float | int | None]:
+        lat = np.array(self.latencies) * 1e3
+        if not len(lat):
+            return {"n": 0, "p50": None, "p99": None, "max": None}
+        return {"n": int(len(lat)), "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+
+    def status(self, now_ros: float) -> dict[str, Any]:
+        """What the diagnostics topic shows: per sensor counts, timeouts, and latency."""
+        sensors = {}
+        with self._lock:
+            counts = self.report.to_dict()
+            arrivals = dict(self.last_arrival_ros)
+            queued = len(self._queue)
+        for s in self.config.sensors:
+            timeout = s.timeout if s.timeout is not None else DEFAULT_SENSOR_TIMEOUT
+            last = arrivals.get(s.name)
+            age = None if last is None or not math.isfinite(last) else now_ros - last
+            sensors[s.name] = {
+                "topic": s.topic,
+                **counts.get(s.name, {}),
+                "age_s": age,
+                "timeout_s": timeout,
+                "timed_out": age is None or age > timeout,
+            }
+        return {
+            "initialized": self.estimator is not None,
+            "queued": queued,
+            "sensors": sensors,
+            "latency_ms": self.latency_ms(),
+            "datum": None if self.validate.datum is None else self.validate.datum.model_dump(),
+        }

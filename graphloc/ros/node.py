@@ -1,0 +1,284 @@
+"""graphloc as a ROS 1 node, a drop-in for robot_localization's ekf_node.
+
+    graphloc node --config FILE [--estimator ekf|isam2|fixed_lag] [--node-name NAME]
+    python -m graphloc.ros.node --config FILE ...   (rosrun/roslaunch friendly; takes
+                                                      name:=value remappings and __name:=)
+
+Same topics as ekf_node: subscribes to the configured sensor topics, publishes
+nav_msgs/Odometry on ``odometry/filtered`` and the world -> base_link transform on /tf
+(world_frame == odom_frame: odom -> base_link; == map_frame: map -> odom, through the
+odom -> base_link another node publishes), and diagnostic_msgs/DiagnosticArray on
+/diagnostics (per sensor: counts, drops and why, age and timeout; latency p50/p99). With
+a node name, the parameters a robot_localization launch file loaded into /<node name>
+configure it. /use_sim_time is honoured by rospy itself.
+
+The ROS 1 Python packages are Debian's (built for /usr/bin/python3, 3.11); graphloc's venv
+runs 3.11 too, so ``ensure_ros`` appends their directory to sys.path here and only here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from graphloc.estimator import make_estimator
+from graphloc.frames import Transform
+from graphloc.ros import ensure_ros
+from graphloc.ros.convert import (
+    measurement_from_bytes,
+    odometry_msg,
+    ros1_type,
+    state_transform,
+    transform_from_msg,
+    transform_msg,
+)
+from graphloc.ros.live import EstimatorFactory, LiveFilter
+from graphloc.ros.params import config_from_parameters
+
+ensure_ros()
+import rospy  # noqa: E402
+import tf2_ros  # noqa: E402
+from geometry_msgs.msg import TransformStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+
+try:  # diagnostic_msgs is a separate Debian package; fall back to JSON text without it
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+except ImportError:  # pragma: no cover - exercised only without python3-diagnostic-msgs
+    DiagnosticArray = None
+    from std_msgs.msg import String
+
+NODE_ESTIMATORS = ("ekf", "isam2", "fixed_lag")
+# Estimators that take a measurement older than one already fused the way ekf_node does
+# (a correction without prediction); the smoothers need stamp order, late ones are dropped.
+FUSES_LATE = ("ekf",)
+# Stamp order the smoothers need: hold a measurement this long (s of stamps) so that a
+# message arriving late (the husky IMU: 20-36 ms) still comes in order. About a keyframe.
+SMOOTHER_REORDER_WINDOW = 0.1
+DIAGNOSTICS_PERIOD = 1.0  # s of ROS time, as diagnostic_updater publishes
+
+
+class GraphlocNode:
+    """Subscriptions -> LiveFilter -> odometry/filtered, tf and diagnostics."""
+
+    def __init__(self, live: LiveFilter, estimator_name: str, publish_tf: bool = True):
+        self.live = live
+        self.name = estimator_name
+        self.config = live.config
+        frames = self.config.frames
+        self.world, self.base_link = frames.world_frame, frames.base_link_frame
+        self.odom, self.map = frames.odom_frame, frames.map_frame
+        self.publish_tf = publish_tf
+        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30.0))
+        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+        live.lookup = self._lookup
+        self.odom_pub = rospy.Publisher("odometry/filtered", Odometry, queue_size=10)
+        self.tf_pub = tf2_ros.TransformBroadcaster()
+        if DiagnosticArray is not None:
+            self.diag_pub = rospy.Publisher("/diagnostics", DiagnosticArray, queue_size=2)
+        else:  # pragma: no cover
+            self.diag_pub = rospy.Publisher("~status", String, queue_size=2)
+        self._next_diag = -math.inf
+        self.tf_failures = 0
+        self.subscribers = []
+        by_topic: dict[str, list[Any]] = {}
+        for sensor in self.config.sensors:
+            by_topic.setdefault(sensor.topic, []).append(sensor)
+        for topic, sensors in by_topic.items():
+            # AnyMsg: the bytes go through the offline reader's converters (convert.py).
+            self.subscribers.append(rospy.Subscriber(
+                topic, rospy.AnyMsg, self._callback, callback_args=sensors, queue_size=200))
+        period = rospy.Duration(1.0 / self.config.ekf.frequency)
+        self.timer = rospy.Timer(period, self._tick)
+
+    # -- callbacks -----------------------------------------------------------------------
+
+    def _callback(self, msg: Any, sensors: list[Any]) -> None:
+        arrival = time.perf_counter()
+        arrival_ros = rospy.get_rostime().to_sec()
+        msgtype = msg._connection_header.get("type", "")
+        for sensor in sensors:
+            want = ros1_type(sensor.kind)
+            if msgtype != want:
+                rospy.logerr_throttle(10.0, f"{sensor.topic} carries {msgtype}; sensor "
+                                      f"'{sensor.name}' ({sensor.kind}) reads {want}")
+                self.live.drop(sensor.name, "wrong_type")
+                continue
+            try:
+                m = measurement_from_bytes(msg._buff, sensor)
+            except Exception as exc:  # noqa: BLE001 - a bad message must not stop the node
+                rospy.logwarn_throttle(10.0, f"cannot read a {msgtype} on {sensor.topic}: "
+                                       f"{exc}")
+                self.live.drop(sensor.name, "unreadable")
+                continue
+            self.live.push(m, arrival, arrival_ros)
+
+    def _lookup(self, target: str, source: str) -> Transform | None:
+        try:
+            ts = self.tf_buffer.lookup_transform(target, source, rospy.Time(0))
+        except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
+                tf2_ros.ExtrapolationException):
+            return None
+        return transform_from_msg(ts.transform)
+
+    def _tick(self, event: Any) -> None:
+        now = rospy.get_rostime().to_sec()
+        try:
+            state = self.live.tick(now)
+        except Exception as exc:  # noqa: BLE001 - report, keep the node alive
+            rospy.logerr_throttle(5.0, f"graphloc {self.name}: {type(exc).__name__}: {exc}")
+            state = None
+        if state is not None:
+            self.odom_pub.publish(odometry_msg(Odometry, rospy.Time, state, self.world,
+                                               self.base_link))
+            if self.publish_tf:
+                self._publish_tf(state)
+            self.live.mark_published(state)
+        if now >= self._next_diag:
+            self._next_diag = now + DIAGNOSTICS_PERIOD
+            self._publish_diagnostics(now)
+
+    def _publish_tf(self, state: Any) -> None:
+        world_base = state_transform(state)
+        if self.world == self.map and self.map != self.odom:
+            # map -> odom = map <- base_link * (odom <- base_link)^-1, as robot_localization.
+            odom_base = self._lookup(self.odom, self.base_link)
+            if odom_base is None:
+                self.tf_failures += 1
+                rospy.logwarn_throttle(10.0, f"no {self.odom} -> {self.base_link} transform; "
+                                       f"not publishing {self.map} -> {self.odom}")
+                return
+            tf = transform_msg(TransformStamped, rospy.Time, state.t, self.map, self.odom,
+                               world_base @ odom_base.inverse())
+        else:
+            tf = transform_msg(TransformStamped, rospy.Time, state.t, self.world,
+                               self.base_link, world_base)
+        self.tf_pub.sendTransform(tf)
+
+    def _publish_diagnostics(self, now: float) -> None:
+        status = self.live.status(now)
+        if DiagnosticArray is None:  # pragma: no cover
+            self.diag_pub.publish(String(data=json.dumps(status, default=str)))
+            return
+        arr = DiagnosticArray()
+        arr.header.stamp = rospy.Time.from_sec(now) if now > 0 else rospy.Time()
+        node = rospy.get_name()
+        lat = status["latency_ms"]
+        top = DiagnosticStatus(name=f"{node}: filter", hardware_id=self.name)
+        top.level = DiagnosticStatus.OK if status["initialized"] else DiagnosticStatus.WARN
+        top.message = "fusing" if status["initialized"] else "waiting for sensors / transforms"
+        top.values = [KeyValue(k, str(v)) for k, v in (
+            ("estimator", self.name), ("queued", status["queued"]),
+            ("latency_p50_ms", lat["p50"]), ("latency_p99_ms", lat["p99"]),
+            ("latency_samples", lat["n"]), ("tf_failures", self.tf_failures))]
+        arr.status.append(top)
+        for name, s in status["sensors"].items():
+            d = DiagnosticStatus(name=f"{node}: {name}", hardware_id=s["topic"])
+            d.level = DiagnosticStatus.WARN if s["timed_out"] else DiagnosticStatus.OK
+            d.message = "timed out" if s["timed_out"] else "ok"
+            d.values = [KeyValue(k, str(s.get(k))) for k in
+                        ("topic", "read", "passed", "age_s", "timeout_s")]
+            d.values += [KeyValue(f"dropped_{r}", str(n)) for r, n in s["dropped"].items()]
+            d.values += [KeyValue(f"issue_{r}", str(n)) for r, n in s["issues"].items()]
+            arr.status.append(d)
+        self.diag_pub.publish(arr)
+
+    def summary(self) -> dict[str, Any]:
+        st = self.live.published
+        out = {
+            "node": rospy.get_name(),
+            "estimator": self.name,
+            **self.live.status(rospy.get_rostime().to_sec()),
+            "final": None if st is None else {
+                "t": st.t, "position": [float(v) for v in st.position],
+                "orientation": [float(v) for v in st.orientation]},
+        }
+        if self.live.tick_times:
+            out["tick_ms_mean"] = 1e3 * sum(self.live.tick_times) / len(self.live.tick_times)
+        return out
+
+
+def run_node(
+    config_path: str | Path | None,
+    estimator: str = "ekf",
+    static_transforms: str | Path | None = None,
+    node_name: str | None = None,
+    publish_tf: bool = True,
+    reorder_window: float | None = None,
+    tf_wait: float = 1.0,
+    argv: list[str] | None = None,
+    factory: EstimatorFactory | None = None,
+) -> dict[str, Any]:
+    """Run until ROS shuts down (Ctrl-C, rosnode kill); returns the summary it printed.
+
+    ``node_name`` also says where on the parameter server robot_localization parameters
+    are read from (/<node name>); without it the node is called ``graphloc`` and reads only
+    ``config_path``. ``argv`` may hold ROS remappings (``odometry/filtered:=/other``).
+    ``reorder_window`` (s) holds measurements for stamp order (default: 0 for the EKF,
+    which fuses a late one as ekf_node does, 0.1 for the smoothers, which drop late ones).
+    ``factory`` replaces ``make_estimator(estimator, ...)`` (tests).
+    """
+    if estimator not in NODE_ESTIMATORS and factory is None:
+        raise ValueError(f"unknown live estimator '{estimator}'; choose from "
+                         f"{', '.join(NODE_ESTIMATORS)}")
+    rospy.init_node(node_name or "graphloc", argv=argv if argv is not None else sys.argv,
+                    anonymous=False)
+    params = rospy.get_param(rospy.get_name(), {}) if node_name else {}
+    config = config_from_parameters(params, rospy.get_name(), config_path, static_transforms)
+    if params.get("publish_tf") is False:
+        publish_tf = False
+    if factory is None:
+        def factory(cfg, frames):  # noqa: ANN001, ANN202
+            return make_estimator(estimator, cfg, frames)
+    late = "fuse" if estimator in FUSES_LATE else "drop"
+    if reorder_window is None:
+        reorder_window = 0.0 if late == "fuse" else SMOOTHER_REORDER_WINDOW
+    live = LiveFilter(config, factory, reorder_window=reorder_window, late=late,
+                      tf_wait=tf_wait)
+    node = GraphlocNode(live, estimator, publish_tf=publish_tf)
+    rospy.loginfo(f"graphloc {estimator}: {len(config.sensors)} sensors "
+                  f"({', '.join(s.topic for s in config.sensors)}), world frame "
+                  f"{node.world}, {config.ekf.frequency:g} Hz, sim time "
+                  f"{rospy.get_param('/use_sim_time', False)}")
+    rospy.spin()
+    summary = node.summary()
+    lat = summary["latency_ms"]
+    if lat["n"]:
+        print(f"graphloc node {estimator}: latency p50 {lat['p50']:.2f} ms, p99 "
+              f"{lat['p99']:.2f} ms over {lat['n']} measurements", flush=True)
+    print("GRAPHLOC_NODE_SUMMARY " + json.dumps(summary, default=str), flush=True)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m graphloc.ros.node``: the same options as ``graphloc node``."""
+    from graphloc.errors import GraphlocError
+
+    full = list(sys.argv if argv is None else argv)
+    ours = rospy.myargv(full)[1:]  # without name:=value remappings
+    ap = argparse.ArgumentParser(prog="graphloc.ros.node", description=__doc__.split("\n")[0])
+    ap.add_argument("--config", type=Path, default=None)
+    ap.add_argument("--estimator", default="ekf", choices=NODE_ESTIMATORS)
+    ap.add_argument("--static-transforms", type=Path, default=None)
+    ap.add_argument("--node-name", default=None)
+    ap.add_argument("--no-publish-tf", action="store_true")
+    ap.add_argument("--reorder-window", type=float, default=None,
+                    help="s of stamps to hold for ordering (default: 0 ekf, 0.1 smoothers)")
+    ap.add_argument("--tf-wait", type=float, default=1.0)
+    args = ap.parse_args(ours)
+    try:
+        run_node(args.config, args.estimator, args.static_transforms, args.node_name,
+                 publish_tf=not args.no_publish_tf, reorder_window=args.reorder_window,
+                 tf_wait=args.tf_wait, argv=full)
+    except GraphlocError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,326 @@
+"""ROS logs through rosbags' AnyReader: ROS 1 ``.bag``, ROS 2 sqlite3 and MCAP.
+
+``RosbagSource`` turns the configured topics into graphloc.measurements records, one per
+message, in the order the log stores them (arrival order; the Stream sorts by stamp). It
+never loads the log into memory: each ``messages()`` call opens the log and streams it.
+The values are taken as the message gives them; validation is the Stream's job.
+
+Static transforms come from ``/tf_static`` (all of it) and from ``/tf`` pairs that never
+change over the log (a robot's URDF published on /tf by an old robot_state_publisher);
+pairs that do change (odom -> base_link) are dynamic and left out. Both topics are read up
+front, alone, before any measurement (AnyReader iterates chosen connections only).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Reader1Error
+from rosbags.rosbag2 import ReaderError as Reader2Error
+from rosbags.serde import SerdeError
+
+from graphloc.config import Config, Sensor, StaticTransform
+from graphloc.errors import LogError
+from graphloc.measurements import (
+    Accel,
+    Ackermann,
+    FixStatus,
+    Gnss,
+    Imu,
+    Measurement,
+    Odometry,
+    Pose,
+    Twist,
+)
+from graphloc.sources.msgtypes import typestore
+
+# The message type each sensor kind reads (rosbags spells ROS 1 types the ROS 2 way too).
+MSGTYPES = {
+    "imu": "sensor_msgs/msg/Imu",
+    "gnss": "sensor_msgs/msg/NavSatFix",
+    "odometry": "nav_msgs/msg/Odometry",
+    "pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "twist": "geometry_msgs/msg/TwistWithCovarianceStamped",
+    "accel": "geometry_msgs/msg/AccelWithCovarianceStamped",
+    "ackermann": "ackermann_msgs/msg/AckermannDriveStamped",
+}
+TF_TOPICS = ("/tf_static", "/tf")
+TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
+
+# Everything rosbags raises on a missing, truncated or corrupt log.
+# (A corrupt length field shows as OverflowError or struct.error deep in the readers.)
+_READ_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, OSError, EOFError,
+                ValueError, KeyError, IndexError, AssertionError, OverflowError, struct.error)
+
+
+def _stamp(header: Any) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _vec(v: Any) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], dtype=float)
+
+
+def _quat(q: Any) -> np.ndarray:
+    return np.array([q.x, q.y, q.z, q.w], dtype=float)
+
+
+def _frame(header: Any, sensor: Sensor) -> str:
+    return (sensor.frame or header.frame_id).lstrip("/")
+
+
+def _imu(msg: Any, sensor: Sensor) -> Imu:
+    def group(cov: np.ndarray) -> np.ndarray | None:
+        # REP-145 / sensor_msgs/Imu: covariance[0] == -1 means "this field is not provided".
+        return None if cov[0] == -1 else np.asarray(cov, dtype=float).reshape(3, 3)
+
+    ocov = group(msg.orientation_covariance)
+    gcov = group(msg.angular_velocity_covariance)
+    acov = group(msg.linear_acceleration_covariance)
+    return Imu(
+        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
+        orientation=None if ocov is None else _quat(msg.orientation),
+        orientation_covariance=ocov,
+        angular_velocity=None if gcov is None else _vec(msg.angular_velocity),
+        angular_velocity_covariance=gcov,
+        linear_acceleration=None if acov is None else _vec(msg.linear_acceleration),
+        linear_acceleration_covariance=acov,
+    )
+
+
+def _gnss(msg: Any, sensor: Sensor) -> Gnss:
+    status = int(msg.status.status)
+    return Gnss(
+        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
+        latitude=float(msg.latitude), longitude=float(msg.longitude),
+        altitude=float(msg.altitude),
+        covariance=np.asarray(msg.position_covariance, dtype=float).reshape(3, 3),
+        status=FixStatus(status) if status in FixStatus._value2member_map_ else status,
+    )
+
+
+def _odometry(msg: Any, sensor: Sensor) -> Odometry:
+    pose, twist = msg.pose, msg.twist
+    return Odometry(
+        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
+        child_frame_id=msg.child_frame_id.lstrip("/"),
+        position=_vec(pose.pose.position), orientation=_quat(pose.pose.orientation),
+        pose_covariance=np.asarray(pose.covariance, dtype=float).reshape(6, 6),
+        linear_velocity=_vec(twist.twist.linear), angular_velocity=_vec(twist.twist.angular),
+        twist_covariance=np.asarray(twist.covariance, dtype=float).reshape(6, 6),
+    )
+
+
+def _pose(msg: Any, sensor: Sensor) -> Pose:
+    return Pose(
+        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
+        position=_vec(msg.pose.pose.position), orientation=_quat(msg.pose.pose.orientation),
+        covariance=np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6),
+    )
+
+
+def _twist(msg: Any, sensor: Sensor) -> Twist:
+    return Twist(
+        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
+        linear_velocity=_vec(msg.twist.twist.linear),
+        angular_velocity=_vec(msg.twist.twist.angular),
+        covariance=np.asarray(msg.twist.covariance, dtype=float).reshape(6, 6),
+    )
+
+
+def _accel(msg: Any, sensor: Sensor) -> Accel:
+    return Accel(
+        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
+        linear_acceleration=_vec(msg.accel.accel.linear),
+        angular_acceleration=_vec(msg.accel.accel.angular),
+        covariance=np.asarray(msg.accel.covariance, dtype=float).reshape(6, 6),
+    )
+
+
+def _ackermann(msg: Any, sensor: Sensor) -> Ackermann:
+    return Ackermann(
+        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
+        speed=float(msg.drive.speed), steering_angle=float(msg.drive.steering_angle),
+        speed_variance=sensor.speed_stddev**2, steering_variance=sensor.steering_stddev**2,
+    )
+
+
+CONVERTERS: dict[str, Callable[[Any, Sensor], Measurement]] = {
+    "imu": _imu, "gnss": _gnss, "odometry": _odometry, "pose": _pose, "twist": _twist,
+    "accel": _accel, "ackermann": _ackermann,
+}
+
+
+def _norm_topic(topic: str) -> str:
+    return "/" + topic.lstrip("/")
+
+
+@contextmanager
+def open_reader(path: Path) -> Iterator[AnyReader]:
+    """AnyReader on a ROS 1 bag, a ROS 2 bag directory, or a bare .db3 / .mcap file; a
+    failure to open becomes a LogError naming the file (``read`` wraps the messages)."""
+    if not path.exists():
+        raise LogError("log not found", path)
+    ros1 = path.suffix == ".bag"
+    try:
+        reader = AnyReader([path], default_typestore=typestore(1 if ros1 else 2))
+        reader.open()
+    except _READ_ERRORS as exc:
+        raise LogError(_describe(exc, ros1), path) from None
+    try:
+        yield reader
+    finally:
+        try:
+            reader.close()
+        except _READ_ERRORS:
+            pass
+
+
+def read(
+    reader: AnyReader, path: Path, conns: Sequence[Any], deserialize: bool = True
+) -> Iterator[tuple[Any, int, Any]]:
+    """(connection, receive time ns, message or raw bytes); a read failure is a LogError.
+
+    Only the reading is guarded: errors in the caller's own code are not disguised."""
+    it = reader.messages(connections=conns)
+    while True:
+        try:
+            conn, ts, raw = next(it)
+            msg = reader.deserialize(raw, conn.msgtype) if deserialize else raw
+        except StopIteration:
+            return
+        except _READ_ERRORS as exc:
+            raise LogError(_describe(exc, path.suffix == ".bag"), path) from None
+        yield conn, ts, msg
+
+
+def _describe(exc: BaseException, ros1: bool) -> str:
+    text = " ".join(str(a) for a in exc.args) or type(exc).__name__
+    if ros1 and "index" in text.lower():
+        return (f"cannot read the bag, it looks truncated or damaged ({text}); "
+                "`rosbag reindex` may repair it")
+    return f"cannot read the log, it looks truncated or damaged or is not a ROS bag ({text})"
+
+
+def _tf_transforms(reader: AnyReader, path: Path) -> tuple[list[StaticTransform], list[str]]:
+    """Static transforms from /tf_static (all) and constant /tf pairs; also the dynamic pairs."""
+    static: dict[tuple[str, str], StaticTransform] = {}
+    first_tf: dict[tuple[str, str], StaticTransform] = {}
+    dynamic: set[tuple[str, str]] = set()
+    conns = [c for c in reader.connections
+             if _norm_topic(c.topic) in TF_TOPICS and c.msgtype == TF_MSGTYPE]
+    if not conns:
+        return [], []
+    for conn, _, msg in read(reader, path, conns):
+        is_static = _norm_topic(conn.topic) == "/tf_static"
+        for ts in msg.transforms:
+            key = (ts.header.frame_id.lstrip("/"), ts.child_frame_id.lstrip("/"))
+            tr, q = ts.transform.translation, ts.transform.rotation
+            st = StaticTransform(parent=key[0], child=key[1],
+                                 translation=(tr.x, tr.y, tr.z), quaternion=(q.x, q.y, q.z, q.w))
+            if is_static:
+                static[key] = st  # latched: the latest publication wins
+            elif key not in first_tf:
+                first_tf[key] = st
+            elif not _same(first_tf[key], st):
+                dynamic.add(key)
+    for key, st in first_tf.items():
+        if key not in dynamic and key not in static:
+            static[key] = st
+    return list(static.values()), sorted(f"{p}->{c}" for p, c in dynamic)
+
+
+def _same(a: StaticTransform, b: StaticTransform) -> bool:
+    qa, qb = np.array(a.quaternion), np.array(b.quaternion)
+    return bool(np.allclose(a.translation, b.translation, atol=1e-6)
+                and min(np.abs(qa - qb).max(), np.abs(qa + qb).max()) < 1e-6)
+
+
+class RosbagSource:
+    """The configured topics of one ROS log, converted message by message.
+
+    Opening checks, from the log's index alone, that every configured topic is there with
+    the message type its sensor kind reads (LogError otherwise), counts the messages, and
+    reads the static transforms.
+    """
+
+    def __init__(self, path: str | Path, config: Config):
+        self.path = Path(path)
+        self.name = str(self.path)
+        self.config = config
+        with open_reader(self.path) as reader:
+            topics = {_norm_topic(t): info for t, info in reader.topics.items()}
+            self.count_hint = 0
+            for sensor in config.sensors:
+                info = topics.get(_norm_topic(sensor.topic))
+                if info is None:
+                    have = ", ".join(sorted(topics)) or "none"
+                    raise LogError(f"topic '{sensor.topic}' of sensor '{sensor.name}' is not "
+                                   f"in the log (topics: {have})", self.path, sensor.topic)
+                want = MSGTYPES[sensor.kind]
+                if info.msgtype != want:
+                    raise LogError(f"topic '{sensor.topic}' holds {info.msgtype}, but sensor "
+                                   f"'{sensor.name}' is of kind {sensor.kind} which reads "
+                                   f"{want}", self.path, sensor.topic)
+                self.count_hint += info.msgcount
+            self.static_transforms, self.dynamic_tf = _tf_transforms(reader, self.path)
+            # Receive times of the log (ns); header stamps may differ (the Stream's start).
+            self.start_time = reader.start_time * 1e-9
+            self.end_time = reader.end_time * 1e-9
+
+    def messages(self) -> Iterator[Measurement]:
+        """The configured topics' messages as measurements, in the log's storage order."""
+        by_topic: dict[str, list[Sensor]] = {}
+        for sensor in self.config.sensors:
+            by_topic.setdefault(_norm_topic(sensor.topic), []).append(sensor)
+        with open_reader(self.path) as reader:
+            conns = [c for c in reader.connections if _norm_topic(c.topic) in by_topic]
+            if not conns:  # AnyReader reads every topic when given no connections
+                return
+            for conn, _, msg in read(reader, self.path, conns):
+                # One topic may feed several sensors (e.g. two configurations of one IMU).
+                for sensor in by_topic[_norm_topic(conn.topic)]:
+                    yield CONVERTERS[sensor.kind](msg, sensor)
+
+
+def header_stamp_reader(reader: AnyReader, msgtype: str) -> Callable[[bytes], float] | None:
+    """A fast header-stamp decoder for ``msgtype`` (None if it has no leading std_msgs/Header).
+
+    Both ROS 1 and CDR put the Header first: ROS 1 as (uint32 seq, uint32 sec, uint32 nsec),
+    CDR after its 4-byte encapsulation header as (int32 sec, uint32 nanosec). Reading 8 bytes
+    spares deserializing whole images or point clouds just to learn their stamps.
+    """
+    try:
+        fields = reader.typestore.fielddefs[msgtype][1]
+    except KeyError:
+        return None
+    if not fields or fields[0][0] != "header":
+        return None
+    if "std_msgs/msg/Header" not in str(fields[0][1]):
+        return None
+
+    def decode(raw: bytes) -> float:
+        if not reader.is2:
+            sec, nsec = struct.unpack_from("<II", raw, 4)
+        else:  # CDR: byte 1 of the encapsulation header is 1 for little endian
+            sec, nsec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
+        return sec + nsec * 1e-9
+
+    return decode
+
+
+def stamps_of(
+    reader: AnyReader, path: Path, conns: Sequence[Any]
+) -> Iterator[tuple[Any, int, float]]:
+    """(connection, receive time ns, header stamp s or NaN) for every message of ``conns``."""
+    decoders = {c.msgtype: header_stamp_reader(reader, c.msgtype) for c in conns}
+    for conn, ts, raw in read(reader, path, conns, deserialize=False):
+        dec = decoders[conn.msgtype]
+        yield conn, ts, dec(raw) if dec is not None else math.nan

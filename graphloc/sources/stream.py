@@ -1,0 +1,390 @@
+"""The measurement stream every estimator sees: ordered by stamp, validated, in sensor frames.
+
+Logs store messages in arrival order (the husky IMU arrives ~26 ms after its stamps), so the
+stream holds a reorder buffer of ``config.stream.reorder_window`` seconds of stamps and
+releases a measurement once a message stamped a window later has arrived. What cannot be put
+in order is dropped and counted, never silently reordered:
+
+- ``duplicate``: the same stamp as the sensor's previous message;
+- ``backwards``: the sensor's stamps jumped back by more than the window (a clock reset);
+- ``late``: older than a measurement already released (arrived more than a window late);
+- ``nan_stamp``: a non-finite stamp.
+
+Each released measurement is then validated field group by field group (IMU orientation,
+angular velocity, linear acceleration; pose and twist; ...). A group with a non-finite value
+or covariance becomes None (``nan_<group>``); covariances are repaired as robot_localization
+repairs them (negative diagonal -> absolute value, diagonal < 1e-9 -> 1e-9), symmetrized when
+they are not symmetric beyond rounding, and a group whose covariance is still not positive
+semi-definite is dropped. A message with no usable group left is dropped
+(``no_usable_field``). A sensor's ``covariance`` in the configuration replaces the message's.
+
+GNSS fixes below the sensor's ``min_fix_status`` are dropped (``no_fix``); the others get
+``position`` in local ENU about the datum (the configured one, or the first valid fix).
+Finally the configured drop windows withhold measurements (``withheld``), which are kept in
+``stream.withheld`` for evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import re
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from graphloc.config import Config, Datum, Sensor, StaticTransform
+from graphloc.config.models import Drop
+from graphloc.errors import ConfigError
+from graphloc.frames import FrameTree, Transform
+from graphloc.geodetic import LocalTangentPlane
+from graphloc.measurements import (
+    Accel,
+    Ackermann,
+    Gnss,
+    Imu,
+    Measurement,
+    Odometry,
+    Pose,
+    Twist,
+)
+
+COVARIANCE_FLOOR = 1e-9  # robot_localization's floor for a covariance diagonal
+
+# Field groups: (name, value fields, covariance field). Their order is the order of the
+# variances in a sensor's covariance override (config.models.COVARIANCE_SIZES).
+GROUPS: dict[type, tuple[tuple[str, tuple[str, ...], str], ...]] = {
+    Imu: (
+        ("orientation", ("orientation",), "orientation_covariance"),
+        ("angular_velocity", ("angular_velocity",), "angular_velocity_covariance"),
+        ("linear_acceleration", ("linear_acceleration",), "linear_acceleration_covariance"),
+    ),
+    Odometry: (
+        ("pose", ("position", "orientation"), "pose_covariance"),
+        ("twist", ("linear_velocity", "angular_velocity"), "twist_covariance"),
+    ),
+    Pose: (("pose", ("position", "orientation"), "covariance"),),
+    Twist: (("twist", ("linear_velocity", "angular_velocity"), "covariance"),),
+    Accel: (("accel", ("linear_acceleration", "angular_acceleration"), "covariance"),),
+}
+
+
+class Source(Protocol):
+    """What the Stream reads: measurements in the log's storage order, plus its index facts."""
+
+    name: str
+    count_hint: int  # messages of the configured topics
+    start_time: float  # receive time of the log's first message (s), NaN if unknown
+    end_time: float
+    static_transforms: list[StaticTransform]
+
+    def messages(self) -> Iterator[Measurement]: ...
+
+
+@dataclass
+class SensorCounts:
+    read: int = 0
+    passed: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)  # reason -> messages not passed
+    issues: dict[str, int] = field(default_factory=dict)  # finding -> count (may still pass)
+
+
+@dataclass
+class StreamReport:
+    """Per sensor: messages read, passed, dropped by reason, and field-level findings.
+
+    ``read == passed + sum(dropped.values())`` once the stream has been read to the end.
+    """
+
+    sensors: dict[str, SensorCounts] = field(default_factory=dict)
+
+    def __getitem__(self, sensor: str) -> SensorCounts:
+        return self.sensors.setdefault(sensor, SensorCounts())
+
+    def drop(self, sensor: str, reason: str) -> None:
+        d = self[sensor].dropped
+        d[reason] = d.get(reason, 0) + 1
+
+    def issue(self, sensor: str, finding: str) -> None:
+        d = self[sensor].issues
+        d[finding] = d.get(finding, 0) + 1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: dataclasses.asdict(c) for name, c in sorted(self.sensors.items())}
+
+
+_DROP = re.compile(r"^\s*([^:\s]+)\s*:\s*(\d+(?:\.\d*)?|\.\d+)\s*-\s*(\d+(?:\.\d*)?|\.\d+)\s*$")
+
+
+def parse_drop(text: str) -> Drop:
+    """``SENSOR:START-END`` (seconds after the log's first message; SENSOR may be '*')."""
+    m = _DROP.match(text)
+    if not m:
+        raise ConfigError(f"'{text}' is not SENSOR:START-END (e.g. gps:200-260, seconds after "
+                          "the log starts; '*' withholds every sensor)", key="--drop")
+    start, end = float(m.group(2)), float(m.group(3))
+    if not end > start:
+        raise ConfigError(f"'{text}': the end must come after the start", key="--drop")
+    return Drop(sensor=m.group(1), start=start, end=end)
+
+
+def check_drops(drops: Iterable[Drop], config: Config) -> tuple[Drop, ...]:
+    names = {s.name for s in config.sensors}
+    out = tuple(drops)
+    for d in out:
+        if d.sensor != "*" and d.sensor not in names:
+            raise ConfigError(f"drop names sensor '{d.sensor}', which is not configured "
+                              f"(sensors: {', '.join(sorted(names))})", config.source,
+                              "stream.drops")
+        if not d.end > d.start:
+            raise ConfigError(f"drop of '{d.sensor}': end {d.end} must be after start "
+                              f"{d.start}", config.source, "stream.drops")
+    return out
+
+
+def _repair_covariance(cov: np.ndarray, findings: list[str]) -> np.ndarray | None:
+    """A finite covariance repaired the robot_localization way, or None if it is unusable."""
+    d = cov.diagonal()
+    if d.min() >= COVARIANCE_FLOOR and np.count_nonzero(cov) == np.count_nonzero(d):
+        return cov  # the common case: a proper diagonal covariance, nothing to repair
+    cov = np.array(cov, dtype=float)
+    scale = max(1.0, float(np.abs(cov).max()))
+    if np.abs(cov - cov.T).max() > 1e-9 * scale:
+        findings.append("covariance_symmetrized")
+    cov = 0.5 * (cov + cov.T)  # exact symmetry, also for rounding-level asymmetry
+    diag = np.diag(cov).copy()
+    if (diag < 0).any():
+        findings.append("covariance_negative")
+        diag = np.abs(diag)
+    if (diag < COVARIANCE_FLOOR).any():
+        findings.append("covariance_floored")
+        diag = np.maximum(diag, COVARIANCE_FLOOR)
+    np.fill_diagonal(cov, diag)
+    off = cov - np.diag(diag)
+    # A diagonal matrix with a positive diagonal is positive definite; only check the rest.
+    if off.any() and np.linalg.eigvalsh(cov).min() < -1e-9 * scale:
+        findings.append("covariance_not_psd")
+        return None
+    return cov
+
+
+def _override(m: Measurement, sensor: Sensor) -> Measurement:
+    """The sensor's configured variances instead of the message's covariances."""
+    c = sensor.covariance
+    if c is None:
+        return m
+    if isinstance(m, Gnss):
+        return dataclasses.replace(m, covariance=np.diag(c[:3]))
+    if isinstance(m, Ackermann):
+        return dataclasses.replace(m, speed_variance=c[0], steering_variance=c[1])
+    changes, i = {}, 0
+    for _, values, cov_field in GROUPS[type(m)]:
+        cov = getattr(m, cov_field)
+        n = 3 if isinstance(m, Imu) else 6
+        if getattr(m, values[0]) is not None or cov is not None:
+            changes[cov_field] = np.diag(c[i:i + n])
+        i += n
+    return dataclasses.replace(m, **changes)
+
+
+def _finite(*values: object) -> bool:
+    return all(v is not None and bool(np.isfinite(v).all()) for v in values)
+
+
+def validate(m: Measurement, findings: list[str]) -> Measurement | None:
+    """Field groups checked one by one (see the module doc); None if nothing usable is left.
+
+    GNSS position in ENU is not filled here (the Stream knows the datum)."""
+    if isinstance(m, Gnss):
+        have = m.position if m.position is not None else (m.latitude, m.longitude, m.altitude)
+        if not _finite(have, m.covariance):
+            findings.append("nan_position")
+            return None
+        cov = _repair_covariance(m.covariance, findings)
+        return None if cov is None else dataclasses.replace(m, covariance=cov)
+    if isinstance(m, Ackermann):
+        if not _finite(m.speed, m.steering_angle, m.speed_variance, m.steering_variance):
+            findings.append("nan_drive")
+            return None
+        v = np.array([m.speed_variance, m.steering_variance])
+        if (v < 0).any():
+            findings.append("covariance_negative")
+            v = np.abs(v)
+        if (v < COVARIANCE_FLOOR).any():
+            findings.append("covariance_floored")
+            v = np.maximum(v, COVARIANCE_FLOOR)
+        return dataclasses.replace(m, speed_variance=float(v[0]), steering_variance=float(v[1]))
+
+    changes: dict[str, Any] = {}
+    usable = 0
+    for group, values, cov_field in GROUPS[type(m)]:
+        vals = [getattr(m, f) for f in values]
+        cov = getattr(m, cov_field)
+        if all(v is None for v in vals) and cov is None:
+            continue  # not provided (e.g. an IMU without orientation)
+        ok = _finite(*vals, cov)
+        if not ok:
+            findings.append(f"nan_{group}")
+        else:
+            cov = _repair_covariance(cov, findings)
+            ok = cov is not None
+        if ok and "orientation" in values:
+            q = np.asarray(m.orientation, dtype=float)  # type: ignore[union-attr]
+            norm = math.hypot(*q)  # no overflow for huge (corrupt) components
+            # An all-zero quaternion is "no orientation" for some drivers.
+            if not 1e-6 < norm < math.inf:
+                findings.append(f"invalid_orientation_{group}")
+                ok = False
+            else:
+                changes["orientation"] = q / norm
+        if ok:
+            changes[cov_field] = cov
+            usable += 1
+        else:
+            changes.update({f: None for f in values})
+            changes[cov_field] = None
+    if usable == 0:
+        return None
+    return dataclasses.replace(m, **changes)
+
+
+class Stream:
+    """Measurements of one log in non-decreasing stamp order, validated (see module doc).
+
+    Iterating reads the log from the start each time and resets ``report``, ``withheld`` and
+    (unless configured) ``datum``; do not interleave two iterations of one Stream.
+    """
+
+    def __init__(self, source: Source, config: Config, drops: Iterable[Drop | str] = ()):
+        self.source = source
+        self.config = config
+        self.window = float(config.stream.reorder_window)
+        self.drops = check_drops(
+            tuple(config.stream.drops)
+            + tuple(parse_drop(d) if isinstance(d, str) else d for d in drops),
+            config,
+        )
+        self._sensors = {s.name: s for s in config.sensors}
+        # Log transforms first, then the configuration's: the user's word wins.
+        self.frames = FrameTree()
+        for st in list(source.static_transforms) + list(config.static_transforms):
+            self.frames.add(st.parent, st.child, Transform.from_config(st))
+        self.report = StreamReport()
+        self.withheld: list[Measurement] = []
+        self.datum: Datum | None = config.datum
+        self._start: float | None = None
+
+    @property
+    def name(self) -> str:
+        return self.source.name
+
+    @property
+    def count_hint(self) -> int:
+        """Messages of the configured topics in the log (for progress bars)."""
+        return self.source.count_hint
+
+    @property
+    def end_time(self) -> float:
+        """Receive time of the log's last message (from its index), s."""
+        return self.source.end_time
+
+    @property
+    def start_time(self) -> float:
+        """Stamp of the stream's first measurement: the origin of the drop windows.
+
+        Known before iterating: it reads the log's first reorder window to find it."""
+        if self._start is None:
+            self._start = self._first_stamp()
+        return self._start
+
+    def _first_stamp(self) -> float:
+        # The first measurement the reorder buffer releases: the smallest stamp seen before
+        # a stamp one window later arrives.
+        first, newest = math.inf, -math.inf
+        for m in self.source.messages():
+            if not math.isfinite(m.t):
+                continue
+            first, newest = min(first, m.t), max(newest, m.t)
+            if newest - self.window >= first:
+                break
+        return first if math.isfinite(first) else math.nan
+
+    def __iter__(self) -> Iterator[Measurement]:
+        start = self.start_time
+        self.report = StreamReport()
+        for name in self._sensors:
+            self.report[name]  # every configured sensor appears, also with no messages
+        self.withheld = []
+        self.datum = self.config.datum
+        ltp = LocalTangentPlane(self.datum) if self.datum is not None else None
+
+        heap: list[tuple[float, int, Measurement]] = []
+        last_stamp: dict[str, float] = {}
+        released = -math.inf
+        newest = -math.inf
+        seq = 0
+
+        def release(m: Measurement) -> Measurement | None:
+            nonlocal ltp
+            sensor = self._sensors[m.sensor]
+            findings: list[str] = []
+            out = validate(_override(m, sensor), findings)
+            for f in findings:
+                self.report.issue(m.sensor, f)
+            if out is None:
+                self.report.drop(m.sensor, "no_usable_field")
+                return None
+            if isinstance(out, Gnss):
+                if int(out.status) < sensor.min_fix_status:
+                    self.report.drop(m.sensor, "no_fix")
+                    return None
+                if out.position is None:
+                    if ltp is None:
+                        self.datum = Datum(latitude=out.latitude, longitude=out.longitude,
+                                           altitude=out.altitude)
+                        ltp = LocalTangentPlane(self.datum)
+                    out = dataclasses.replace(
+                        out, position=ltp.to_enu(out.latitude, out.longitude, out.altitude))
+            rel = out.t - start
+            if any(d.start <= rel < d.end and d.sensor in ("*", out.sensor) for d in self.drops):
+                self.withheld.append(out)
+                self.report.drop(out.sensor, "withheld")
+                return None
+            self.report[out.sensor].passed += 1
+            return out
+
+        for m in self.source.messages():
+            counts = self.report[m.sensor]
+            counts.read += 1
+            t = m.t
+            if not math.isfinite(t):
+                self.report.drop(m.sensor, "nan_stamp")
+                continue
+            prev = last_stamp.get(m.sensor)
+            if prev is not None and t == prev:
+                self.report.drop(m.sensor, "duplicate")
+                continue
+            if prev is not None and t < prev - self.window:
+                self.report.drop(m.sensor, "backwards")
+                continue
+            if t < released:
+                self.report.drop(m.sensor, "late")
+                continue
+            last_stamp[m.sensor] = t
+            heapq.heappush(heap, (t, seq, m))
+            seq += 1
+            newest = max(newest, t)
+            while heap and heap[0][0] <= newest - self.window:
+                t0, _, m0 = heapq.heappop(heap)
+                released = t0
+                out = release(m0)
+                if out is not None:
+                    yield out
+        while heap:
+            t0, _, m0 = heapq.heappop(heap)
+            out = release(m0)
+            if out is not None:
+                yield out

@@ -1,0 +1,90 @@
+"""Shared fixtures: the real data under ../shared/data, the project's configurations, and
+husky_bag1.bag converted once per session to ROS 2 sqlite3 and MCAP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = ROOT / ".." / "shared" / "data"
+RL_DATA = SHARED_DATA / "robot_localization"
+HUSKY_BAG = RL_DATA / "husky_bag1.bag"
+HUSKY_RL_YAML = RL_DATA / "husky_bag1_ekf.yaml"
+HUSKY_EXPECTED_YAML = RL_DATA / "husky_bag1_expected.yaml"
+CONFIG_DIR = ROOT / "config"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    assert SHARED_DATA.is_dir(), f"shared data missing: {SHARED_DATA}"
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def husky_bag(shared_data: Path) -> Path:
+    assert HUSKY_BAG.is_file(), f"missing {HUSKY_BAG}"
+    return HUSKY_BAG
+
+
+@pytest.fixture(scope="session")
+def husky_rl_yaml(shared_data: Path) -> Path:
+    return HUSKY_RL_YAML
+
+
+@pytest.fixture(scope="session")
+def husky_expected_yaml(shared_data: Path) -> Path:
+    return HUSKY_EXPECTED_YAML
+
+
+@pytest.fixture(scope="session")
+def husky_config(shared_data: Path):
+    """config/husky.yaml: robot_localization's EKF file + its static transform + /fix."""
+    from graphloc.config import load_config
+
+    return load_config(CONFIG_DIR / "husky.yaml")
+
+
+@pytest.fixture(scope="session")
+def kitti_config():
+    from graphloc.config import load_config
+
+    return load_config(CONFIG_DIR / "kitti.yaml")
+
+
+@pytest.fixture(scope="session")
+def husky_bags(husky_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The husky bag as ROS 1 .bag, ROS 2 sqlite3 and ROS 2 MCAP (converted by rosbags)."""
+    from rosbags.convert import convert
+
+    out = tmp_path_factory.mktemp("husky_ros2")
+    bags = {"ros1": husky_bag}
+    for storage in ("sqlite3", "mcap"):
+        dst = out / f"husky_{storage}"
+        # srcs, dst, dst_storage, dst_version, compress, compress_mode, default_typestore,
+        # typestore, exclude_topics, include_topics, exclude_msgtypes, include_msgtypes
+        convert([husky_bag], dst, storage, 9, None, "file", None, None, [], [], [], [])
+        bags[storage] = dst
+    return bags
+
+
+@pytest.fixture(scope="session")
+def husky_stream(husky_bag: Path, husky_config):
+    """(stream, measurements) of husky_bag1.bag under config/husky.yaml, read once."""
+    from graphloc.sources import open_stream
+
+    stream = open_stream(husky_bag, husky_config)
+    return stream, list(stream)
+
+
+@pytest.fixture(scope="session")
+def husky_streams(husky_bags: dict[str, Path], husky_config, husky_stream):
+    """format -> (stream, measurements), for ros1, sqlite3 and mcap."""
+    from graphloc.sources import open_stream
+
+    out = {"ros1": husky_stream}
+    for fmt in ("sqlite3", "mcap"):
+        stream = open_stream(husky_bags[fmt], husky_config)
+        out[fmt] = (stream, list(stream))
+    return out

@@ -1,0 +1,298 @@
+"""Comparison, plots and report on synthetic runs; references from files and log topics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graphloc.config.models import Drop, StaticTransform
+from graphloc.errors import LogError
+from graphloc.evaluation import (
+    compare,
+    dropout_windows,
+    evaluate_runs,
+    gnss_lever_arm,
+    load_reference,
+    write_report,
+)
+from graphloc.evaluation.compare import reference_from_topic
+from graphloc.frames import FrameTree
+from graphloc.measurements import FixStatus, Gnss
+from graphloc.pipeline import RunResult
+from graphloc.trajectory import State, Trajectory, read_tum, write_tum
+
+DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+HUSKY = DATA / "robot_localization" / "husky_bag1.bag"
+PNG = b"\x89PNG\r\n\x1a\n"
+WINDOW = (1030.0, 1050.0)
+
+
+def circle(t: np.ndarray, radius: float = 50.0, period: float = 120.0) -> Trajectory:
+    """Ground truth: a car on a circle, heading along the tangent."""
+    w = 2 * np.pi / period
+    pos = np.c_[radius * np.cos(w * t), radius * np.sin(w * t), np.zeros_like(t)]
+    yaw = w * t + np.pi / 2
+    q = np.c_[np.zeros_like(t), np.zeros_like(t), np.sin(yaw / 2), np.cos(yaw / 2)]
+    z3 = np.zeros((len(t), 3))
+    return Trajectory(t, pos, q, z3, z3.copy(), None)
+
+
+def noisy(truth: Trajectory, sigma: float, seed: int, drift_in: tuple[float, float] | None = None):
+    """The truth plus Gaussian noise of ``sigma`` per axis (covariance to match), and a
+    sideways drift growing 0.2 m/s inside ``drift_in``."""
+    rng = np.random.default_rng(seed)
+    err = rng.normal(scale=sigma, size=truth.position.shape)
+    if drift_in is not None:
+        a, b = drift_in
+        err[:, 1] += 0.2 * (truth.t - a) * ((truth.t >= a) & (truth.t < b))
+    cov = np.tile(np.diag([sigma**2] * 3 + [1e-3] * 3), (len(truth), 1, 1))
+    return Trajectory(truth.t, truth.position + err, truth.orientation, truth.linear_velocity,
+                      truth.angular_velocity, cov)
+
+
+def fake_run(name: str, online: Trajectory, smoothed: Trajectory | None) -> RunResult:
+    return RunResult(
+        name=name, online=online, smoothed=smoothed, summary={"fused": {"gps": 12}},
+        latencies=np.full(len(online), 2e-3), wall_time=0.5, log_duration=100.0,
+    )
+
+
+@pytest.fixture(scope="module")
+def result_dir(tmp_path_factory):
+    t_ref = np.arange(1000.0, 1100.0, 1.0)  # ground truth at 1 Hz
+    t_est = np.round(np.arange(1000.0, 1100.0, 0.05), 6)  # estimates at 20 Hz
+    truth = circle(t_est)
+    runs = {
+        "ekf": fake_run("ekf", noisy(truth, 0.3, 1, WINDOW), None),
+        "isam2": fake_run("isam2", noisy(truth, 0.5, 2, WINDOW), noisy(truth, 0.1, 3)),
+    }
+    result = evaluate_runs(runs, circle(t_ref), windows=[WINDOW])
+    out = tmp_path_factory.mktemp("compare")
+    files = write_report(result, out)
+    return result, out, files
+
+
+def test_every_trajectory_is_measured_online_and_smoothed(result_dir):
+    result, _, _ = result_dir
+    assert [e.label for e in result.evaluated] == ["ekf", "isam2", "isam2 (smoothed)"]
+    m = result.metrics()
+    # ATE of white noise of sigma per axis in 3D: RMSE ~ sqrt(3) sigma, outside the drift.
+    assert m["isam2 (smoothed)"].ate["rmse"] == pytest.approx(np.sqrt(3) * 0.1, rel=0.2)
+    assert m["ekf"].dropouts["outside"]["rmse"] == pytest.approx(np.sqrt(3) * 0.3, rel=0.25)
+    # The drift reaches 0.2 m/s * 19 s = 3.8 m at the last reference stamp in the window.
+    assert m["ekf"].dropouts["windows"][0]["ate"]["final"] == pytest.approx(3.8, abs=1.0)
+    assert m["isam2 (smoothed)"].dropouts["inside"]["rmse"] < 0.5
+    assert m["ekf"].matched == 100
+
+
+def test_plots_are_png_files(result_dir):
+    _, out, files = result_dir
+    for name in ("trajectories.png", "errors.png", "ate.png"):
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 10_000, name
+    assert files["errors_png"] == str(out / "errors.png")
+
+
+def test_report_has_the_metrics_tables(result_dir):
+    result, out, _ = result_dir
+    text = (out / "report.md").read_text()
+    m = result.metrics()
+    for label, metrics in m.items():
+        row = next(line for line in text.splitlines() if line.startswith(f"| {label} | 100 |"))
+        assert f"| {metrics.ate['rmse']:.3f} |" in row
+        assert f"| {metrics.final_drift:.3f} |" in row
+    assert "## Dropouts" in text and "## Consistency" in text and "## Run time" in text
+    assert "| ekf | 200.0 |" in text  # real-time factor 100 s / 0.5 s
+    assert "![errors](errors.png)" in text
+
+
+def test_metrics_json_holds_the_same_figures(result_dir):
+    result, out, _ = result_dir
+    doc = json.loads((out / "metrics.json").read_text())
+    smoothed = doc["trajectories"]["isam2 (smoothed)"]["metrics"]
+    expected = result.metrics()["isam2 (smoothed)"].ate["rmse"]
+    assert smoothed["ate"]["rmse"] == pytest.approx(expected)
+    assert doc["runs"]["ekf"]["timing"]["latency_ms_p50"] == pytest.approx(2.0)
+    assert doc["runs"]["ekf"]["summary"] == {"fused": {"gps": 12}}
+    assert doc["windows"] == [list(WINDOW)]
+    assert set(smoothed["rpe"]) == {"10m", "50m", "100m"}
+
+
+def test_trajectories_are_written_as_graphloc_run_names_them(result_dir):
+    result, out, _ = result_dir
+    for name, kind, traj in (("ekf", "online", result.runs["ekf"].online),
+                             ("isam2", "smoothed", result.runs["isam2"].smoothed)):
+        back = read_tum(out / f"{name}.{kind}.tum")
+        np.testing.assert_allclose(back.position, traj.position, atol=1e-6)
+    assert not (out / "ekf.smoothed.tum").exists()
+    assert len(read_tum(out / "reference.tum")) == 100
+
+
+def test_report_without_reference_still_has_trajectories_and_timing(tmp_path):
+    t = np.arange(0.0, 10.0, 0.1)
+    result = evaluate_runs({"ekf": fake_run("ekf", circle(t), None)}, None, windows=[(2.0, 4.0)])
+    write_report(result, tmp_path)
+    assert (tmp_path / "trajectories.png").read_bytes().startswith(PNG)
+    assert not (tmp_path / "errors.png").exists()
+    text = (tmp_path / "report.md").read_text()
+    assert "No reference trajectory" in text and "| ekf |" in text
+
+
+# --- compare() through the real pipeline -------------------------------------------------
+
+
+class GnssEcho:
+    """A stand-in smoother: its online estimate is the newest fix, its smoothed trajectory
+    the truth it was built with. Named isam2 so that the pipeline treats it as offline."""
+
+    name = "isam2"
+
+    def __init__(self, truth: Trajectory):
+        self.truth = truth
+        self.last: State | None = None
+
+    def process(self, m):
+        if not isinstance(m, Gnss):
+            return None
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+        self.last = State(m.t, m.position, q, np.zeros(3), np.zeros(3),
+                          np.diag([1.0, 1.0, 1.0, 0.1, 0.1, 0.1]))
+        return self.last
+
+    def estimate(self):
+        return self.last
+
+    def finish(self):
+        return self.truth
+
+    def summary(self):
+        return {"fused": {"gps": 1}}
+
+
+def test_compare_runs_each_estimator_and_writes_the_report(tmp_path):
+    t = np.arange(0.0, 60.0, 0.1)
+    truth = circle(t)
+    rng = np.random.default_rng(0)
+    fixes = [
+        Gnss(ti, "gps", "gps_link", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX,
+             p + rng.normal(size=3))
+        for ti, p in zip(t, truth.position, strict=True)
+    ]
+    seen = []
+    result = compare(
+        iter(fixes),  # a one-shot iterable: compare must keep it for every estimator
+        {"isam2": lambda: GnssEcho(truth), "other": lambda: GnssEcho(truth)},
+        reference=truth.slice(slice(None, None, 10)),
+        windows=[(20.0, 30.0)],
+        out_dir=tmp_path,
+        progress=lambda name, stamp: seen.append(name),
+    )
+    assert seen.count("isam2") == seen.count("other") == len(fixes)
+    m = result.metrics()
+    assert m["isam2 (smoothed)"].ate["rmse"] == pytest.approx(0.0, abs=1e-9)
+    assert m["isam2"].ate["rmse"] == pytest.approx(np.sqrt(3), rel=0.2)  # unit noise, 3 axes
+    assert m["isam2"].nees["mean"] == pytest.approx(3.0, rel=0.25)
+    assert (tmp_path / "isam2.online.tum").exists() and (tmp_path / "isam2.smoothed.tum").exists()
+    assert "| isam2 (smoothed) |" in (tmp_path / "report.md").read_text()
+
+
+# --- references --------------------------------------------------------------------------
+
+
+def test_load_reference_from_a_tum_file_and_from_withheld_fixes(tmp_path):
+    truth = circle(np.arange(5.0))
+    write_tum(tmp_path / "gt.tum", truth)
+    back = load_reference(str(tmp_path / "gt.tum"))
+    np.testing.assert_allclose(back.position, truth.position, atol=1e-6)
+    fix = Gnss(1.0, "gps", "gps", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX, np.ones(3))
+    fused = Gnss(0.5, "gps", "gps", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX, np.zeros(3))
+    assert len(load_reference("withheld", withheld=[fix], measurements=[fused])) == 1
+    both = load_reference("gnss", withheld=[fix], measurements=[fused, truth.state(0)])
+    np.testing.assert_allclose(both.t, [0.5, 1.0])
+    assert len(load_reference("gnss:gps", withheld=[fix])) == 1
+    with pytest.raises(LogError):
+        load_reference("gnss:other", withheld=[fix])
+    with pytest.raises(LogError):
+        load_reference("withheld", withheld=[])
+    with pytest.raises(LogError, match="not found"):
+        load_reference(str(tmp_path / "missing.tum"))
+
+
+def test_reference_from_a_log_topic():
+    ref = reference_from_topic(HUSKY, "/husky_velocity_controller/odom")
+    assert len(ref) == 3952  # the bag's message count for the topic
+    assert np.all(np.diff(ref.t) >= 0)
+    assert ref.t[0] == pytest.approx(1432235498.027976, abs=1e-6)  # header stamp, not receipt
+    np.testing.assert_allclose(ref.position[0], [8.251563, -0.304893, 0.0], atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(ref.orientation, axis=1), 1.0, atol=1e-6)
+    assert ref.pose_covariance is not None and ref.pose_covariance.shape == (3952, 6, 6)
+
+
+def test_reference_topic_errors_name_the_topic():
+    with pytest.raises(LogError, match="no topic '/ground_truth'") as exc:
+        reference_from_topic(HUSKY, "/ground_truth")
+    assert exc.value.key == "/ground_truth"
+    with pytest.raises(LogError, match="must be one of"):
+        reference_from_topic(HUSKY, "/imu/data")
+
+
+def test_dropout_windows_are_absolute_and_merged():
+    drops = [Drop(sensor="gps", start=50, end=80), Drop(sensor="*", start=10, end=20),
+             Drop(sensor="odom", start=50, end=80)]
+    assert dropout_windows(drops, 1000.0) == [(1010.0, 1020.0), (1050.0, 1080.0)]
+
+
+def test_gnss_lever_arm_from_the_static_transforms():
+    tree = FrameTree([StaticTransform(parent="base_link", child="gps_link",
+                                      translation=(0.3, 0.0, 1.2))])
+    fix = Gnss(1.0, "gps", "gps_link", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX, None)
+    np.testing.assert_allclose(gnss_lever_arm([fix], tree), [0.3, 0.0, 1.2])
+    other = Gnss(1.0, "gps", "antenna", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX, None)
+    assert gnss_lever_arm([other], tree) is None
+    assert gnss_lever_arm([], tree) is None
+
+
+def test_withheld_kitti_fixes_are_a_reference_inside_the_drop_window():
+    import gtsam
+
+    from graphloc.evaluation.metrics import window_masks
+    from graphloc.sources import open_stream
+
+    stream = open_stream("kitti", None, drops=["gps:100-160"])
+    measurements = list(stream)
+    windows = dropout_windows(stream.drops, stream.start_time)
+    rows = np.loadtxt(gtsam.findExampleDataFile("KittiGps_converted.txt"), delimiter=",",
+                      skiprows=1)
+    rel = rows[:, 0] - stream.start_time
+    inside = (rel >= 100) & (rel < 160)
+
+    withheld = load_reference("withheld", withheld=stream.withheld)
+    assert len(withheld) == inside.sum() == 60
+    assert window_masks(withheld.t, windows)[0].all()
+    np.testing.assert_allclose(withheld.position, rows[inside, 1:4], atol=1e-9)
+    assert np.all(np.isnan(withheld.orientation))
+    full = load_reference("gnss", withheld=stream.withheld, measurements=measurements)
+    np.testing.assert_allclose(full.t, rows[:, 0])
+
+
+@pytest.mark.parametrize("name, fmt", [("gt.mcap", "mcap"), ("gt.bag", "ros1")])
+def test_reference_from_a_ground_truth_topic_written_by_graphloc(tmp_path, name, fmt):
+    from graphloc.bagwriter import BagWriter
+
+    truth = circle(np.arange(100.0, 110.0, 0.5))
+    truth.pose_covariance = np.tile(np.diag([0.01, 0.02, 0.03, 1e-4, 1e-4, 1e-4]),
+                                    (len(truth), 1, 1))
+    with BagWriter(tmp_path / name, fmt) as w:
+        for i in range(len(truth)):
+            s = truth.state(i)
+            w.write("/ground_truth", "nav_msgs/msg/Odometry",
+                    w.msg.odometry_from_state(s, "map", "base_link"), s.t)
+    ref = reference_from_topic(tmp_path / name, "/ground_truth")
+    np.testing.assert_allclose(ref.t, truth.t, atol=1e-9)
+    np.testing.assert_allclose(ref.position, truth.position, atol=1e-9)
+    np.testing.assert_allclose(ref.orientation, truth.orientation, atol=1e-9)
+    np.testing.assert_allclose(ref.pose_covariance, truth.pose_covariance, atol=1e-12)
+    assert load_reference("/ground_truth", log=tmp_path / name).t[0] == pytest.approx(100.0)
