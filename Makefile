@@ -14,7 +14,7 @@ $(BIN)/graphloc: pyproject.toml
 	touch $@
 
 demo: $(BIN)/graphloc
-	$(BIN)/graphloc inspect kitti
+	$(BIN)/graphloc demo -o demo-output
 
 test: $(BIN)/graphloc
 	$(BIN)/python -m pytest -q

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -93,6 +93,33 @@ def _flat(cov: np.ndarray | Sequence[float] | None, n: int) -> np.ndarray:
     if a.size != n * n:
         raise ValueError(f"a {n}x{n} covariance has {n * n} entries, got {a.size}")
     return a
+
+
+def stamps_to_nanoseconds(t: np.ndarray) -> np.ndarray:
+    """``to_nanoseconds`` over an array (int64), the same value for each element."""
+    t = np.asarray(t, dtype=np.float64)
+    sec = np.floor(t)
+    return sec.astype(np.int64) * 1_000_000_000 + np.round((t - sec) * 1e9).astype(np.int64)
+
+
+_sentinel_count = 0
+
+
+def _sentinels(n: int, dtype: np.dtype) -> np.ndarray:
+    """n numbers whose bytes are unlikely anywhere else in a message: 1 + k * 2^-40 (float64)
+    or 1 + k * 2^-20 (float32), k counting up across calls."""
+    global _sentinel_count
+    k = np.arange(_sentinel_count + 1, _sentinel_count + 1 + n, dtype=np.float64)
+    _sentinel_count += n
+    step = 2.0**-20 if dtype == np.float32 else 2.0**-40
+    return (1.0 + (k % 2**19) * step).astype(dtype)
+
+
+def _find_once(data: bytes, pattern: bytes, what: str) -> int:
+    at = data.find(pattern)
+    if at < 0 or data.find(pattern, at + 1) >= 0:
+        raise ValueError(f"{what} is not at one place in the serialized template")
+    return at
 
 
 class Messages:
@@ -309,6 +336,55 @@ class BagWriter:
         self._writer.write(
             self._connections[topic], to_nanoseconds(t), self._serialize(msg, msgtype)
         )
+
+    def serialize(self, msgtype: str, msg: Any) -> memoryview:
+        return self._serialize(msg, msgtype)
+
+    def serialize_many(
+        self, msgtype: str, build: Callable[..., Any], t: np.ndarray, **columns: np.ndarray
+    ) -> np.ndarray:
+        """Serialize N messages of one fixed layout at once: an (N, size) uint8 array.
+
+        ``build(t, **values)`` makes one message with ``self.msg`` from a stamp and one row
+        of each column ((N,) or (N, k) arrays; float32 columns fill float32 fields). The
+        layout must not depend on the values (fixed frame ids and array sizes), as with
+        Imu, NavSatFix, Odometry and AckermannDriveStamped. rosbags serializes one template
+        whose numbers are unique sentinels, which locates every number's bytes; numpy then
+        writes all rows' numbers there. The first and last rows are checked against
+        rosbags' own serialization of the same values.
+        """
+        t = np.asarray(t, dtype=np.float64)
+        n = len(t)
+        cols = {k: np.asarray(v) for k, v in columns.items()}
+        cols = {k: v if v.dtype == np.float32 else v.astype(np.float64) for k, v in cols.items()}
+        marks = {k: _sentinels(int(np.prod(v.shape[1:], dtype=int)), v.dtype).reshape(v.shape[1:])
+                 for k, v in cols.items()}
+        t_mark = 1_234_567_890.5
+        template = bytes(self._serialize(build(t_mark, **marks), msgtype))
+        out = np.empty((n, len(template)), dtype=np.uint8)
+        out[:] = np.frombuffer(template, dtype=np.uint8)
+        ns_mark = to_nanoseconds(t_mark)
+        stamp_mark = np.array(divmod(ns_mark, 1_000_000_000), dtype="<u4").tobytes()
+        at = _find_once(template, stamp_mark, "the header stamp")
+        sec, nanosec = np.divmod(stamps_to_nanoseconds(t), 1_000_000_000)
+        out[:, at:at + 8] = np.column_stack([sec, nanosec]).astype("<u4").view(np.uint8)
+        for k, v in cols.items():
+            flat = v.reshape(n, -1)
+            le = flat.astype(flat.dtype.newbyteorder("<"))
+            width = flat.dtype.itemsize
+            for j, mark in enumerate(marks[k].reshape(-1)):
+                at = _find_once(template, mark.astype(mark.dtype.newbyteorder("<")).tobytes(),
+                                f"{k}[{j}]")
+                out[:, at:at + width] = le[:, j:j + 1].view(np.uint8)
+        for i in {0, n - 1} if n else ():
+            row = {k: v[i] for k, v in cols.items()}
+            if bytes(self._serialize(build(float(t[i]), **row), msgtype)) != out[i].tobytes():
+                raise RuntimeError(f"bulk serialization of {msgtype} differs from rosbags'")
+        return out
+
+    def write_serialized(self, topic: str, data: bytes | memoryview, t_ns: int) -> None:
+        """Record already serialized bytes (``add_topic`` first) at log time ``t_ns``."""
+        self._writer.write(self._connections[topic], t_ns, data)
 
     def write_tf_static(self, transforms: Sequence[StaticTransform], t: float,
                         topic: str = "/tf_static") -> None:

@@ -7,6 +7,7 @@ nothing prints a traceback.
 from __future__ import annotations
 
 import functools
+import shutil
 import json
 import sys
 from collections.abc import Callable
@@ -27,7 +28,7 @@ app = typer.Typer(
     help="Localize an Ackermann vehicle: factor-graph smoothing against a robot_localization EKF.",
 )
 console = Console(stderr=True)
-out = Console()
+out = Console(width=max(shutil.get_terminal_size().columns, 110))
 
 PROJECT_CONFIG = Path(__file__).resolve().parents[1] / "config"
 
@@ -244,7 +245,7 @@ def _print_comparison(result, output: Path) -> None:
         table.add_column(col, justify="right" if col != "estimate" else "left")
     for ev in result.evaluated:
         m = ev.metrics
-        run = result.runs[ev.name]
+        run = result.runs[ev.estimator]
         p99 = run.summary["timing"]["update_latency_ms_p99"]
         if m is None:
             table.add_row(ev.label, ev.error or "-", "", "", "", f"{run.real_time_factor:.0f}x",

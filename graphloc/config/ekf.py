@@ -27,7 +27,8 @@ def _square15(value: object, name: str) -> tuple[tuple[float, ...], ...]:
 
 
 class EkfConfig(Model):
-    """frequency (Hz) of the prediction timer, sensor_timeout (s), and the 15x15 matrices."""
+    """robot_localization's filter parameters, under its names: frequency (Hz) of the timer,
+    sensor_timeout (s), the 15x15 process noise and initial covariance, initial_state."""
 
     frequency: float = 30.0
     sensor_timeout: float | None = None  # None: 1 / frequency, as robot_localization
@@ -38,6 +39,15 @@ class EkfConfig(Model):
         [1e-9] * 15, "initial_estimate_covariance"
     )
     dynamic_process_noise_covariance: bool = False
+    initial_state: tuple[float, ...] | None = None  # 15 values; None: zeros
+
+    @field_validator("initial_state")
+    @classmethod
+    def _state15(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if v is not None and (len(v) != 15 or not all(np.isfinite(v))):
+            raise ValueError("initial_state needs 15 finite values (x y z roll pitch yaw vx "
+                             "vy vz vroll vpitch vyaw ax ay az)")
+        return v
 
     @field_validator("process_noise_covariance", "initial_estimate_covariance", mode="before")
     @classmethod

@@ -21,6 +21,9 @@ class GraphConfig(Model):
     factorization: Literal["QR", "CHOLESKY"] = "QR"  # CHOLESKY fails on IMU graphs (notes)
     relinearize_threshold: float = 0.1
     relinearize_skip: int = 10
+    # Only look for relinearization along the path the new factors touch (cheaper updates).
+    partial_relinearization_check: bool = True
+    wildfire_threshold: float = 0.001  # back-substitution stops below this change
     batch_max_iterations: int = 100
     # Start-up: GNSS heading needs this much antenna motion between two fixes.
     heading_baseline: float = 5.0  # m

@@ -39,9 +39,11 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
 
 
 def _validation_error(exc: ValidationError, path: Path) -> ConfigError:
-    err = exc.errors()[0]
+    # An unknown key (a typo) explains the missing one it displaces: report it first.
+    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    err = errors[0]
     key = ".".join(str(p) for p in err["loc"]) or None
-    more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
     return ConfigError(f"{err['msg']}{more}", path, key)
 
 
@@ -89,7 +91,7 @@ def load_config(
     file whose transforms are added to the configuration's own."""
     path = Path(path)
     data = read_yaml(path)
-    if is_robot_localization(data) and "sensors" not in data:
+    if "robot_localization" not in data and "sensors" not in data and is_robot_localization(data):
         raw = read_robot_localization(data, path, node)
     else:
         raw = _graphloc_dict(dict(data), path, node)

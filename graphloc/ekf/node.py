@@ -64,14 +64,16 @@ class Ekf:
         self.name = "ekf_rts" if rts else "ekf"
         self.config = config
         ekf = config.ekf
-        initial = getattr(ekf, "initial_state", None)
+        initial = ekf.initial_state
         self.filter = Filter(ekf.Q, ekf.P0, None if initial is None else np.array(initial),
                              ekf.dynamic_process_noise_covariance)
         self.models = SensorModels(config, frames)
         self.period = 1.0 / ekf.frequency
         self.sensor_timeout = ekf.timeout
-        self._queue: list[tuple[float, int, Part]] = []
+        self._queue: list[tuple[float, int, int, Part]] = []  # (stamp, seq, message, part)
         self._seq = 0
+        self._messages = 0
+        self._joint_cache: dict[tuple[int, ...], tuple[tuple[np.ndarray, ...], Part]] = {}
         self._t0: float | None = None
         self._k = 0  # next tick: t0 + k * period
         self._last_published = -math.inf
@@ -104,8 +106,9 @@ class Ekf:
         if st.last_stamp is not None:
             st.longest_silence = max(st.longest_silence, m.t - st.last_stamp)
         st.last_stamp = m.t if st.last_stamp is None else max(st.last_stamp, m.t)
+        self._messages += 1
         for part in self.models.parts(m, self.filter.x):
-            heapq.heappush(self._queue, (part.t, self._seq, part))
+            heapq.heappush(self._queue, (part.t, self._seq, self._messages, part))
             self._seq += 1
         return out
 
@@ -169,7 +172,16 @@ class Ekf:
         q = self._queue
         if q:
             while q and q[0][0] <= now:
-                self._process(heapq.heappop(q)[2])
+                _, _, msg, part = heapq.heappop(q)
+                group = [part]
+                # The parts of one message that no gate can reject are fused in one update:
+                # with a linear H and independent noise that equals fusing them one after
+                # another (the gates are what makes the order matter), at a third the cost.
+                if part.threshold == math.inf and part.lever is None:
+                    while (q and q[0][2] == msg and q[0][3].threshold == math.inf
+                           and q[0][3].lever is None):
+                        group.append(heapq.heappop(q)[3])
+                self._process(group)
         elif f.initialized and now - f.time >= self.sensor_timeout:
             self._predict(now - f.time)
             f.time = now
@@ -190,33 +202,67 @@ class Ekf:
         return None
 
     # -- filter_base::processMeasurement -----------------------------------------------------
-    def _process(self, part: Part) -> None:
+    def _process(self, parts: list[Part]) -> None:
+        """Parts of one message, same stamp: predict to it if it is ahead, then correct."""
         f = self.filter
-        st = self.stats[part.sensor]
-        finite = np.isfinite(part.z)
-        if not finite.all():
-            st.nan_fields_dropped += int((~finite).sum())
-            part = _subset(part, finite)
-            if part is None:
-                return
+        clean = []
+        for part in parts:
+            finite = np.isfinite(part.z)
+            if not finite.all():
+                self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
+                part = _subset(part, finite)
+            if part is not None:
+                clean.append(part)
+        if not clean:
+            return
         if not f.initialized:
-            f.initialize(part.idx, part.z, part.R, part.lever)
-            f.time = part.t
+            first = clean.pop(0)
+            f.initialize(first.idx, first.z, first.R, first.lever)
+            f.time = first.t
             if self._history is not None:
                 self._history.open()
-            self._count(st, part)
-            return
-        dt = part.t - f.time
+            self._count(first)
+            if not clean:
+                return
+        t = clean[0].t
+        dt = t - f.time
         if dt > 0:
             self._predict(dt)
         elif dt < 0:
-            st.older_than_filter += 1
+            for part in clean:
+                self.stats[part.sensor].older_than_filter += 1
+        part = clean[0] if len(clean) == 1 else self._joint(clean)
         if f.correct(part.idx, part.z, part.R, part.threshold, part.angle_pos, part.lever):
-            self._count(st, part)
+            for part in clean:
+                self._count(part)
         else:
-            st.rejected += 1
+            for part in clean:
+                self.stats[part.sensor].rejected += 1
         if dt >= 0:
-            f.time = part.t
+            f.time = t
+
+    def _joint(self, parts: list[Part]) -> Part:
+        """One part stacking several (block-diagonal R; layouts and R cached by identity)."""
+        key = tuple(id(p.R) for p in parts)
+        hit = self._joint_cache.get(key)
+        if hit is None or any(a is not p.R for a, p in zip(hit[0], parts, strict=True)):
+            idx = np.concatenate([p.idx for p in parts])
+            r = np.zeros((len(idx), len(idx)))
+            angle_pos: list[int] = []
+            k = 0
+            for p in parts:
+                n = len(p.idx)
+                r[k:k + n, k:k + n] = p.R
+                angle_pos += [k + a for a in (p.angle_pos or ())]
+                k += n
+            if len(self._joint_cache) > 1024:
+                self._joint_cache.clear()
+            hit = self._joint_cache[key] = (tuple(p.R for p in parts), Part(
+                parts[0].t, parts[0].sensor, parts[0].group, idx, idx, r, math.inf,
+                tuple(angle_pos) or None))
+        tmpl = hit[1]
+        return Part(parts[0].t, tmpl.sensor, tmpl.group, tmpl.idx,
+                    np.concatenate([p.z for p in parts]), tmpl.R, math.inf, tmpl.angle_pos)
 
     def _predict(self, dt: float) -> None:
         if dt > _MAX_DELTA:
@@ -228,8 +274,8 @@ class Ekf:
         if h is not None:
             h.open(jac, dt, scale, self.filter.x)
 
-    @staticmethod
-    def _count(st: SensorStats, part: Part) -> None:
+    def _count(self, part: Part) -> None:
+        st = self.stats[part.sensor]
         st.fused += 1
         st.by_part[part.group] = st.by_part.get(part.group, 0) + 1
 
@@ -241,12 +287,13 @@ class Ekf:
     def _make_state(t: float, x: np.ndarray, p: np.ndarray) -> State:
         return State(
             t=float(t),
-            position=x[:3].copy(),
-            orientation=rpy_quaternion(float(x[ROLL]), float(x[PITCH]), float(x[YAW])),
-            linear_velocity=x[VX:VX + 3].copy(),
-            angular_velocity=x[VX + 3:VX + 6].copy(),
-            pose_covariance=p[:6, :6].copy(),
-            twist_covariance=p[VX:VX + 6, VX:VX + 6].copy(),
+            # Views: the filter replaces x and P at every step, never writes into them.
+            position=x[:3],
+            orientation=rpy_quaternion(x.item(ROLL), x.item(PITCH), x.item(YAW)),
+            linear_velocity=x[VX:VX + 3],
+            angular_velocity=x[VX + 3:VX + 6],
+            pose_covariance=p[:6, :6],
+            twist_covariance=p[VX:VX + 6, VX:VX + 6],
         )
 
 

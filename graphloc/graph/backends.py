@@ -24,6 +24,10 @@ def isam2_params(cfg: GraphConfig) -> gtsam.ISAM2Params:
     p.setFactorization(cfg.factorization)
     p.setRelinearizeThreshold(cfg.relinearize_threshold)
     p.relinearizeSkip = cfg.relinearize_skip
+    p.enablePartialRelinearizationCheck = cfg.partial_relinearization_check
+    gn = gtsam.ISAM2GaussNewtonParams()
+    gn.setWildfireThreshold(cfg.wildfire_threshold)
+    p.setOptimizationParams(gn)
     return p
 
 

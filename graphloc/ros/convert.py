@@ -11,12 +11,13 @@ The rospy message classes are passed in, so this module itself never imports ROS
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from graphloc.config import Sensor
-from graphloc.frames import Transform, quat_to_matrix
+from graphloc.config import Frames, Sensor
+from graphloc.frames import Transform, matrix_to_quat, quat_to_matrix
 from graphloc.measurements import Measurement
 from graphloc.sources.msgtypes import typestore
 from graphloc.sources.rosbag import CONVERTERS, MSGTYPES
@@ -81,6 +82,24 @@ def state_transform(state: State) -> Transform:
                      np.asarray(state.position, dtype=float))
 
 
+def world_transform(
+    state: State, frames: Frames, odom_base: Callable[[], Transform | None]
+) -> tuple[str, str, Transform] | None:
+    """(parent, child, parent <- child) of the transform robot_localization broadcasts.
+
+    world_frame == odom_frame: odom -> base_link, the state itself. world_frame ==
+    map_frame: map -> odom = (map <- base_link) (odom <- base_link)^-1, with odom <- base_link
+    from tf (``odom_base``; None if it is not there: nothing to publish).
+    """
+    world_base = state_transform(state)
+    if frames.world_frame == frames.map_frame and frames.map_frame != frames.odom_frame:
+        ob = odom_base()
+        if ob is None:
+            return None
+        return frames.map_frame, frames.odom_frame, world_base @ ob.inverse()
+    return frames.world_frame, frames.base_link_frame, world_base
+
+
 def transform_from_msg(tf: Any) -> Transform:
     """A geometry_msgs/Transform (parent <- child) as a graphloc Transform."""
     r, t = tf.rotation, tf.translation
@@ -90,8 +109,6 @@ def transform_from_msg(tf: Any) -> Transform:
 def transform_msg(stamped_cls: Any, time_cls: Any, t: float, parent: str, child: str,
                   transform: Transform) -> Any:
     """geometry_msgs/TransformStamped parent <- child."""
-    from graphloc.frames import matrix_to_quat
-
     msg = stamped_cls()
     msg.header.stamp = stamp(time_cls, t)
     msg.header.frame_id = parent

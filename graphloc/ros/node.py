@@ -33,9 +33,9 @@ from graphloc.ros.convert import (
     measurement_from_bytes,
     odometry_msg,
     ros1_type,
-    state_transform,
     transform_from_msg,
     transform_msg,
+    world_transform,
 )
 from graphloc.ros.live import EstimatorFactory, LiveFilter
 from graphloc.ros.params import config_from_parameters
@@ -143,21 +143,16 @@ class GraphlocNode:
             self._publish_diagnostics(now)
 
     def _publish_tf(self, state: Any) -> None:
-        world_base = state_transform(state)
-        if self.world == self.map and self.map != self.odom:
-            # map -> odom = map <- base_link * (odom <- base_link)^-1, as robot_localization.
-            odom_base = self._lookup(self.odom, self.base_link)
-            if odom_base is None:
-                self.tf_failures += 1
-                rospy.logwarn_throttle(10.0, f"no {self.odom} -> {self.base_link} transform; "
-                                       f"not publishing {self.map} -> {self.odom}")
-                return
-            tf = transform_msg(TransformStamped, rospy.Time, state.t, self.map, self.odom,
-                               world_base @ odom_base.inverse())
-        else:
-            tf = transform_msg(TransformStamped, rospy.Time, state.t, self.world,
-                               self.base_link, world_base)
-        self.tf_pub.sendTransform(tf)
+        tf = world_transform(state, self.config.frames,
+                             lambda: self._lookup(self.odom, self.base_link))
+        if tf is None:
+            self.tf_failures += 1
+            rospy.logwarn_throttle(10.0, f"no {self.odom} -> {self.base_link} transform; "
+                                   f"not publishing {self.map} -> {self.odom}")
+            return
+        parent, child, transform = tf
+        self.tf_pub.sendTransform(transform_msg(TransformStamped, rospy.Time, state.t,
+                                                parent, child, transform))
 
     def _publish_diagnostics(self, now: float) -> None:
         status = self.live.status(now)

@@ -26,7 +26,15 @@ from typing import Any
 import numpy as np
 import yaml
 
-from graphloc.bagwriter import ACKERMANN, FORMATS, IMU, NAVSATFIX, ODOMETRY, BagWriter
+from graphloc.bagwriter import (
+    ACKERMANN,
+    FORMATS,
+    IMU,
+    NAVSATFIX,
+    ODOMETRY,
+    BagWriter,
+    stamps_to_nanoseconds,
+)
 from graphloc.config import STATE_FIELDS, StaticTransform, load_config
 from graphloc.errors import LogError
 from graphloc.sim.scenarios import Scenario, load_scenario
@@ -41,7 +49,6 @@ from graphloc.sim.sensors import (
     simulate_imu,
 )
 from graphloc.sim.vehicle import Truth, drive
-from graphloc.trajectory import State, write_tum
 
 _SUFFIX = {"mcap": ".mcap", "ros1": ".bag", "sqlite3": ""}
 
@@ -141,8 +148,8 @@ def simulate(
 
     counts = _write_log(log, fmt, sc, truth, chassis, imus, gnss,
                         lambda f: report(0.3 + 0.65 * f))
-    gt = sample_indices(truth, sc.ground_truth.rate)
-    write_tum(truth_path, [_truth_state(truth, i, sc.start_time) for i in gt])
+    report(0.95)
+    write_truth_tum(truth_path, truth, sc.ground_truth.rate, sc.start_time)
     config_path.write_text(config_yaml(sc, log.name), encoding="utf-8")
     load_config(config_path)  # what we write must load
     report(1.0)
@@ -153,29 +160,30 @@ def simulate(
     )
 
 
-def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
-
-
-def _truth_state(truth: Truth, i: int, start_time: float) -> State:
-    return State(
-        t=start_time + float(truth.t[i]),
-        position=truth.position[i],
-        orientation=np.array(_yaw_quat(float(truth.yaw[i]))),
-        linear_velocity=np.array([truth.speed[i], truth.lateral_velocity[i], 0.0]),
-        angular_velocity=np.array([0.0, 0.0, truth.yaw_rate[i]]),
-    )
+def write_truth_tum(path: Path, truth: Truth, rate: float, start_time: float) -> None:
+    """The ground truth at ``rate`` as a TUM file, in graphloc.trajectory's format (written
+    in one go: TrajectoryWriter flushes every row)."""
+    i = sample_indices(truth, rate)
+    rows = np.column_stack([start_time + truth.t[i], truth.position[i], _yaw_quats(truth.yaw[i])])
+    np.savetxt(path, rows, fmt=["%.9f"] + ["%.6f"] * 7, header="t x y z qx qy qz qw",
+               comments="# ")
 
 
 # --- the log -------------------------------------------------------------------------------
 
 
 class _Channel:
-    """One topic's messages: stamps (s from the start) and a builder of message i."""
+    """One topic's messages: stamps (s from the start), a builder of one message from a
+    stamp and one row of each column, and the columns (see BagWriter.serialize_many)."""
 
-    def __init__(self, topic: str, msgtype: str, t: np.ndarray, build: Callable[[float, int],
-                 Any]):
+    def __init__(self, topic: str, msgtype: str, t: np.ndarray, build: Callable[..., Any],
+                 **columns: np.ndarray):
         self.topic, self.msgtype, self.t, self.build = topic, msgtype, t, build
+        self.columns = columns
+
+
+def _yaw_quats(yaw: np.ndarray) -> np.ndarray:
+    return np.column_stack([0.0 * yaw, 0.0 * yaw, np.sin(yaw / 2.0), np.cos(yaw / 2.0)])
 
 
 def _channels(w: BagWriter, sc: Scenario, truth: Truth, chassis: ChassisData | None,
@@ -184,49 +192,68 @@ def _channels(w: BagWriter, sc: Scenario, truth: Truth, chassis: ChassisData | N
     base = sc.base_link_frame
     out: list[_Channel] = []
 
-    # Ground truth. tolist() first: indexing Python lists is much cheaper than numpy.
     gi = sample_indices(truth, sc.ground_truth.rate)
-    pos, yaw = truth.position[gi].tolist(), truth.yaw[gi].tolist()
-    vx, vy, wz = (truth.speed[gi].tolist(), truth.lateral_velocity[gi].tolist(),
-                  truth.yaw_rate[gi].tolist())
-    frame = sc.ground_truth.frame
-    out.append(_Channel(sc.ground_truth.topic, ODOMETRY, truth.t[gi], lambda t, i: m.odometry(
-        t, frame, base, pos[i], _yaw_quat(yaw[i]), (vx[i], vy[i], 0.0), (0.0, 0.0, wz[i]))))
+    zeros = np.zeros(len(gi))
+    gt_frame = sc.ground_truth.frame
+    out.append(_Channel(
+        sc.ground_truth.topic, ODOMETRY, truth.t[gi],
+        lambda t, p, q, v, w_: m.odometry(t, gt_frame, base, p, q, v, w_),
+        p=truth.position[gi], q=_yaw_quats(truth.yaw[gi]),
+        v=np.column_stack([truth.speed[gi], truth.lateral_velocity[gi], zeros]),
+        w_=np.column_stack([zeros, zeros, truth.yaw_rate[gi]]),
+    ))
 
     if chassis is not None and sc.chassis is not None:
         spec: ChassisSpec = sc.chassis
-        speed, steer = chassis.speed.tolist(), chassis.steering.tolist()
+        c = chassis
         if spec.ackermann_topic:
-            out.append(_Channel(spec.ackermann_topic, ACKERMANN, chassis.t,
-                                lambda t, i: m.ackermann(t, base, speed[i], steer[i])))
+            # float32 columns: AckermannDrive's fields are float32.
+            out.append(_Channel(
+                spec.ackermann_topic, ACKERMANN, c.t,
+                lambda t, v, d: m.ackermann(t, base, float(v), float(d)),
+                v=c.speed.astype(np.float32), d=c.steering.astype(np.float32),
+            ))
         if spec.odom_topic:
-            cpos, cyaw, tw = chassis.position.tolist(), chassis.yaw.tolist(), chassis.twist.tolist()
-            tcov, pcov = chassis.twist_covariance, chassis.pose_covariance
-            odom_frame = spec.odom_frame
-            out.append(_Channel(spec.odom_topic, ODOMETRY, chassis.t, lambda t, i: m.odometry(
-                t, odom_frame, base, cpos[i], _yaw_quat(cyaw[i]), (tw[i][0], tw[i][1], 0.0),
-                (0.0, 0.0, tw[i][2]), pcov, tcov[i])))
+            n = len(c.t)
+            zeros = np.zeros(n)
+            odom_frame, pose_cov = spec.odom_frame, c.pose_covariance
+            out.append(_Channel(
+                spec.odom_topic, ODOMETRY, c.t,
+                lambda t, p, q, v, w_, cov: m.odometry(t, odom_frame, base, p, q, v, w_,
+                                                       pose_cov, cov),
+                p=c.position, q=_yaw_quats(c.yaw),
+                v=np.column_stack([c.twist[:, 0], c.twist[:, 1], zeros]),
+                w_=np.column_stack([zeros, zeros, c.twist[:, 2]]), cov=c.twist_covariance,
+            ))
 
     for imu_spec in sc.imus:
         d = imus[imu_spec.name]
-        gyro, acc = d.angular_velocity.tolist(), d.linear_acceleration.tolist()
-        quat = None if d.orientation is None else d.orientation.tolist()
+        frame_i = imu_spec.mount.frame
         gcov, acov, qcov = (d.angular_velocity_covariance, d.linear_acceleration_covariance,
                             d.orientation_covariance)
-        frame_i = imu_spec.mount.frame
+        if d.orientation is None:
+            def build_imu(t: float, g: Any, a: Any, frame_i: str = frame_i, gcov: Any = gcov,
+                          acov: Any = acov) -> Any:
+                return m.imu(t, frame_i, g, a, gcov, acov)
 
-        def build_imu(t: float, i: int, gyro=gyro, acc=acc, quat=quat, gcov=gcov, acov=acov,
-                      qcov=qcov, frame_i=frame_i) -> Any:  # noqa: ANN001 - bound per IMU
-            return m.imu(t, frame_i, gyro[i], acc[i], gcov, acov,
-                         None if quat is None else quat[i], qcov)
+            out.append(_Channel(imu_spec.topic, IMU, d.t, build_imu,
+                                g=d.angular_velocity, a=d.linear_acceleration))
+        else:
+            def build_ahrs(t: float, g: Any, a: Any, q: Any, frame_i: str = frame_i,
+                           gcov: Any = gcov, acov: Any = acov, qcov: Any = qcov) -> Any:
+                return m.imu(t, frame_i, g, a, gcov, acov, q, qcov)
 
-        out.append(_Channel(imu_spec.topic, IMU, d.t, build_imu))
+            out.append(_Channel(imu_spec.topic, IMU, d.t, build_ahrs, g=d.angular_velocity,
+                                a=d.linear_acceleration, q=d.orientation))
 
     if gnss is not None and sc.gnss is not None:
-        lat, lon, alt = gnss.latitude.tolist(), gnss.longitude.tolist(), gnss.altitude.tolist()
         cov, status, gframe = gnss.covariance, sc.gnss.status, sc.gnss.mount.frame
-        out.append(_Channel(sc.gnss.topic, NAVSATFIX, gnss.t, lambda t, i: m.navsatfix(
-            t, gframe, lat[i], lon[i], alt[i], cov, status)))
+        out.append(_Channel(
+            sc.gnss.topic, NAVSATFIX, gnss.t,
+            lambda t, lat, lon, alt: m.navsatfix(t, gframe, float(lat), float(lon),
+                                                 float(alt), cov, status),
+            lat=gnss.latitude, lon=gnss.longitude, alt=gnss.altitude,
+        ))
     return out
 
 
@@ -238,22 +265,29 @@ def _write_log(log: Path, fmt: str, sc: Scenario, truth: Truth, chassis: Chassis
         if transforms:
             w.write_tf_static(transforms, sc.start_time)
         channels = _channels(w, sc, truth, chassis, imus, gnss)
+        rows, views = [], []
         for ch in channels:
             w.add_topic(ch.topic, ch.msgtype)
+            data = w.serialize_many(ch.msgtype, ch.build, sc.start_time + ch.t, **ch.columns)
+            rows.append(data.shape[1])
+            views.append(memoryview(data).cast("B"))
+        progress(0.3)
         # Every message in stamp order; ties in channel order.
         times = np.concatenate([ch.t for ch in channels])
         which = np.concatenate([np.full(len(ch.t), j) for j, ch in enumerate(channels)])
         index = np.concatenate([np.arange(len(ch.t)) for ch in channels])
         order = np.lexsort((index, which, times))
-        stamps = (sc.start_time + times[order]).tolist()
+        stamps = stamps_to_nanoseconds(sc.start_time + times[order]).tolist()
         which_l, index_l = which[order].tolist(), index[order].tolist()
+        topics = [ch.topic for ch in channels]
         n = len(order)
+        write = w.write_serialized
         for k in range(n):
-            ch = channels[which_l[k]]
-            t = stamps[k]
-            w.write(ch.topic, ch.msgtype, ch.build(t, index_l[k]), t)
-            if k % 20000 == 0:
-                progress(k / n)
+            j, i = which_l[k], index_l[k]
+            size = rows[j]
+            write(topics[j], views[j][i * size:(i + 1) * size], stamps[k])
+            if k % 50000 == 0:
+                progress(0.3 + 0.7 * k / n)
         counts = {ch.topic: len(ch.t) for ch in channels}
         if transforms:
             counts["/tf_static"] = 1

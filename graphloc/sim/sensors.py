@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import pymap3d
@@ -98,7 +99,7 @@ class GnssSpec(SensorSpec):
     bias_time_constant: float = Field(60.0, gt=0)  # s
     status: int = 0  # NavSatStatus of every fix (0 FIX, 2 GBAS_FIX for RTK)
     multipath: Multipath | None = None
-    robust_kernel: str = "none"  # what the generated configuration asks of the estimators
+    robust_kernel: Literal["none", "huber", "cauchy"] = "none"  # asked of the estimators
 
     @property
     def variance(self) -> np.ndarray:
@@ -142,14 +143,12 @@ class ChassisSpec(SensorSpec):
     pose_variance: tuple[float, float, float, float, float, float] = (
         0.01, 0.01, 1e-6, 1e-6, 1e-6, 0.01
     )
-    fuse_as: str = "odometry"  # which report the generated configuration fuses: odometry | ackermann
+    fuse_as: Literal["odometry", "ackermann"] = "odometry"  # what the configuration fuses
 
     @model_validator(mode="after")
     def _topics(self) -> ChassisSpec:
         if self.odom_topic is None and self.ackermann_topic is None:
             raise ValueError("give odom_topic, ackermann_topic or both")
-        if self.fuse_as not in ("odometry", "ackermann"):
-            raise ValueError("fuse_as is 'odometry' or 'ackermann'")
         if getattr(self, f"{'odom' if self.fuse_as == 'odometry' else 'ackermann'}_topic") is None:
             raise ValueError(f"fuse_as '{self.fuse_as}' needs its topic")
         return self
@@ -430,13 +429,15 @@ def simulate_chassis(truth: Truth, spec: ChassisSpec, rng: np.random.Generator) 
     # ground but not exactly, and the yaw rate's propagated variance is 0 at standstill.
     small = 1e-6
     lateral_var = spec.lateral_stddev**2
-    for i in range(n):
-        v, d = float(speed[i]), float(steering[i])
+    cov_flat = twist_cov.reshape(n, 36)
+    vx_vy_wz = np.array([[0, 1, 5], [6, 7, 11], [30, 31, 35]]).ravel()  # in the 6x6
+    cov_flat[:, [14, 21, 28]] = small
+    floor = np.eye(3) * small
+    speed_var, steering_var = spec.speed_variance, spec.steering_variance
+    for i, (v, d) in enumerate(zip(speed.tolist(), steering.tolist(), strict=True)):
         twist[i] = (v, 0.0, kinematics.yaw_rate(v, d, L))
-        c = kinematics.body_twist_covariance(v, d, L, spec.speed_variance,
-                                             spec.steering_variance, lateral_var)
-        twist_cov[i][np.ix_([0, 1, 5], [0, 1, 5])] = c + np.eye(3) * small
-        twist_cov[i, 2, 2] = twist_cov[i, 3, 3] = twist_cov[i, 4, 4] = small
+        c = kinematics.body_twist_covariance(v, d, L, speed_var, steering_var, lateral_var)
+        cov_flat[i, vx_vy_wz] = (c + floor).ravel()
         poses[i] = pose
         pose = kinematics.integrate(pose, v, d, L, dt)
     keep = keep_mask(t, spec.dropouts)

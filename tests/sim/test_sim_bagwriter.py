@@ -92,3 +92,40 @@ def test_refuses_to_overwrite_and_cleans_up_after_errors(tmp_path):
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(ValueError, match="unknown log format"):
         BagWriter(tmp_path / "y", "zip")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "ros1"])
+def test_bulk_serialization_is_rosbags_serialization(tmp_path, fmt):
+    """serialize_many against rosbags' serializer message by message, on random values."""
+    rng = np.random.default_rng(0)
+    n = 300
+    t = T0 + np.cumsum(rng.uniform(0.001, 0.3, n))
+    p, v, w_ = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    q = rng.normal(size=(n, 4))
+    cov = rng.normal(size=(n, 6, 6))
+    speed, steer = rng.normal(size=n).astype(np.float32), rng.normal(size=n).astype(np.float32)
+    with BagWriter(tmp_path / ("x.bag" if fmt == "ros1" else "x.mcap"), fmt) as bw:
+        m = bw.msg
+
+        def odom(t, p, q, v, w_, cov):
+            return m.odometry(t, "odom", "base_link", p, q, v, w_, np.eye(6), cov)
+
+        def imu(t, g, a, q):
+            return m.imu(t, "imu_link", g, a, np.eye(3), np.eye(3) * 2, q, np.eye(3) * 3)
+
+        def ack(t, v, d):
+            return m.ackermann(t, "base_link", float(v), float(d))
+
+        cases = [
+            (ODOMETRY, odom, {"p": p, "q": q, "v": v, "w_": w_, "cov": cov}),
+            (IMU, imu, {"g": p, "a": v, "q": q}),
+            (ACKERMANN, ack, {"v": speed, "d": steer}),
+            (NAVSATFIX, lambda t, lat: m.navsatfix(t, "gps", float(lat), 11.0, 500.0,
+                                                   np.eye(3)), {"lat": p[:, 0] + 48}),
+        ]
+        for msgtype, build, cols in cases:
+            rows = bw.serialize_many(msgtype, build, t, **cols)
+            for i in range(n):
+                row = {k: c[i] for k, c in cols.items()}
+                one = bw.serialize(msgtype, build(float(t[i]), **row))
+                assert rows[i].tobytes() == bytes(one), (msgtype, i)

@@ -19,6 +19,7 @@ from graphloc.sim import list_scenarios, load_scenario, simulate
 from graphloc.sim.scenarios import find_scenario
 from graphloc.sources import open_stream
 from graphloc.sources.msgtypes import typestore
+from graphloc.trajectory import read_tum
 
 EXPECTED = {"01_basic_motion", "02_direction_change", "03_imu_dropout",
             "04_gnss_odometry_long", "05_dual_imu_reverse_dropout", "tunnel", "multipath",
@@ -103,6 +104,25 @@ def test_log_topics_rates_and_gaps(logs, name):
             assert after - before == pytest.approx(w.end - w.start + 1 / rate, abs=1e-3)
         others = gaps[gaps > 1.5 / rate]
         assert len(others) == len(windows.get(topic, ()))
+
+
+def test_ground_truth_topic_and_tum_file(logs):
+    res = logs["02_direction_change"]
+    truth, rate = res.truth, res.scenario.ground_truth.rate
+    idx = np.arange(0, len(truth), round(truth.rate / rate))
+    msgs = [m for _, m, _ in read_log(res.log)["/ground_truth"]]
+    assert len(msgs) == len(idx) and msgs[0].header.frame_id == "map"
+    pos = np.array([[m.pose.pose.position.x, m.pose.pose.position.y] for m in msgs])
+    np.testing.assert_array_equal(pos, truth.position[idx, :2])
+    yaw = np.array([2 * np.arctan2(m.pose.pose.orientation.z, m.pose.pose.orientation.w)
+                    for m in msgs])
+    np.testing.assert_allclose(np.unwrap(yaw), truth.yaw[idx], atol=1e-12)
+    vx = np.array([m.twist.twist.linear.x for m in msgs])
+    np.testing.assert_array_equal(vx, truth.speed[idx])
+    assert (vx < 0).any()  # it reverses
+    tum = read_tum(res.truth_tum)
+    np.testing.assert_allclose(tum.t, res.start_time + truth.t[idx], atol=1e-6)
+    np.testing.assert_allclose(tum.position, truth.position[idx], atol=1e-6)
 
 
 @pytest.mark.parametrize("name", ["03_imu_dropout", "05_dual_imu_reverse_dropout"])

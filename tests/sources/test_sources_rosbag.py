@@ -77,14 +77,18 @@ def test_ros2_conversions_yield_identical_stream(husky_streams, fmt):
     stream, ms = husky_streams[fmt]
     assert len(ms) == len(ref)
     assert stream.count_hint == 16806
-    for a, b in zip(ref, ms, strict=True):
-        assert type(a) is type(b)
+    def same(a, b) -> bool:
+        if type(a) is not type(b):
+            return False
         for f in dataclasses.fields(a):
             x, y = getattr(a, f.name), getattr(b, f.name)
-            if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
-                np.testing.assert_array_equal(x, y)
-            else:
-                assert x == y, f.name
+            arrays = isinstance(x, np.ndarray) or isinstance(y, np.ndarray)
+            if not (np.array_equal(x, y) if arrays else x == y):
+                return False
+        return True
+
+    differ = [k for k, (a, b) in enumerate(zip(ref, ms, strict=True)) if not same(a, b)]
+    assert differ == [], f"{len(differ)} differ, first: {ref[differ[0]]} vs {ms[differ[0]]}"
 
 
 def test_bare_mcap_file_reads(husky_bags, husky_config, husky_stream):

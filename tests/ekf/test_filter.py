@@ -1,0 +1,205 @@
+"""The filter core against hand computations: motion model, Jacobian, partial updates, gate."""
+
+import math
+
+import numpy as np
+import pytest
+
+from graphloc.ekf.filter import (
+    PITCH, ROLL, VX, VY, VYAW, X, Y, YAW, Z, Filter, inverse, transition, wrap,
+)
+
+TINY_Q = np.eye(15) * 1e-12
+
+
+def _filter(x=None, p=None, q=TINY_Q):
+    f = Filter(q, np.eye(15) * 1e-9 if p is None else p, x)
+    f.initialized = True
+    f.time = 0.0
+    return f
+
+
+def test_straight_line_at_constant_velocity():
+    # Heading 0.3 rad, 2 m/s forward and 0.5 m/s to the left (omnidirectional model):
+    # after 10 s the position is R(yaw) (v t) exactly, whatever the step.
+    x = np.zeros(15)
+    x[YAW], x[VX], x[VY] = 0.3, 2.0, 0.5
+    f = _filter(x)
+    for _ in range(100):
+        f.predict(0.1)
+    c, s = math.cos(0.3), math.sin(0.3)
+    np.testing.assert_allclose(f.x[[X, Y, Z]], [10 * (2 * c - 0.5 * s), 10 * (2 * s + 0.5 * c), 0],
+                               atol=1e-9)
+    assert f.x[YAW] == pytest.approx(0.3)
+
+
+def test_constant_acceleration_adds_half_a_t_squared():
+    x = np.zeros(15)
+    x[VX], x[12] = 1.0, 0.5  # 1 m/s, 0.5 m/s^2 forward
+    f = _filter(x)
+    f.predict(2.0)  # one step is exact for this model: 1*2 + 0.5*0.5*4 = 3
+    assert f.x[X] == pytest.approx(3.0)
+    assert f.x[VX] == pytest.approx(2.0)
+
+
+def test_constant_turn_follows_the_circular_arc():
+    v, w, T = 3.0, 0.4, 5.0  # radius 7.5 m, 2 rad of arc
+    x = np.zeros(15)
+    x[VX], x[VYAW] = v, w
+    f = _filter(x)
+    steps = 20000
+    for _ in range(steps):
+        f.predict(T / steps)
+    # The model moves each step along the heading it starts with (a chord off by w dt / 2),
+    # first order in dt: the gap to the arc after T is at most v * w * T * dt / 2 (7.5e-4 m).
+    r = v / w
+    expect = [r * math.sin(w * T), r * (1 - math.cos(w * T))]
+    bound = v * w * T * (T / steps) / 2
+    gap = np.linalg.norm(f.x[[X, Y]] - expect)
+    assert 0.5 * bound < gap <= 1.01 * bound
+    assert f.x[YAW] == pytest.approx(wrap(w * T), abs=1e-9)
+
+
+def test_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=15)
+    x[PITCH] = 0.4  # away from the pitch singularity
+    dt = 0.07
+    _, jac = transition(x, dt)
+    num = np.zeros((15, 15))
+    eps = 1e-6
+    for j in range(15):
+        d = np.zeros(15)
+        d[j] = eps
+        hi, _ = transition(x + d, dt)
+        lo, _ = transition(x - d, dt)
+        diff = hi - lo
+        diff[ROLL:VX] = [wrap(a) for a in diff[ROLL:VX]]
+        num[:, j] = diff / (2 * eps)
+    np.testing.assert_allclose(jac, num, atol=1e-7)
+
+
+def test_covariance_prediction_is_j_p_jt_plus_dt_q():
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(15, 15))
+    p = a @ a.T
+    q = np.diag(rng.uniform(0.01, 0.1, 15))
+    x = rng.normal(size=15) * 0.3
+    f = _filter(x.copy(), p, q)
+    f.predict(0.05)
+    _, jac = transition(x, 0.05)
+    np.testing.assert_allclose(f.P, jac @ p @ jac.T + 0.05 * q, atol=1e-12)
+
+
+def test_scalar_update_by_hand():
+    # P_vx = 4, R = 1: K = 4 / 5 = 0.8; x = 1 + 0.8 (2 - 1) = 1.8; P = (1 - 0.8)^2 4 + 0.8^2 = 0.8
+    p = np.eye(15)
+    p[VX, VX] = 4.0
+    x = np.zeros(15)
+    x[VX] = 1.0
+    f = _filter(x, p)
+    assert f.correct(np.array([VX]), np.array([2.0]), np.array([[1.0]]), math.inf)
+    assert f.x[VX] == pytest.approx(1.8)
+    assert f.P[VX, VX] == pytest.approx(0.8)
+
+
+def test_masked_update_moves_only_measured_and_correlated_fields():
+    rng = np.random.default_rng(5)
+    # Correlation only inside {x, roll, vx} and inside {y, vy}; the rest independent.
+    p = np.diag(rng.uniform(0.5, 2.0, 15))
+    blk = [X, ROLL, VX]
+    a = rng.normal(size=(3, 3))
+    p[np.ix_(blk, blk)] = a @ a.T + np.eye(3)
+    p[Y, VY] = p[VY, Y] = 0.3
+    x0 = rng.normal(size=15) * 0.1
+    idx = np.array([ROLL, VX])  # the mask: roll and vx only
+    z = x0[idx] + np.array([0.2, -0.5])
+    r = np.diag([0.04, 0.09])
+    f = _filter(x0.copy(), p.copy())
+    assert f.correct(idx, z, r, math.inf, angle_pos=(0,))
+    # Hand computation with an explicit H.
+    h = np.zeros((2, 15))
+    h[0, ROLL] = h[1, VX] = 1.0
+    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+    x_hand = x0 + k @ (z - h @ x0)
+    i_kh = np.eye(15) - k @ h
+    p_hand = i_kh @ p @ i_kh.T + k @ r @ k.T
+    np.testing.assert_allclose(f.x, x_hand, atol=1e-12)
+    np.testing.assert_allclose(f.P, p_hand, atol=1e-12)
+    untouched = [i for i in range(15) if i not in blk]
+    np.testing.assert_array_equal(f.x[untouched], x0[untouched])
+    moved = np.flatnonzero(np.abs(f.x - x0) > 1e-12)
+    assert set(moved) == set(blk)  # x moved only through its correlation with roll and vx
+
+
+def test_angle_innovation_is_wrapped():
+    x = np.zeros(15)
+    x[YAW] = math.pi - 0.05
+    p = np.eye(15)
+    f = _filter(x, p)
+    # A yaw of -pi + 0.05 is 0.1 rad ahead, not 2 pi - 0.1 behind.
+    f.correct(np.array([YAW]), np.array([-math.pi + 0.05]), np.array([[1.0]]), math.inf,
+              angle_pos=(0,))
+    assert wrap(f.x[YAW] - (math.pi - 0.05)) == pytest.approx(0.05)
+    assert -math.pi <= f.x[YAW] <= math.pi
+
+
+def test_gate_rejects_outlier_and_passes_inlier():
+    p = np.eye(15)  # S = P + R = 2 for a unit R
+    f = _filter(np.zeros(15), p.copy())
+    idx, r = np.array([X]), np.array([[1.0]])
+    # Squared Mahalanobis distance 2.0^2 / 2 = 2 < 3^2: fused; 5^2 / 2 = 12.5 >= 9: rejected.
+    assert f.correct(idx, np.array([2.0]), r, threshold=3.0)
+    before = (f.x.copy(), f.P.copy())
+    assert not f.correct(idx, np.array([f.x[X] + 5.0 * math.sqrt(f.P[X, X] + 1)]), r, 3.0)
+    np.testing.assert_array_equal(f.x, before[0])
+    np.testing.assert_array_equal(f.P, before[1])
+
+
+def test_tiny_and_negative_variances_are_floored():
+    f = _filter(np.zeros(15), np.eye(15))
+    # A variance of -0.25 counts as 0.25: K = 1 / 1.25 = 0.8.
+    f.correct(np.array([X]), np.array([1.0]), np.array([[-0.25]]), math.inf)
+    assert f.x[X] == pytest.approx(0.8)
+    g = _filter(np.zeros(15), np.eye(15) * 1e-9)
+    g.correct(np.array([X]), np.array([1.0]), np.array([[0.0]]), math.inf)  # R -> 1e-9
+    assert g.x[X] == pytest.approx(0.5)
+
+
+def test_joint_update_equals_sequential_updates():
+    # Why the EKF may fuse an IMU's ungated parts in one update: with a selection H and
+    # independent noise, one stacked update equals the updates one after another.
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(15, 15))
+    p = a @ a.T + np.eye(15)
+    x = rng.normal(size=15) * 0.1
+    i1, z1, r1 = np.array([ROLL, PITCH, YAW]), rng.normal(size=3) * 0.1, np.diag([0.1, 0.2, .3])
+    i2, z2, r2 = np.array([VX, VYAW]), rng.normal(size=2), np.diag([0.05, 0.02])
+    seq = _filter(x.copy(), p.copy())
+    seq.correct(i1, z1, r1, math.inf, (0, 1, 2))
+    seq.correct(i2, z2, r2, math.inf)
+    joint = _filter(x.copy(), p.copy())
+    r = np.zeros((5, 5))
+    r[:3, :3], r[3:, 3:] = r1, r2
+    joint.correct(np.concatenate([i1, i2]), np.concatenate([z1, z2]), r, math.inf, (0, 1, 2))
+    np.testing.assert_allclose(joint.x, seq.x, atol=1e-12)
+    np.testing.assert_allclose(joint.P, seq.P, atol=1e-10)
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 5])
+def test_small_inverse(m):
+    rng = np.random.default_rng(m)
+    a = rng.normal(size=(m, m))
+    s = a @ a.T + np.eye(m)
+    np.testing.assert_allclose(inverse(s) @ s, np.eye(m), atol=1e-12)
+
+
+def test_initialization_sets_only_measured_fields():
+    p0 = np.eye(15) * 1e-9
+    f = Filter(TINY_Q, p0)
+    f.initialize(np.array([VX, VYAW]), np.array([2.0, 0.1]), np.array([[0.1, 0.01], [0.01, 0.2]]))
+    assert f.initialized
+    expect = np.zeros(15)
+    expect[VX], expect[VYAW] = 2.0, 0.1
+    np.testing.assert_array_equal(f.x, expect)
+    assert f.P[VX, VYAW] == 0.01 and f.P[VYAW, VYAW] == 0.2 and f.P[X, X] == 1e-9

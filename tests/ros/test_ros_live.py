@@ -1,0 +1,267 @@
+"""The node's core (graphloc.ros.live), its parameters and its message conversion, without
+a ROS master: ordering, late messages, waiting for transforms, validation, latency."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+
+from graphloc.config import Config, Sensor, StaticTransform, load_config
+from graphloc.errors import ConfigError
+from graphloc.frames import FrameTree, Transform, rpy_to_matrix
+from graphloc.measurements import Imu, Measurement, Odometry
+from graphloc.ros.convert import measurement_from_bytes, ros1_type, sensor_frames
+from graphloc.ros.live import LiveFilter
+from graphloc.ros.params import config_from_parameters
+from graphloc.sources.msgtypes import typestore
+from graphloc.sources.rosbag import RosbagSource
+from graphloc.sources.stream import validate
+from graphloc.trajectory import State
+
+
+class Recorder:
+    """Stand-in estimator: remembers what it was given, in order; its estimate is the
+    stamp of the newest measurement."""
+
+    name = "recorder"
+
+    def __init__(self, config: Config, frames: FrameTree):
+        self.frames = frames
+        self.seen: list[Measurement] = []
+
+    def process(self, m: Measurement) -> State | None:
+        self.seen.append(m)
+        return self.estimate()
+
+    def estimate(self) -> State | None:
+        if not self.seen:
+            return None
+        t = max(m.t for m in self.seen)
+        return State(t, np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3), np.zeros(3))
+
+    def finish(self):  # noqa: ANN201
+        raise NotImplementedError
+
+    def summary(self) -> dict:
+        return {}
+
+
+def _config(imu_mount: bool = True) -> Config:
+    sensors = (Sensor(name="imu0", kind="imu", topic="/imu"),
+               Sensor(name="odom0", kind="odometry", topic="/odom"))
+    st = (StaticTransform(parent="base_link", child="imu_link", rpy=(0.0, 0.0, 0.5)),)
+    return Config(sensors=sensors, static_transforms=st if imu_mount else ())
+
+
+def _imu(t: float, frame: str = "imu_link", cov: float = 0.01) -> Imu:
+    def c() -> np.ndarray:
+        return np.eye(3) * cov
+
+    return Imu(t, "imu0", frame, np.array([0, 0, 0, 1.0]), c(), np.zeros(3), c(),
+               np.zeros(3), c())
+
+
+def _odom(t: float) -> Odometry:
+    c = np.eye(6) * 0.01
+    return Odometry(t, "odom0", "odom", "base_link", np.zeros(3), np.array([0, 0, 0, 1.0]),
+                    c, np.array([1.0, 0, 0]), np.zeros(3), c)
+
+
+def _live(**kw) -> tuple[LiveFilter, list[Recorder]]:  # noqa: ANN003
+    made: list[Recorder] = []
+
+    def factory(config: Config, frames: FrameTree) -> Recorder:
+        made.append(Recorder(config, frames))
+        return made[-1]
+
+    config = kw.pop("config", None) or _config()
+    return LiveFilter(config, factory, **kw), made
+
+
+def test_a_tick_fuses_the_queue_in_stamp_order():
+    live, made = _live()
+    for m in (_odom(10.02), _imu(10.00), _imu(10.033), _odom(10.0)):
+        live.push(m, arrival_ros=0.0)
+    assert made == []  # nothing is built before the first tick
+    state = live.tick(now_ros=0.1)
+    assert [m.t for m in made[0].seen] == [10.0, 10.0, 10.02, 10.033]
+    assert state is not None and state.t == 10.033
+    assert live.tick(now_ros=0.2) is None  # nothing new, nothing to publish
+
+
+def test_late_messages_are_dropped_or_fused_and_counted():
+    for policy, fused in (("drop", [10.0, 10.1]), ("fuse", [10.0, 10.1, 10.05])):
+        live, made = _live(late=policy)
+        live.push(_imu(10.0))
+        live.push(_odom(10.1))
+        live.tick()
+        live.push(_imu(10.05))  # arrives after a newer odometry was fused
+        live.tick()
+        assert [m.t for m in made[0].seen] == fused
+        counts = live.report["imu0"]
+        assert counts.read == 2
+        if policy == "drop":
+            assert (counts.passed, counts.dropped) == (1, {"late": 1})
+        else:
+            assert (counts.passed, counts.issues) == (2, {"late_fused": 1})
+
+
+def test_a_reorder_window_holds_back_the_newest_stamps():
+    live, made = _live(reorder_window=0.05)
+    live.push(_odom(10.1))
+    live.push(_imu(10.07))
+    live.tick()
+    assert [m.t for m in made[0].seen] == []  # 10.07 > 10.1 - 0.05: not due yet
+    live.push(_imu(10.09))  # older than the odometry, but inside the window: kept in order
+    live.push(_odom(10.2))
+    live.tick()
+    assert [m.t for m in made[0].seen] == [10.07, 10.09, 10.1]
+    assert live.report["imu0"].dropped == {}
+
+
+def test_duplicates_and_nan_stamps_are_dropped_as_the_stream_drops_them():
+    live, made = _live()
+    live.push(_imu(1.0))
+    live.push(_imu(1.0))
+    live.push(_imu(math.nan))
+    live.push(_odom(1.0))
+    live.tick()
+    assert live.report["imu0"].dropped == {"duplicate": 1, "nan_stamp": 1}
+    assert live.report["imu0"].read == 3 and live.report["imu0"].passed == 1
+
+
+def test_validation_is_the_streams():
+    """An IMU whose orientation covariance is NaN loses that group, as offline; one with
+    nothing usable left is dropped with the Stream's reason."""
+    live, made = _live()
+    bad = _imu(1.0)
+    bad.orientation_covariance[0, 0] = math.nan
+    worse = Imu(1.1, "imu0", "imu_link", None, None, None, None, np.full(3, np.nan),
+                np.eye(3))
+    for m in (bad, worse, _odom(1.2)):
+        live.push(m)
+    live.tick()
+    fused = made[0].seen[0]
+    expected = validate(bad, [])
+    assert fused.orientation is None and expected.orientation is None
+    np.testing.assert_array_equal(fused.angular_velocity_covariance,
+                                  expected.angular_velocity_covariance)
+    assert live.report["imu0"].dropped == {"no_usable_field": 1}
+    assert live.report["imu0"].issues == {"nan_orientation": 1, "nan_linear_acceleration": 1}
+
+
+def test_nothing_is_fused_before_the_mounts_are_known():
+    """The IMU's mount comes from tf only after a while; until then (or tf_wait) the queue
+    waits, and the estimator is built on a FrameTree that has it."""
+    mount = Transform(rpy_to_matrix(0.0, 0.0, 0.5), np.array([0.1, 0.0, 0.2]))
+    available: dict[str, Transform] = {}
+    live, made = _live(config=_config(imu_mount=False),
+                       lookup=lambda target, source: available.get(source), tf_wait=1.0)
+    live.push(_odom(10.0), arrival_ros=100.0)
+    live.push(_imu(10.01), arrival_ros=100.0)
+    assert live.tick(now_ros=100.5) is None and made == []
+    available["imu_link"] = mount  # /tf_static arrived
+    assert live.tick(now_ros=100.6) is not None
+    tf = made[0].frames.lookup("base_link", "imu_link")
+    np.testing.assert_allclose(tf.translation, [0.1, 0.0, 0.2])
+    assert [m.sensor for m in made[0].seen] == ["odom0", "imu0"]
+
+
+def test_an_unresolvable_mount_is_dropped_after_tf_wait():
+    live, made = _live(config=_config(imu_mount=False), lookup=lambda t, s: None, tf_wait=1.0)
+    live.push(_imu(10.0), arrival_ros=100.0)
+    live.push(_odom(10.01), arrival_ros=100.0)
+    assert live.tick(now_ros=100.5) is None
+    live.tick(now_ros=101.0)
+    assert [m.sensor for m in made[0].seen] == ["odom0"]
+    assert live.report["imu0"].dropped == {"no_transform": 1}
+
+
+def test_latency_runs_from_arrival_to_the_publication_that_includes_it():
+    clock = iter([])  # every time is given explicitly below
+    live, made = _live(clock=lambda: next(clock))
+    live.push(_imu(10.0), arrival=5.000)
+    live.push(_odom(10.02), arrival=5.010)
+    clock = iter([5.020, 5.021])  # tick start, tick end
+    state = live.tick()
+    live.mark_published(state, wall=5.030)
+    np.testing.assert_allclose(sorted(live.latencies), [0.020, 0.030])
+    lat = live.latency_ms()
+    assert lat["n"] == 2 and lat["p50"] == pytest.approx(25.0)
+
+
+def test_status_reports_timeouts_per_sensor():
+    live, _ = _live()
+    live.push(_imu(10.0), arrival_ros=100.0)
+    status = live.status(now_ros=100.5)
+    assert status["sensors"]["imu0"]["timed_out"] is False
+    assert status["sensors"]["odom0"]["timed_out"] is True  # never heard
+    assert live.status(now_ros=102.0)["sensors"]["imu0"]["timed_out"] is True
+    assert status["initialized"] is False and status["queued"] == 1
+
+
+def test_live_messages_convert_exactly_as_the_offline_reader_converts_them(husky_bag,
+                                                                          husky_rl_yaml):
+    """The serialized bytes a subscriber receives are the bag's; measurement_from_bytes must
+    give what RosbagSource gives for the same messages."""
+    config = load_config(husky_rl_yaml)
+    offline = {}
+    for m in RosbagSource(husky_bag, config).messages():
+        offline.setdefault(m.sensor, []).append(m)
+        if all(len(v) >= 50 for v in offline.values()) and len(offline) == 2:
+            break
+    sensors = {s.topic: s for s in config.sensors}
+    live: dict[str, list[Measurement]] = {}
+    with AnyReader([husky_bag], default_typestore=typestore(1)) as reader:
+        conns = [c for c in reader.connections if c.topic in sensors]
+        for conn, _, raw in reader.messages(connections=conns):
+            s = sensors[conn.topic]
+            assert conn.msgtype.replace("/msg/", "/") == ros1_type(s.kind)
+            live.setdefault(s.name, []).append(measurement_from_bytes(raw, s))
+            if all(len(live.get(n, [])) >= 50 for n in offline):
+                break
+    for name, ms in offline.items():
+        for a, b in zip(ms[:50], live[name][:50], strict=True):
+            assert a.t == b.t and a.frame_id == b.frame_id
+            for f in ("orientation", "linear_acceleration", "linear_velocity", "position"):
+                if hasattr(a, f):
+                    np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert sensor_frames(live["imu0"][0]) == ("imu_link",)
+    assert sensor_frames(live["odom0"][0]) == ("base_link",)
+
+
+def _husky_block(husky_rl_yaml) -> dict:  # noqa: ANN001
+    data = yaml.safe_load(husky_rl_yaml.read_text())
+    return data["test_ekf_localization_node_bag1_ekf"]["ros__parameters"]
+
+
+def test_parameter_server_block_reads_like_the_file(husky_rl_yaml, husky_expected_yaml):
+    """``rosparam get /node`` of the launch file's parameters: the same configuration as
+    load_config on the file."""
+    from_file = load_config(husky_rl_yaml, static_transforms=husky_expected_yaml)
+    live = config_from_parameters(_husky_block(husky_rl_yaml), "/graphloc_ekf",
+                                  static_transforms=husky_expected_yaml)
+    assert live.sensors == from_file.sensors
+    assert live.ekf == from_file.ekf and live.frames == from_file.frames
+    assert live.static_transforms == from_file.static_transforms
+
+
+def test_parameter_server_wins_over_the_file(husky_rl_yaml):
+    block = {**_husky_block(husky_rl_yaml), "frequency": 50.0, "world_frame": "map"}
+    config = config_from_parameters(block, "/ekf_se", husky_rl_yaml)
+    assert config.ekf.frequency == 50.0 and config.frames.world_frame == "map"
+    assert config_from_parameters({}, "/ekf_se", husky_rl_yaml).ekf.frequency == 30.0
+
+
+def test_parameter_errors_name_the_parameter_server(husky_rl_yaml):
+    block = {**_husky_block(husky_rl_yaml), "frequncy": 50.0}
+    with pytest.raises(ConfigError) as err:
+        config_from_parameters(block, "/ekf_se")
+    assert "rosparam:/ekf_se" in str(err.value) and "frequncy" in str(err.value)
+    assert "did you mean 'frequency'" in str(err.value)
+    with pytest.raises(ConfigError, match="no robot_localization parameters"):
+        config_from_parameters({}, "/ekf_se")
