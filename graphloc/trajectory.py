@@ -117,7 +117,7 @@ def csv_line(state: State) -> str:
         *state.angular_velocity,
         *variances,
     ]
-    return ",".join(f"{v:.9f}" if i == 0 else f"{v:.6g}" for i, v in enumerate(values)) + "\n"
+    return ",".join(f"{v:.9f}" if i == 0 else f"{v:.10g}" for i, v in enumerate(values)) + "\n"
 
 
 class TrajectoryWriter:

@@ -25,6 +25,8 @@ class GraphConfig(Model):
     partial_relinearization_check: bool = True
     wildfire_threshold: float = 0.001  # back-substitution stops below this change
     batch_max_iterations: int = 100
+    # isam2's finish(): full relinearization passes over the whole graph (0: none).
+    final_relinearization_iterations: int = 5
     # Start-up: GNSS heading needs this much antenna motion between two fixes.
     heading_baseline: float = 5.0  # m
     gravity_window: float = 1.0  # s of IMU averaged for roll/pitch at start-up

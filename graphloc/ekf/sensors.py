@@ -479,8 +479,8 @@ class SensorModels:
             else:
                 # No orientation: ekf_node turns the state's angle vector by imu <- base
                 # (the angles, not the rotation) and uses that attitude.
-                rpy = mount.rotation.T @ x[ROLL:VX]
-                up = tuple(rpy_to_matrix(*rpy)[2].tolist())
+                r, p, y = _apply(_transpose(mount.rows), tuple(x[ROLL:VX].tolist()))
+                up = rpy_rows(r, p, y)[2]
             g = s.gravity
             a = (a[0] - g * up[0], a[1] - g * up[1], a[2] - g * up[2])
         ab = _apply(mount.rows, a)

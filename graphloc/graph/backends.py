@@ -65,6 +65,7 @@ class Isam2(Backend):
 
     def __init__(self, cfg: GraphConfig):
         self.solver = gtsam.ISAM2(isam2_params(cfg))
+        self.refine = cfg.final_relinearization_iterations
 
     def update(self, graph, values, stamps):
         self.solver.update(graph, values)
@@ -82,7 +83,16 @@ class Isam2(Backend):
         return self.solver.marginalCovariance(key)
 
     def estimate(self):
-        return self.solver.calculateEstimate()
+        values = self.solver.calculateEstimate()
+        if not self.refine:
+            return values
+        # iSAM2 relinearizes only near the new factors (partial check): after a long GNSS
+        # gap the states inside it keep a stale linearization. One full relinearization
+        # pass (LM from iSAM2's estimate, a few iterations) settles them.
+        p = gtsam.LevenbergMarquardtParams()
+        p.setMaxIterations(self.refine)
+        return gtsam.LevenbergMarquardtOptimizer(self.solver.getFactorsUnsafe(), values,
+                                                 p).optimize()
 
 
 class _FixedLag(Backend):

@@ -208,11 +208,16 @@ class LiveFilter:
             due: list[_Queued] = []
             while self._queue and self._queue[0].t <= self._newest - self.window:
                 due.append(heapq.heappop(self._queue))
-        if not due:
+        if not due and not hasattr(self.estimator, "advance"):
             return None
         start = self.clock()
         for q in due:
             self._fuse(q)
+        # An estimator with its own timer (graphloc's Ekf replays ekf_node's on the stamps)
+        # may offer advance(t): run its ticks due by now rather than wait for the next stamp.
+        advance = getattr(self.estimator, "advance", None)
+        if advance is not None and math.isfinite(now_ros):
+            advance(now_ros)
         self.tick_times.append(self.clock() - start)
         state = self.estimator.estimate()
         if state is None or (self.published is not None and state.t <= self.published.t):

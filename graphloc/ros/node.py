@@ -184,10 +184,13 @@ class GraphlocNode:
 
     def summary(self) -> dict[str, Any]:
         st = self.live.published
+        now = rospy.get_rostime().to_sec()
         out = {
             "node": rospy.get_name(),
             "estimator": self.name,
-            **self.live.status(rospy.get_rostime().to_sec()),
+            "ros_time": now,  # /clock's time under use_sim_time
+            "sim_time": bool(rospy.get_param("/use_sim_time", False)),
+            **self.live.status(now),
             "final": None if st is None else {
                 "t": st.t, "position": [float(v) for v in st.position],
                 "orientation": [float(v) for v in st.orientation]},

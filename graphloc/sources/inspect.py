@@ -95,7 +95,8 @@ def print_inspect(info: dict[str, Any], console: Console) -> None:
     for col, justify in (("topic", "left"), ("type", "left"), ("count", "right"),
                          ("rate (Hz)", "right"), ("first (s)", "right"), ("last (s)", "right"),
                          ("gaps", "right")):
-        table.add_column(col, justify=justify)  # type: ignore[arg-type]
+        # Topic and type names are what a user copies into a configuration: never cut them.
+        table.add_column(col, justify=justify, no_wrap=col in ("topic", "type"))  # type: ignore[arg-type]
     for topic, t in info["topics"].items():
         table.add_row(topic, t["type"], str(t["count"]), f"{t['rate_hz']:.2f}",
                       f"{t['first']:.2f}", f"{t['last']:.2f}", str(len(t["gaps"])))

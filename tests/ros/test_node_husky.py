@@ -90,6 +90,9 @@ def test_ekf_node_reaches_robot_localizations_answer(scenario, expected, husky_b
     # It ran to the end of the bag: the last estimate is stamped within a second of it.
     source = RosbagSource(husky_bag, load_config(husky_rl_yaml))
     assert last["t"] > source.end_time - 1.0
+    # On the bag's /clock (use_sim_time), not the wall clock, when it stopped.
+    assert scenario["ekf"]["sim_time"]
+    assert abs(scenario["ekf"]["ros_time"] - source.end_time) < 5.0
     d = _distance(last["position"], expected)
     lat = scenario["ekf"]["latency_ms"]
     print(f"\nekf node: final {np.round(last['position'], 4).tolist()}, distance {d:.4f} m "

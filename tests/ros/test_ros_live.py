@@ -265,3 +265,34 @@ def test_parameter_errors_name_the_parameter_server(husky_rl_yaml):
     assert "did you mean 'frequency'" in str(err.value)
     with pytest.raises(ConfigError, match="no robot_localization parameters"):
         config_from_parameters({}, "/ekf_se")
+
+
+def test_an_estimator_with_its_own_timer_is_advanced_to_the_tick_time():
+    class Timed(Recorder):
+        def __init__(self, config: Config, frames: FrameTree):
+            super().__init__(config, frames)
+            self.advanced: list[float] = []
+
+        def advance(self, t: float) -> None:
+            self.advanced.append(t)
+
+    live = LiveFilter(_config(), Timed)
+    live.push(_odom(10.0))
+    live.push(_imu(10.01))
+    live.tick(now_ros=10.02)
+    live.tick(now_ros=10.05)  # nothing queued: still advanced
+    assert live.estimator.advanced == [10.02, 10.05]
+
+
+def test_graphloc_without_the_node_never_imports_ros():
+    """ROS stays optional: the CLI, the pipeline and even the node's ROS-free modules load
+    without rospy and leave sys.path alone."""
+    import subprocess
+    import sys
+
+    code = ("import sys, graphloc.cli, graphloc.pipeline, graphloc.ros.live, "
+            "graphloc.ros.params, graphloc.ros.convert\n"
+            "assert 'rospy' not in sys.modules, 'rospy imported'\n"
+            "assert not any('dist-packages' in p for p in sys.path), sys.path\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

@@ -70,6 +70,23 @@ def test_gnss_white_noise_matches_sigma(parked):
     np.testing.assert_allclose(np.diag(g.covariance), [0.16, 0.16, 0.81])
 
 
+def test_gnss_reported_covariance_is_the_total_error():
+    """White noise plus the Gauss-Markov bias: over many runs (the bias starts from its
+    stationary distribution) the error variance is the message's covariance."""
+    truth = drive(script({"kind": "wait", "duration": 20}), VehicleSpec(), 100.0)
+    spec = GnssSpec(rate=5, horizontal_stddev=0.3, vertical_stddev=0.6,
+                    bias_horizontal_stddev=0.5, bias_vertical_stddev=1.0,
+                    bias_time_constant=60)
+    errs = []
+    for seed in range(300):
+        g = simulate_gnss(truth, spec, DATUM, np.random.default_rng(seed))
+        errs.append(g.enu[[0, -1]] - g.antenna[[0, -1]])
+    e = np.concatenate(errs)  # 600 per axis; the two of a run share most of their bias
+    # 300 independent biases: the variance estimate is within ~8 % (1 sigma); 25 % is 3.
+    np.testing.assert_allclose(e.var(axis=0), np.diag(g.covariance), rtol=0.25)
+    np.testing.assert_allclose(np.diag(g.covariance), [0.34, 0.34, 1.36])
+
+
 def test_gauss_markov_statistics():
     """Stationary std and lag-one correlation exp(-dt/tau) of the bias process."""
     dt, tau, sd = 0.1, 2.0, 0.7
@@ -251,3 +268,34 @@ def test_keep_mask_windows_are_half_open():
     t = np.arange(0, 10, 0.5)
     keep = keep_mask(t, (Window(start=2, end=4),))
     assert list(t[~keep]) == [2.0, 2.5, 3.0, 3.5]
+
+
+@pytest.mark.parametrize("rpy", [(0, 0, 0), (0, 0, 90), (180, 0, -90), (10, -20, 30)])
+def test_imu_integrates_to_the_truth_in_gtsam(rpy):
+    """An independent strapdown integration: GTSAM's preintegration of the noise-free IMU
+    (mount rotation as body_P_sensor, no lever arm: GTSAM's lever-arm handling drops the
+    angular-acceleration term) lands where the vehicle went."""
+    import gtsam  # a dependency of graphloc; only the library code keeps it under graph/
+
+    truth = drive(script({"kind": "drive", "speed": 8, "distance": 50},
+                         {"kind": "turn", "speed": 6, "radius": 20, "angle_deg": 120},
+                         {"kind": "stop"}), VehicleSpec(), 100.0, initial=(3.0, 4.0, 0.0, 0.4))
+    mount = Mount(frame="imu_link", rpy_deg=rpy)
+    spec = ImuSpec(mount=mount, accel_noise_density=0, gyro_noise_density=0,
+                   accel_bias_random_walk=0, gyro_bias_random_walk=0)
+    d = simulate_imu(truth, spec, np.random.default_rng(0))
+    params = gtsam.PreintegrationParams.MakeSharedU(9.80665)
+    params.setAccelerometerCovariance(np.eye(3) * 1e-6)
+    params.setGyroscopeCovariance(np.eye(3) * 1e-8)
+    params.setIntegrationCovariance(np.eye(3) * 1e-8)
+    params.setBodyPSensor(gtsam.Pose3(gtsam.Rot3(mount.rotation), np.zeros(3)))
+    pim = gtsam.PreintegratedImuMeasurements(params, gtsam.imuBias.ConstantBias())
+    for i in range(len(d.t) - 1):
+        pim.integrateMeasurement(d.linear_acceleration[i], d.angular_velocity[i], 0.01)
+    start = gtsam.NavState(gtsam.Rot3.Rz(truth.yaw[0]), truth.position[0], np.zeros(3))
+    end = pim.predict(start, gtsam.imuBias.ConstantBias())
+    k = len(d.t) - 1
+    assert np.sum(np.abs(truth.speed)) / truth.rate > 90  # m driven, a third of it turning
+    np.testing.assert_allclose(end.position(), truth.position[k], atol=0.3)
+    assert end.attitude().yaw() == pytest.approx(truth.yaw[k], abs=0.01)
+    np.testing.assert_allclose(end.velocity(), 0.0, atol=0.05)  # stopped

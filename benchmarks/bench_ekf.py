@@ -1,0 +1,70 @@
+"""Real-time factor of the EKF (log seconds / wall seconds), the filter alone.
+
+The stream is read into memory first and timed apart, so the figure is the EKF's cost, not
+the bag reader's. Run: ``.venv/bin/python benchmarks/bench_ekf.py``; writes
+benchmarks/results/ekf.json.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+from graphloc.config import load_config
+from graphloc.ekf import Ekf
+from graphloc.sources import open_stream
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / ".." / "shared" / "data" / "robot_localization"
+TARGET_RTF = 300.0
+
+
+def bench(name: str, log: str | Path, config_path: Path, static: Path | None = None,
+          repeats: int = 3) -> dict:
+    config = load_config(config_path, static_transforms=static)
+    t0 = time.perf_counter()
+    stream = open_stream(log, config)
+    measurements = list(stream)
+    read_s = time.perf_counter() - t0
+    log_s = measurements[-1].t - measurements[0].t
+    out: dict = {"log": str(log), "measurements": len(measurements), "log_seconds": log_s,
+                 "read_seconds": read_s}
+    for rts in (False, True):
+        walls, cpus = [], []
+        for _ in range(repeats):  # best of a few: other processes share the machine
+            ekf = Ekf(config, stream.frames, rts=rts)
+            w, c = time.perf_counter(), time.process_time()
+            for m in measurements:
+                ekf.process(m)
+            ekf.finish()
+            walls.append(time.perf_counter() - w)
+            cpus.append(time.process_time() - c)
+        key = ekf.name
+        out[key] = {"wall_seconds": min(walls), "cpu_seconds": min(cpus),
+                    "rtf": log_s / min(walls), "rtf_cpu": log_s / min(cpus),
+                    "published": ekf.summary()["published"]}
+        print(f"{name:6s} {key:8s} {len(measurements):6d} msgs  {log_s:7.1f} s of log  "
+              f"wall {min(walls):6.3f} s  RTF {log_s / min(walls):6.0f}x  "
+              f"(CPU {log_s / min(cpus):6.0f}x; target {TARGET_RTF:.0f}x)")
+    return out
+
+
+def main() -> None:
+    results = {
+        "husky": bench("husky", DATA / "husky_bag1.bag", DATA / "husky_bag1_ekf.yaml",
+                       DATA / "husky_bag1_expected.yaml"),
+        "kitti": bench("kitti", "kitti", ROOT / "config" / "kitti.yaml"),
+        "target_rtf": TARGET_RTF,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+    path = ROOT / "benchmarks" / "results" / "ekf.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
