@@ -6,6 +6,10 @@ known) and builds the standard messages from plain values: ``w.msg.imu(...)``,
 ``w.msg.ackermann(...)``, ``w.msg.tf(...)``. Stamps are float seconds, as everywhere in
 graphloc; they become integer nanoseconds here.
 
+Many messages of one layout (a sensor's whole log, a trajectory) serialize at once with
+``w.serialize_many``: rosbags lays out one template, numpy fills in every row; this is
+what makes an hour of simulated sensors take seconds rather than a minute.
+
 A path ending in ``.mcap`` becomes one bare MCAP file (rosbags' readers open it directly);
 any other ROS 2 path becomes a bag directory with its metadata.yaml. /tf_static is written
 latched: TRANSIENT_LOCAL durability in ROS 2, ``latching=1`` in ROS 1.
@@ -32,14 +36,12 @@ from rosbags.interfaces import (
 from rosbags.rosbag1 import Writer as Ros1Writer
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
-from rosbags.typesys import get_types_from_msg
-from rosbags.typesys.store import Typestore
 
 from graphloc.config import StaticTransform
 from graphloc.errors import LogError
 from graphloc.frames import Transform, matrix_to_quat
 from graphloc.sources.msgtypes import typestore
-from graphloc.trajectory import State
+from graphloc.trajectory import State, Trajectory
 
 Format = Literal["mcap", "ros1", "sqlite3"]
 FORMATS: tuple[str, ...] = ("mcap", "ros1", "sqlite3")
@@ -63,9 +65,6 @@ LATCHED_QOS = Qos(
     avoid_ros_namespace_conventions=False,
 )
 
-# rosbags' ROS 1 (noetic) store lacks tf2_msgs; this is its ROS 1 definition.
-_TF_MESSAGE = "geometry_msgs/TransformStamped[] transforms\n"
-
 _NO_ORIENTATION = np.array([-1.0, 0, 0, 0, 0, 0, 0, 0, 0])  # REP-145: "no orientation"
 
 
@@ -77,13 +76,6 @@ def to_nanoseconds(t: float) -> int:
     """
     sec = math.floor(t)
     return sec * 1_000_000_000 + round((t - sec) * 1e9)
-
-
-def _store(ros_version: int) -> Typestore:
-    store = typestore(ros_version)
-    if TF not in store.fielddefs:
-        store.register(get_types_from_msg(_TF_MESSAGE, TF))
-    return store
 
 
 def _flat(cov: np.ndarray | Sequence[float] | None, n: int) -> np.ndarray:
@@ -102,17 +94,12 @@ def stamps_to_nanoseconds(t: np.ndarray) -> np.ndarray:
     return sec.astype(np.int64) * 1_000_000_000 + np.round((t - sec) * 1e9).astype(np.int64)
 
 
-_sentinel_count = 0
-
-
-def _sentinels(n: int, dtype: np.dtype) -> np.ndarray:
-    """n numbers whose bytes are unlikely anywhere else in a message: 1 + k * 2^-40 (float64)
-    or 1 + k * 2^-20 (float32), k counting up across calls."""
-    global _sentinel_count
-    k = np.arange(_sentinel_count + 1, _sentinel_count + 1 + n, dtype=np.float64)
-    _sentinel_count += n
+def _sentinels(first: int, n: int, dtype: np.dtype) -> np.ndarray:
+    """n numbers whose bytes are unlikely anywhere else in a message: 1 + k 2^-40 (float64)
+    or 1 + k 2^-20 (float32) for k = first + 1, ..., first + n."""
+    k = np.arange(first + 1, first + 1 + n, dtype=np.float64)
     step = 2.0**-20 if dtype == np.float32 else 2.0**-40
-    return (1.0 + (k % 2**19) * step).astype(dtype)
+    return (1.0 + k * step).astype(dtype)
 
 
 def _find_once(data: bytes, pattern: bytes, what: str) -> int:
@@ -127,7 +114,7 @@ class Messages:
 
     def __init__(self, ros_version: int):
         self.ros_version = ros_version
-        self.store = _store(ros_version)
+        self.store = typestore(ros_version)  # ackermann_msgs and tf2_msgs included
         t = self.store.types
         self._time = t["builtin_interfaces/msg/Time"]
         self._header = t["std_msgs/msg/Header"]
@@ -357,8 +344,11 @@ class BagWriter:
         n = len(t)
         cols = {k: np.asarray(v) for k, v in columns.items()}
         cols = {k: v if v.dtype == np.float32 else v.astype(np.float64) for k, v in cols.items()}
-        marks = {k: _sentinels(int(np.prod(v.shape[1:], dtype=int)), v.dtype).reshape(v.shape[1:])
-                 for k, v in cols.items()}
+        marks: dict[str, np.ndarray] = {}
+        for k, v in cols.items():
+            size = int(np.prod(v.shape[1:], dtype=int))
+            marks[k] = _sentinels(sum(m.size for m in marks.values()), size,
+                                  v.dtype).reshape(v.shape[1:])
         t_mark = 1_234_567_890.5
         template = bytes(self._serialize(build(t_mark, **marks), msgtype))
         out = np.empty((n, len(template)), dtype=np.uint8)
@@ -381,6 +371,25 @@ class BagWriter:
             if bytes(self._serialize(build(float(t[i]), **row), msgtype)) != out[i].tobytes():
                 raise RuntimeError(f"bulk serialization of {msgtype} differs from rosbags'")
         return out
+
+    def write_trajectory(self, topic: str, trajectory: Trajectory, frame_id: str = "odom",
+                         child_frame_id: str = "base_link") -> None:
+        """A whole trajectory as nav_msgs/Odometry, serialized in bulk (pose covariance
+        when the trajectory has one, zeros otherwise; the twist covariance is zeros)."""
+        m = self.msg
+        n = len(trajectory)
+        cov = (trajectory.pose_covariance if trajectory.pose_covariance is not None
+               else np.zeros((n, 6, 6)))
+
+        def build(t: float, p: Any, q: Any, v: Any, w: Any, c: Any) -> Any:
+            return m.odometry(t, frame_id, child_frame_id, p, q, v, w, c)
+
+        self.add_topic(topic, ODOMETRY)
+        rows = self.serialize_many(
+            ODOMETRY, build, trajectory.t, p=trajectory.position, q=trajectory.orientation,
+            v=trajectory.linear_velocity, w=trajectory.angular_velocity, c=cov)
+        for t_ns, row in zip(stamps_to_nanoseconds(trajectory.t).tolist(), rows, strict=True):
+            self.write_serialized(topic, row.data, t_ns)
 
     def write_serialized(self, topic: str, data: bytes | memoryview, t_ns: int) -> None:
         """Record already serialized bytes (``add_topic`` first) at log time ``t_ns``."""

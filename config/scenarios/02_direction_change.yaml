@@ -1,6 +1,6 @@
 description: >
-  A rapid change of direction: a hard stop from 8 m/s, then reversing away on full lock
-  into another direction, and off forwards again. Chassis odometry and an IMU.
+  A rapid change of direction: a hard stop from 8 m/s, then reversing away on a tight lock
+  (5 m radius) into another direction, and off forwards again. Chassis odometry and an IMU.
 chassis:
   rate: 50
 imus:

@@ -27,6 +27,11 @@ class GraphConfig(Model):
     batch_max_iterations: int = 100
     # isam2's finish(): full relinearization passes over the whole graph (0: none).
     final_relinearization_iterations: int = 5
+    # An IMU whose sensor entry sets no imu_noise: densities from the message variances,
+    # and those and the bias random walks multiplied by this (unmodelled errors).
+    message_imu_noise_scale: float = 10.0
+    # Earth's rotation seen by the gyroscope (deg latitude); None: the datum's, if any.
+    earth_rotation_latitude: float | None = None
     # Start-up: GNSS heading needs this much antenna motion between two fixes.
     heading_baseline: float = 5.0  # m
     gravity_window: float = 1.0  # s of IMU averaged for roll/pitch at start-up
@@ -43,6 +48,8 @@ class GraphConfig(Model):
     unfused_twist_sigma: float = 10.0  # m/s or rad/s
     ackermann_out_of_plane_sigma: float = 0.2  # m/s or rad/s
     twist_min_sigma: float = 1e-3  # floor on twist standard deviations
+    # Wheeled vehicles: no sideways or vertical velocity of base_link (m/s); None: off.
+    nonholonomic_sigma: float | None = None
     # two_d_mode: a loose prior on z, roll and pitch at every keyframe.
     planar_z_sigma: float = 0.05  # m about the first keyframe's height
     planar_roll_pitch_sigma: float = 0.01  # rad

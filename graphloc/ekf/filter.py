@@ -178,7 +178,10 @@ class Filter:
     def predict(self, dt: float) -> tuple[np.ndarray, float]:
         """Advance by dt; returns F and the pose-block noise scale (for a smoother)."""
         self.x, f = transition(self.x, dt)
-        q, scale = self.process_noise()
+        if self.dynamic_process_noise:
+            q, scale = self.process_noise()
+        else:
+            q, scale = self.Q, 1.0
         self.P = f.dot(self.P).dot(f.T) + dt * q
         return f, scale
 

@@ -11,12 +11,18 @@ first tick at or after its stamp.
 Per measurement (filter_base's processMeasurement): the first one initializes the fields
 it measures; later ones predict to their stamp when it is ahead of the filter (dt > 0),
 and one older than the filter is corrected without prediction (time does not move back).
+
+One speed-up departs from ekf_node's letter, not its answers: the parts of one message
+(an IMU's orientation, rates and acceleration) that no gate can reject are fused in one
+stacked update. With a selection H and independent noise that equals fusing them in turn
+(tests/ekf/test_filter.py checks it); with a finite threshold they go one by one.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -78,7 +84,7 @@ class Ekf:
         self._k = 0  # next tick: t0 + k * period
         self._last_published = -math.inf
         self._states: list[State] = []
-        self._history = RtsHistory(ekf.Q) if rts else None
+        self._history = RtsHistory(ekf.Q, compact=True) if rts else None
         self._nodes: list[int] = []  # RTS node of each published state
         self._finished: Trajectory | None = None
         self.ticks = 0
@@ -207,8 +213,8 @@ class Ekf:
         f = self.filter
         clean = []
         for part in parts:
-            finite = np.isfinite(part.z)
-            if not finite.all():
+            if not math.isfinite(part.z.sum()):  # NaN or Inf somewhere: drop those fields
+                finite = np.isfinite(part.z)
                 self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
                 part = _subset(part, finite)
             if part is not None:
@@ -243,9 +249,9 @@ class Ekf:
 
     def _joint(self, parts: list[Part]) -> Part:
         """One part stacking several (block-diagonal R; layouts and R cached by identity)."""
-        key = tuple(id(p.R) for p in parts)
+        key = tuple(map(id, parts_r := [p.R for p in parts]))
         hit = self._joint_cache.get(key)
-        if hit is None or any(a is not p.R for a, p in zip(hit[0], parts, strict=True)):
+        if hit is None or not all(map(operator.is_, hit[0], parts_r)):
             idx = np.concatenate([p.idx for p in parts])
             r = np.zeros((len(idx), len(idx)))
             angle_pos: list[int] = []
@@ -257,7 +263,7 @@ class Ekf:
                 k += n
             if len(self._joint_cache) > 1024:
                 self._joint_cache.clear()
-            hit = self._joint_cache[key] = (tuple(p.R for p in parts), Part(
+            hit = self._joint_cache[key] = (parts_r, Part(
                 parts[0].t, parts[0].sensor, parts[0].group, idx, idx, r, math.inf,
                 tuple(angle_pos) or None))
         tmpl = hit[1]

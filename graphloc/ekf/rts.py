@@ -13,17 +13,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from graphloc.ekf.filter import ANGLES, wrap
+from graphloc.ekf.filter import _EYE, _F_FLAT, ANGLES, wrap
 
 
 class RtsHistory:
-    """The forward run, lean: float64 arrays appended to lists, 2 x 15x15 per node."""
+    """The forward run, lean: float64 arrays appended to lists. Per node a 15x15 covariance,
+    two 15-vectors and the 42 entries in which F differs from the identity (~2.5 kB)."""
 
-    def __init__(self, process_noise: np.ndarray):
+    def __init__(self, process_noise: np.ndarray, compact: bool = False):
+        """``compact``: every F is the EKF's (the identity but for the entries the
+        prediction fills), so only those are kept."""
         self.Q = np.array(process_noise, dtype=float)
+        self.compact = compact
         self.x_post: list[np.ndarray] = []
         self.p_post: list[np.ndarray] = []
-        self.f: list[np.ndarray | None] = []  # f[k]: transition from node k-1 into node k
+        self.f: list[np.ndarray | None] = []  # F of the step into node k, its non-identity part
         self.dt: list[float] = []
         self.q_scale: list[float] = []  # pose-block scale of Q (dynamic process noise)
         self.x_prior: list[np.ndarray | None] = []
@@ -39,7 +43,7 @@ class RtsHistory:
     def open(self, f: np.ndarray | None = None, dt: float = 0.0, q_scale: float = 1.0,
              x_prior: np.ndarray | None = None) -> None:
         """Start a node: the first (at initialization) or one reached by a prediction."""
-        self.f.append(f)
+        self.f.append(None if f is None else f.take(_F_FLAT) if self.compact else f.copy())
         self.dt.append(dt)
         self.q_scale.append(q_scale)
         self.x_prior.append(None if x_prior is None else x_prior.copy())
@@ -66,6 +70,9 @@ class RtsHistory:
         xs[-1], ps[-1] = self.x_post[-1], self.p_post[-1]
         for k in range(n - 2, -1, -1):
             f = self.f[k + 1]
+            if self.compact:
+                f = _EYE.copy()
+                f.put(_F_FLAT, self.f[k + 1])
             pk = self.p_post[k]
             fp = f @ pk
             p_prior = fp @ f.T + self.dt[k + 1] * self._q(k + 1)

@@ -53,7 +53,7 @@ class Part:
 
     t: float
     sensor: str
-    group: str  # pose | twist | angular_velocity | linear_acceleration: picks the threshold
+    group: str  # pose | twist | angular_velocity | linear_acceleration | gnss
     idx: np.ndarray
     z: np.ndarray
     R: np.ndarray
@@ -72,6 +72,23 @@ class _Layout:
         idx = np.flatnonzero(np.array(mask, dtype=bool)).astype(np.intp)
         pos = tuple(k for k, i in enumerate(idx.tolist()) if i in ANGLES)
         return cls(idx, pos or None)
+
+
+@dataclass(frozen=True, slots=True)
+class _Groups:
+    """Which field groups a sensor's mask asks for."""
+
+    position: bool
+    orientation: bool
+    pose: bool
+    twist: bool
+    angular: bool
+    accel: bool
+
+    @classmethod
+    def of(cls, f: tuple[bool, ...]) -> _Groups:
+        return cls(any(f[0:3]), any(f[3:6]), any(f[0:6]), any(f[6:12]), any(f[9:12]),
+                   any(f[12:15]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,7 +131,9 @@ def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, fl
 
 
 def _apply(rows: tuple[tuple[float, ...], ...], v: tuple[float, ...]) -> tuple[float, ...]:
-    return tuple(r[0] * v[0] + r[1] * v[1] + r[2] * v[2] for r in rows)
+    a, b, c = rows
+    return (a[0] * v[0] + a[1] * v[1] + a[2] * v[2], b[0] * v[0] + b[1] * v[1] + b[2] * v[2],
+            c[0] * v[0] + c[1] * v[1] + c[2] * v[2])
 
 
 def quat_rpy(q: np.ndarray) -> tuple[float, float, float]:
@@ -192,6 +211,7 @@ class SensorModels:
         self._previous: dict[str, tuple] = {}  # differential: last pose, covariance, stamp
         self._initial: dict[str, tuple] = {}  # relative: the first pose
         self.skipped: dict[str, dict[str, int]] = {s.name: {} for s in config.sensors}
+        self._groups = {s.name: _Groups.of(s.fuse) for s in config.sensors}
 
     # -- helpers -------------------------------------------------------------------------
     def mount(self, target: str, frame: str) -> Mount:
@@ -263,17 +283,18 @@ class SensorModels:
             return []
         frame = (s.frame or m.frame_id).lstrip("/")
         fuse = s.fuse
+        g = self._groups[s.name]
         out: list[Part] = []
         if isinstance(m, Imu):
             self._imu(s, m, frame, x, out)
         elif isinstance(m, Odometry):
-            if any(fuse[0:6]):
+            if g.pose:
                 if m.position is None or m.orientation is None or m.pose_covariance is None:
                     self._skip(s.name, "pose_missing")
                 elif self._newer(s.name, "pose", m.t):
                     self._pose(s, m.t, frame or self.world, m.position, m.orientation,
                                m.pose_covariance, fuse[0:6], False, x, out)
-            if any(fuse[6:12]):
+            if g.twist:
                 if (m.linear_velocity is None or m.angular_velocity is None
                         or m.twist_covariance is None):
                     self._skip(s.name, "twist_missing")
@@ -285,20 +306,20 @@ class SensorModels:
         elif isinstance(m, Pose):
             if m.position is None or m.orientation is None or m.covariance is None:
                 self._skip(s.name, "pose_missing")
-            elif any(fuse[0:6]) and self._newer(s.name, "pose", m.t):
+            elif g.pose and self._newer(s.name, "pose", m.t):
                 self._pose(s, m.t, frame or self.world, m.position, m.orientation,
                            m.covariance, fuse[0:6], False, x, out)
         elif isinstance(m, Twist):
             if m.linear_velocity is None or m.angular_velocity is None or m.covariance is None:
                 self._skip(s.name, "twist_missing")
-            elif any(fuse[6:12]) and self._newer(s.name, "twist", m.t):
+            elif g.twist and self._newer(s.name, "twist", m.t):
                 self._twist(s, m.t, frame or self.base, tuple(m.linear_velocity.tolist()),
                             tuple(m.angular_velocity.tolist()), m.covariance, fuse[6:12],
                             "twist", x, out)
         elif isinstance(m, Accel):
             if m.linear_acceleration is None or m.covariance is None:
                 self._skip(s.name, "acceleration_missing")
-            elif any(fuse[12:15]) and self._newer(s.name, "acceleration", m.t):
+            elif g.accel and self._newer(s.name, "acceleration", m.t):
                 self._accel(s, m.t, frame or self.base, m.linear_acceleration,
                             m.covariance[:3, :3], None, x, out)
         elif isinstance(m, Ackermann):
@@ -313,22 +334,23 @@ class SensorModels:
     # -- IMU ------------------------------------------------------------------------------
     def _imu(self, s: Sensor, m: Imu, frame: str, x: np.ndarray, out: list[Part]) -> None:
         fuse = s.fuse
+        g = self._groups[s.name]
         frame = frame or self.base
         # sensor_msgs/Imu has no position and no linear velocity: those fields never fuse.
-        if any(fuse[3:6]):
+        if g.orientation:
             if m.orientation is None or m.orientation_covariance is None:
                 self._skip(s.name, "orientation_missing")
             elif self._newer(s.name, "pose", m.t):
                 self._pose(s, m.t, frame, None, m.orientation, m.orientation_covariance,
                            (False, False, False, *fuse[3:6]), True, x, out)
-        if any(fuse[9:12]):
+        if g.angular:
             if m.angular_velocity is None or m.angular_velocity_covariance is None:
                 self._skip(s.name, "angular_velocity_missing")
             elif self._newer(s.name, "twist", m.t):
                 self._twist(s, m.t, frame, (0.0, 0.0, 0.0),
                             tuple(m.angular_velocity.tolist()), m.angular_velocity_covariance,
                             (False, False, False, *fuse[9:12]), "angular_velocity", x, out)
-        if any(fuse[12:15]):
+        if g.accel:
             if m.linear_acceleration is None or m.linear_acceleration_covariance is None:
                 self._skip(s.name, "linear_acceleration_missing")
             elif self._newer(s.name, "acceleration", m.t):
@@ -501,7 +523,7 @@ class SensorModels:
         if int(m.status) < s.min_fix_status:
             self._skip(s.name, "below_min_fix_status")
             return
-        if not any(s.fuse[0:3]) or not self._newer(s.name, "pose", m.t):
+        if not self._groups[s.name].position or not self._newer(s.name, "pose", m.t):
             return
         mount = self.mount(self.base, frame)
         key = (s.name, "gnss")

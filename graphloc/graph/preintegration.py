@@ -18,8 +18,12 @@ from graphloc.config import ImuNoise
 # IMU
 
 
+EARTH_RATE = 7.2921150e-5  # rad/s
+
+
 def imu_params(
-    noise: ImuNoise, gravity: float, body_p_sensor: gtsam.Pose3 | None
+    noise: ImuNoise, gravity: float, body_p_sensor: gtsam.Pose3 | None,
+    latitude: float | None = None,
 ) -> gtsam.PreintegrationCombinedParams:
     """Continuous-time noise densities and bias random walks; gravity along -z (ENU)."""
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(gravity)
@@ -30,18 +34,33 @@ def imu_params(
     p.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_random_walk**2)
     if body_p_sensor is not None:
         p.setBodyPSensor(body_p_sensor)
+    if latitude is not None:
+        # Earth's rotation in the local ENU frame: a real gyroscope measures it.
+        phi = math.radians(latitude)
+        p.setOmegaCoriolis(EARTH_RATE * np.array([0.0, math.cos(phi), math.sin(phi)]))
     return p
 
 
 def noise_from_messages(
-    noise: ImuNoise, gyro_cov: np.ndarray | None, accel_cov: np.ndarray | None, rate: float
+    noise: ImuNoise, gyro_cov: np.ndarray | None, accel_cov: np.ndarray | None, rate: float,
+    scale: float = 1.0,
 ) -> ImuNoise:
-    """Noise densities from per-sample message variances: density = sigma / sqrt(rate)."""
-    update = {}
+    """Noise densities from per-sample message variances: density = sigma / sqrt(rate).
+
+    ``scale`` multiplies densities and bias random walks alike: a message's variance is the
+    white noise only, and an IMU whose configuration gives no noise is rarely a good one
+    (vibration, misalignment, scale errors are not in it).
+    """
+    update = {
+        "accel_bias_random_walk": noise.accel_bias_random_walk * scale,
+        "gyro_bias_random_walk": noise.gyro_bias_random_walk * scale,
+        "accel_noise_density": noise.accel_noise_density * scale,
+        "gyro_noise_density": noise.gyro_noise_density * scale,
+    }
     if gyro_cov is not None and np.trace(gyro_cov) > 0:
-        update["gyro_noise_density"] = math.sqrt(float(np.max(np.diag(gyro_cov))) / rate)
+        update["gyro_noise_density"] = scale * math.sqrt(float(np.max(np.diag(gyro_cov))) / rate)
     if accel_cov is not None and np.trace(accel_cov) > 0:
-        update["accel_noise_density"] = math.sqrt(float(np.max(np.diag(accel_cov))) / rate)
+        update["accel_noise_density"] = scale * math.sqrt(float(np.max(np.diag(accel_cov))) / rate)
     return noise.model_copy(update=update)
 
 

@@ -284,8 +284,8 @@ class GraphSmoother:
             self._fixes.append((m.t, np.asarray(m.position, float), self._gnss_cov(m, sensor)))
             self._fixes = self._fixes[-50:]
             self._arm = tf.translation
-        if self.imu_sensor is not None and self._last_imu is None:
-            return None
+        if self.imu_sensor is not None and not self._imu_dts:
+            return None  # two IMU samples: a held sample and the IMU's rate
         if self.gnss_configured and not (isinstance(m, Gnss) and self._fixes
                                          and self._fixes[-1][0] == m.t):
             return None  # the first keyframe sits on a fix
@@ -367,11 +367,15 @@ class GraphSmoother:
                 # The configuration says nothing: the message's per-sample variances.
                 rate = 1.0 / statistics.median(self._imu_dts)
                 noise = noise_from_messages(noise, last.angular_velocity_covariance,
-                                            last.linear_acceleration_covariance, rate)
+                                            last.linear_acceleration_covariance, rate,
+                                            self.cfg.message_imu_noise_scale)
             tf = self._transform(self._frame(self.imu_sensor, last.frame_id))
             body_p_sensor = None if tf.is_identity else gtsam.Pose3(gtsam.Rot3(tf.rotation),
                                                                     tf.translation)
-            params = imu_params(noise, self.imu_sensor.gravity, body_p_sensor)
+            lat = self.cfg.earth_rotation_latitude
+            if lat is None and self.config.datum is not None:
+                lat = self.config.datum.latitude
+            params = imu_params(noise, self.imu_sensor.gravity, body_p_sensor, lat)
             self.imu = ImuPreintegrator(params)
             self.imu.hold(last.t, last.linear_acceleration, last.angular_velocity)
             self.imu.t = t
@@ -561,7 +565,11 @@ class GraphSmoother:
     def _predict(self, t: float) -> tuple[gtsam.Pose3, np.ndarray]:
         """The pose and world velocity at the time integrated to, from the last keyframe."""
         kf = self.kf
-        if self.imu is not None and self.imu.dt > 0:
+        # Batch has no solver online: its guesses are dead reckoning, and wheel odometry
+        # drifts far less than a doubly integrated IMU, so it goes first there.
+        odometry_first = isinstance(self.backend, Batch) and any(
+            i.duration > 0 for i in (*self.twists.values(), *self.ackermanns.values()))
+        if self.imu is not None and self.imu.dt > 0 and not odometry_first:
             nav = self.imu.pim.predict(gtsam.NavState(kf.pose, kf.velocity), kf.bias)
             return nav.pose(), np.asarray(nav.velocity())
         inc, dur = self._odometry_increment()
@@ -628,6 +636,8 @@ class GraphSmoother:
                 batch.factors.append(("ackermann", F.between_factor(X(prev.index), X(i), inc, cov),
                                       i))
                 motion = True
+        if self.cfg.nonholonomic_sigma is not None and self.imu is not None:
+            batch.factors.append(("nonholonomic", self._nonholonomic(prev, pose, t), i))
         if not motion:
             # Nothing moved us since the last keyframe: a loose "stay" link keeps the graph
             # connected (never an unconstrained variable in the solver).
@@ -661,6 +671,20 @@ class GraphSmoother:
         for integ in self.ackermanns.values():
             integ.reset()
         return self.kf.state
+
+    def _nonholonomic(self, prev: Keyframe, pose: gtsam.Pose3, t: float) -> gtsam.NonlinearFactor:
+        """A wheeled vehicle does not slide sideways or jump: between two keyframes base_link
+        moves along its own x axis. A native BetweenFactorPose3 whose measured increment is the
+        predicted one with lateral and vertical displacement set to zero; rotation and forward
+        displacement are left free (huge sigma), so only those two directions are informed."""
+        inc = prev.pose.between(pose)
+        forward = float(inc.translation()[0])
+        measured = gtsam.Pose3(inc.rotation(), np.array([forward, 0.0, 0.0]))
+        free = math.sqrt(F.BIG_VARIANCE)
+        s = self.cfg.nonholonomic_sigma * max(t - prev.t, 1e-3)
+        sigmas = np.array([free, free, free, free, s, s])
+        return gtsam.BetweenFactorPose3(X(prev.index), X(self.kf.index + 1), measured,
+                                        gtsam.noiseModel.Diagonal.Sigmas(sigmas))
 
     def _dead_reckon_reset(self, kf: Keyframe, antenna: np.ndarray, arm: np.ndarray,
                            values: gtsam.Values | None = None) -> None:

@@ -139,6 +139,7 @@ class LiveFilter:
         self.latencies: list[float] = []  # s, arrival -> publication
         self.published: State | None = None
         self.tick_times: list[float] = []  # s of wall time per tick that fused something
+        self.errors: list[str] = []  # estimator exceptions, newest last (the node logs them)
 
     # -- callback side -------------------------------------------------------------------
 
@@ -212,7 +213,11 @@ class LiveFilter:
             return None
         start = self.clock()
         for q in due:
-            self._fuse(q)
+            try:
+                self._fuse(q)
+            except Exception as exc:  # noqa: BLE001 - one bad measurement must not stop it
+                self.report.drop(q.m.sensor, "estimator_error")
+                self.errors.append(f"{q.m.sensor} t={q.t:.3f}: {type(exc).__name__}: {exc}")
         # An estimator with its own timer (graphloc's Ekf replays ekf_node's on the stamps)
         # may offer advance(t): run its ticks due by now rather than wait for the next stamp.
         advance = getattr(self.estimator, "advance", None)
@@ -236,12 +241,12 @@ class LiveFilter:
         out = self.validate(m)
         if out is None:
             return
+        assert self.estimator is not None
+        self.estimator.process(out)
         self.report[m.sensor].passed += 1
         if late:
             self.report.issue(m.sensor, "late_fused")
         self._fused = max(self._fused, m.t)
-        assert self.estimator is not None
-        self.estimator.process(out)
         self._unpublished.append((m.t, q.arrival))
 
     def mark_published(self, state: State, wall: float | None = None) -> None:

@@ -132,6 +132,9 @@ class GraphlocNode:
         except Exception as exc:  # noqa: BLE001 - report, keep the node alive
             rospy.logerr_throttle(5.0, f"graphloc {self.name}: {type(exc).__name__}: {exc}")
             state = None
+        if self.live.errors:
+            rospy.logerr_throttle(5.0, f"graphloc {self.name}: {self.live.errors[-1]}")
+            self.live.errors.clear()
         if state is not None:
             self.odom_pub.publish(odometry_msg(Odometry, rospy.Time, state, self.world,
                                                self.base_link))
@@ -229,6 +232,9 @@ def run_node(
     config = config_from_parameters(params, rospy.get_name(), config_path, static_transforms)
     if params.get("publish_tf") is False:
         publish_tf = False
+    if params.get("use_sim_time") and not rospy.get_param("/use_sim_time", False):
+        rospy.logwarn(f"{rospy.get_name()}/use_sim_time is set, but ROS 1 reads the global "
+                      "/use_sim_time: this node runs on the wall clock")
     if factory is None:
         def factory(cfg, frames):  # noqa: ANN001, ANN202
             return make_estimator(estimator, cfg, frames)

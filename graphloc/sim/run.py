@@ -248,12 +248,19 @@ def _channels(w: BagWriter, sc: Scenario, truth: Truth, chassis: ChassisData | N
 
     if gnss is not None and sc.gnss is not None:
         cov, status, gframe = gnss.covariance, sc.gnss.status, sc.gnss.mount.frame
+        fix = gnss.fix
         out.append(_Channel(
-            sc.gnss.topic, NAVSATFIX, gnss.t,
+            sc.gnss.topic, NAVSATFIX, gnss.t[fix],
             lambda t, lat, lon, alt: m.navsatfix(t, gframe, float(lat), float(lon),
                                                  float(alt), cov, status),
-            lat=gnss.latitude, lon=gnss.longitude, alt=gnss.altitude,
+            lat=gnss.latitude[fix], lon=gnss.longitude[fix], alt=gnss.altitude[fix],
         ))
+        if not fix.all():  # NO_FIX reports: another layout (covariance unknown), same topic
+            nan = math.nan
+            out.append(_Channel(
+                sc.gnss.topic, NAVSATFIX, gnss.t[~fix],
+                lambda t: m.navsatfix(t, gframe, nan, nan, nan, None, status=-1),
+            ))
     return out
 
 
@@ -288,7 +295,9 @@ def _write_log(log: Path, fmt: str, sc: Scenario, truth: Truth, chassis: Chassis
             write(topics[j], views[j][i * size:(i + 1) * size], stamps[k])
             if k % 50000 == 0:
                 progress(0.3 + 0.7 * k / n)
-        counts = {ch.topic: len(ch.t) for ch in channels}
+        counts: dict[str, int] = {}
+        for ch in channels:
+            counts[ch.topic] = counts.get(ch.topic, 0) + len(ch.t)
         if transforms:
             counts["/tf_static"] = 1
     return counts
@@ -301,7 +310,7 @@ def _fuse(*names: str) -> list[str]:
     return [f for f in STATE_FIELDS if f in names]
 
 
-def config_dict(sc: Scenario, log_name: str = "") -> dict[str, Any]:
+def config_dict(sc: Scenario) -> dict[str, Any]:
     """A graphloc configuration (graphloc.config.Config) for the simulated log."""
     sensors: list[dict[str, Any]] = []
     if sc.chassis is not None:
@@ -357,5 +366,5 @@ def config_dict(sc: Scenario, log_name: str = "") -> dict[str, Any]:
 def config_yaml(sc: Scenario, log_name: str = "") -> str:
     head = (f"# graphloc configuration for the simulated log {log_name}\n"
             f"# scenario '{sc.name}': {' '.join(sc.description.split())}\n")
-    return head + yaml.safe_dump(config_dict(sc, log_name), sort_keys=False,
+    return head + yaml.safe_dump(config_dict(sc), sort_keys=False,
                                  default_flow_style=None)

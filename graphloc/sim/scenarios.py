@@ -12,7 +12,21 @@ the key. The script is a list of one-key mappings::
       - wait: {duration: 3}
 
 Times in the file (dropouts, the duration) are seconds from the start of the simulation;
-speeds m/s, distances m, angles degrees.
+speeds m/s, distances m, angles degrees. The sections (all but ``description`` and
+``script`` optional):
+
+- ``rate`` (Hz of the simulation, default 100; every sensor rate must divide it),
+  ``start_time`` (stamp of the first step), ``duration`` (s; the script is cut or run again
+  from where the vehicle stands), ``datum`` (the local ENU origin), ``base_link_frame``;
+- ``vehicle``: wheelbase, steering angle and rate limits, acceleration limits, ``slip``;
+- ``initial``: x, y, z, yaw_deg of base_link at rest;
+- ``chassis``: wheel speed and steering as nav_msgs/Odometry and AckermannDriveStamped;
+- ``imus``: a list of IMUs, each with its ``mount`` (frame, translation, rpy_deg);
+- ``gnss``: one receiver, with its antenna ``mount``, bias, ``multipath``;
+- ``ground_truth``: topic, rate and frame of /ground_truth.
+
+Every sensor takes ``dropouts: [{start, end}, ...]``. The keys and defaults are the
+fields of the models below and in ``graphloc.sim.sensors`` / ``graphloc.sim.vehicle``.
 """
 
 from __future__ import annotations
@@ -109,7 +123,7 @@ class Scenario(Model):
             steer = m.target_steering(self.vehicle.wheelbase) if isinstance(m, Drive) else (
                 math.radians(m.steering_deg) if isinstance(m, Wait) and m.steering_deg else 0.0
             )
-            if steer is not None and abs(steer) > limit + 1e-12:
+            if abs(steer) > limit + 1e-12:
                 raise ValueError(
                     f"script item {i}: steering {math.degrees(steer):.1f} deg exceeds "
                     f"vehicle.max_steering_deg {self.vehicle.max_steering_deg}")

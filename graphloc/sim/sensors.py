@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import pymap3d
 from pydantic import Field, model_validator
 
 from graphloc import kinematics
@@ -99,6 +98,8 @@ class GnssSpec(SensorSpec):
     bias_time_constant: float = Field(60.0, gt=0)  # s
     status: int = 0  # NavSatStatus of every fix (0 FIX, 2 GBAS_FIX for RTK)
     multipath: Multipath | None = None
+    # In dropout windows the receiver publishes nothing, or NO_FIX messages without position.
+    dropout_reports: Literal["nothing", "no_fix"] = "nothing"
     robust_kernel: Literal["none", "huber", "cauchy"] = "none"  # asked of the estimators
 
     @property
@@ -257,6 +258,11 @@ class GnssData:
     antenna: np.ndarray  # (M, 3) the true antenna position
     multipath: np.ndarray  # (M,) bool, a reflection is active
     covariance: np.ndarray  # (3, 3), ENU, m^2
+    status: np.ndarray  # (M,) NavSatStatus; -1 (NO_FIX, position NaN) in dropouts if asked
+
+    @property
+    def fix(self) -> np.ndarray:
+        return self.status >= 0
 
 
 def multipath_offsets(t: np.ndarray, spec: Multipath, rng: np.random.Generator) -> np.ndarray:
@@ -274,18 +280,6 @@ def multipath_offsets(t: np.ndarray, spec: Multipath, rng: np.random.Generator) 
         out[inside] = (size * math.cos(heading), size * math.sin(heading), 0.0)
         at += length + rng.exponential(60.0 / spec.per_minute)
     return out
-
-
-def to_geodetic(ltp: LocalTangentPlane, enu: np.ndarray) -> np.ndarray:
-    """(M, 3) latitude, longitude, altitude of (M, 3) ENU points about ``ltp``'s datum.
-
-    pymap3d on whole arrays: LocalTangentPlane.to_geodetic takes one point, and pymap3d
-    costs ~0.4 ms a call.
-    """
-    d = ltp.datum
-    lat, lon, alt = pymap3d.enu2geodetic(enu[:, 0], enu[:, 1], enu[:, 2],
-                                         d.latitude, d.longitude, d.altitude)
-    return np.column_stack([lat, lon, alt]).reshape(-1, 3)
 
 
 def simulate_gnss(truth: Truth, spec: GnssSpec, datum: Datum,
@@ -307,7 +301,13 @@ def simulate_gnss(truth: Truth, spec: GnssSpec, datum: Datum,
              else np.zeros((n, 3)))
     enu = antenna + white + bias + jumps
     keep = keep_mask(t, spec.dropouts)
-    geo = to_geodetic(LocalTangentPlane(datum), enu[keep])
+    status = np.full(n, spec.status, dtype=int)
+    if spec.dropout_reports == "no_fix":
+        # A receiver without a fix still publishes: status NO_FIX, no position.
+        status[~keep] = -1
+        enu[~keep] = np.nan
+        keep[:] = True
+    geo = LocalTangentPlane(datum).to_geodetic(enu[keep]).reshape(-1, 3)
     return GnssData(
         t=t[keep],
         latitude=geo[:, 0],
@@ -317,6 +317,7 @@ def simulate_gnss(truth: Truth, spec: GnssSpec, datum: Datum,
         antenna=antenna[keep],
         multipath=np.any(jumps != 0.0, axis=1)[keep],
         covariance=np.diag(spec.variance),
+        status=status[keep],
     )
 
 

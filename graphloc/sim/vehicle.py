@@ -91,7 +91,7 @@ class Drive(Model):
     def target_speed(self) -> float:
         return -abs(self.speed) if self.kind == "reverse" else self.speed
 
-    def target_steering(self, wheelbase: float) -> float | None:
+    def target_steering(self, wheelbase: float) -> float:
         if self.radius is not None:
             return kinematics.steering_for_radius(self.radius, wheelbase)
         return math.radians(self.steering_deg or 0.0)

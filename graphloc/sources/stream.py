@@ -330,6 +330,11 @@ class Stream:
         def release(m: Measurement) -> Measurement | None:
             nonlocal ltp
             sensor = self._sensors[m.sensor]
+            # A receiver without a fix often publishes NaN positions: that is "no fix",
+            # not a corrupt field, so the status is checked first.
+            if isinstance(m, Gnss) and int(m.status) < sensor.min_fix_status:
+                self.report.drop(m.sensor, "no_fix")
+                return None
             findings: list[str] = []
             out = validate(_override(m, sensor), findings)
             for f in findings:
@@ -338,9 +343,6 @@ class Stream:
                 self.report.drop(m.sensor, "no_usable_field")
                 return None
             if isinstance(out, Gnss):
-                if int(out.status) < sensor.min_fix_status:
-                    self.report.drop(m.sensor, "no_fix")
-                    return None
                 if out.position is None:
                     if ltp is None:
                         self.datum = Datum(latitude=out.latitude, longitude=out.longitude,

@@ -9,7 +9,22 @@ from graphloc import kinematics
 from graphloc.config import Config, EkfConfig, Sensor, StaticTransform, Vehicle
 from graphloc.ekf import Ekf
 from graphloc.ekf.filter import (
-    AX, AY, AZ, PITCH, ROLL, VPITCH, VROLL, VX, VY, VYAW, VZ, X, Y, YAW, Z, Filter,
+    AX,
+    AY,
+    AZ,
+    PITCH,
+    ROLL,
+    VPITCH,
+    VROLL,
+    VX,
+    VY,
+    VYAW,
+    VZ,
+    YAW,
+    Filter,
+    X,
+    Y,
+    Z,
 )
 from graphloc.ekf.sensors import SensorModels
 from graphloc.estimator import make_estimator
@@ -249,3 +264,14 @@ def test_make_estimator_builds_the_ekf_by_name():
     config, frames = make(s)
     assert make_estimator("ekf", config, frames).name == "ekf"
     assert make_estimator("ekf_rts", config, frames).name == "ekf_rts"
+
+
+def test_nan_fields_are_dropped_from_the_update():
+    s = Sensor(name="twist0", kind="twist", topic="/t", fuse=["vx", "vyaw"])
+    ekf = Ekf(*make(s))
+    ekf.process(Twist(0.0, "twist0", "base_link", np.array([1.5, 0, 0]),
+                      np.array([0, 0, np.nan]), np.eye(6) * 0.01))
+    ekf.finish()
+    st = ekf.summary()["sensors"]["twist0"]
+    assert st["nan_fields_dropped"] == 1 and st["fused"] == 1  # vyaw dropped, vx fused
+    assert ekf.filter.x[VX] == 1.5 and ekf.filter.x[VYAW] == 0.0

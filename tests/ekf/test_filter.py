@@ -6,7 +6,19 @@ import numpy as np
 import pytest
 
 from graphloc.ekf.filter import (
-    PITCH, ROLL, VX, VY, VYAW, X, Y, YAW, Z, Filter, inverse, transition, wrap,
+    PITCH,
+    ROLL,
+    VX,
+    VY,
+    VYAW,
+    YAW,
+    Filter,
+    X,
+    Y,
+    Z,
+    inverse,
+    transition,
+    wrap,
 )
 
 TINY_Q = np.eye(15) * 1e-12
@@ -203,3 +215,13 @@ def test_initialization_sets_only_measured_fields():
     expect[VX], expect[VYAW] = 2.0, 0.1
     np.testing.assert_array_equal(f.x, expect)
     assert f.P[VX, VYAW] == 0.01 and f.P[VYAW, VYAW] == 0.2 and f.P[X, X] == 1e-9
+
+
+def test_dynamic_process_noise_scales_the_pose_block_by_the_squared_speed():
+    q = np.eye(15) * 0.1
+    x = np.zeros(15)
+    x[VX], x[VY] = 3.0, 4.0  # |twist| = 5
+    f = Filter(q, np.zeros((15, 15)), x, dynamic_process_noise=True)
+    scaled, scale = f.process_noise()
+    assert scale == pytest.approx(25.0)
+    np.testing.assert_allclose(np.diag(scaled), [2.5] * 6 + [0.1] * 9)

@@ -87,3 +87,18 @@ def test_ekf_rts_of_a_constant_position_is_the_batch_mean():
     np.testing.assert_allclose(smoothed.position[:, 0], zs.mean(), atol=1e-6)
     np.testing.assert_allclose(smoothed.pose_covariance[:, 0, 0], r / len(zs), rtol=1e-4)
     assert ekf.summary()["smoother_nodes"] == len(zs)
+
+
+def test_rts_wraps_angle_differences_near_pi():
+    s = Sensor(name="pose0", kind="pose", topic="/p", fuse=["yaw"])
+    config = Config(sensors=(s,), ekf=EkfConfig(frequency=10.0, sensor_timeout=1.0,
+                                                process_noise_covariance=[1e-12] * 15))
+    ekf = Ekf(config, FrameTree(), rts=True)
+    for k in range(20):  # yaw readings straddling +-pi: the truth is pi, not 0
+        yaw = np.pi - 0.01 if k % 2 else -np.pi + 0.01
+        ekf.process(Pose(0.1 * k, "pose0", "odom", np.zeros(3), rpy_to_quat(0, 0, yaw),
+                         np.eye(6) * 0.01))
+    smoothed = ekf.finish()
+    from graphloc.frames import quat_to_rpy
+    yaws = np.array([quat_to_rpy(q)[2] for q in smoothed.orientation])
+    assert np.all(np.abs(yaws) > np.pi - 0.02)

@@ -96,9 +96,12 @@ def node_summary(log: Path) -> dict | None:
     return None
 
 
-def wait_for(what: str, ok, timeout: float) -> None:  # noqa: ANN001
+def wait_for(what: str, ok, timeout: float, alive=lambda: None) -> None:  # noqa: ANN001
+    """Poll ``ok()`` (errors: the master is not up yet); ``alive()`` raises if a process
+    we wait on has died, so a crash is reported as such and at once."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
+        alive()
         try:
             if ok():
                 return
@@ -158,18 +161,21 @@ def main() -> int:
 
         sensors = [v for k, v in block.items() if k in ("odom0", "imu0")]
 
+        def alive() -> None:
+            for p in ("roscore", "ekf", "smoother", "harness"):
+                if procs.procs[p].poll() is not None:
+                    log = (out / f"{p}.log").read_text()[-2000:]
+                    raise RuntimeError(f"{p} exited early ({procs.procs[p].returncode}):\n{log}")
+
         def everyone_listening() -> bool:
             _, subs, _ = master.getSystemState()
             subs = dict(subs)
-            for p in ("ekf", "smoother", "harness"):
-                if procs.procs[p].poll() is not None:
-                    raise RuntimeError(f"{p} exited early, see {out / p}.log")
             nodes = {f"/{EKF_NODE}", f"/{SMOOTHER_NODE}"}
             return (all(nodes <= set(subs.get(t, [])) for t in sensors)
                     and "/graphloc_test_harness" in subs.get(SMOOTHER_TOPIC, [])
                     and "/graphloc_test_harness" in subs.get(EKF_TOPIC, []))
 
-        wait_for("nodes to subscribe", everyone_listening, 60.0)
+        wait_for("nodes to subscribe", everyone_listening, 60.0, alive)
         result["startup_s"] = time.monotonic() - t0
         t_play = time.monotonic()
         play = procs.start("play", ["rosbag", "play", "--clock", "-q", "-r", str(args.rate),

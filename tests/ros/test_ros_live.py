@@ -296,3 +296,20 @@ def test_graphloc_without_the_node_never_imports_ros():
             "assert not any('dist-packages' in p for p in sys.path), sys.path\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+
+
+def test_an_estimator_error_drops_that_measurement_only():
+    class Fragile(Recorder):
+        def process(self, m: Measurement) -> State | None:
+            if m.sensor == "imu0":
+                raise ValueError("bad mount")
+            return super().process(m)
+
+    live = LiveFilter(_config(), Fragile)
+    live.push(_imu(1.0))
+    live.push(_odom(1.1))
+    assert live.tick() is not None
+    assert live.report["imu0"].dropped == {"estimator_error": 1}
+    assert live.report["imu0"].passed == 0  # read == passed + dropped, as the Stream's
+    assert [m.sensor for m in live.estimator.seen] == ["odom0"]
+    assert live.errors == ["imu0 t=1.000: ValueError: bad mount"]

@@ -12,7 +12,7 @@ from graphloc.bagwriter import ACKERMANN, IMU, NAVSATFIX, ODOMETRY, BagWriter
 from graphloc.config import StaticTransform
 from graphloc.errors import LogError
 from graphloc.sources.msgtypes import typestore
-from graphloc.trajectory import State
+from graphloc.trajectory import State, Trajectory
 
 T0 = 1_700_000_123.25
 
@@ -129,3 +129,29 @@ def test_bulk_serialization_is_rosbags_serialization(tmp_path, fmt):
                 row = {k: c[i] for k, c in cols.items()}
                 one = bw.serialize(msgtype, build(float(t[i]), **row))
                 assert rows[i].tobytes() == bytes(one), (msgtype, i)
+
+
+def test_write_trajectory(tmp_path):
+    rng = np.random.default_rng(3)
+    n = 50
+    q = rng.normal(size=(n, 4))
+    traj = Trajectory(T0 + np.arange(n) * 0.1, rng.normal(size=(n, 3)),
+                      q / np.linalg.norm(q, axis=1)[:, None], rng.normal(size=(n, 3)),
+                      rng.normal(size=(n, 3)), np.abs(rng.normal(size=(n, 6, 6))))
+    with BagWriter(tmp_path / "t.mcap") as w:
+        w.write_trajectory("/odometry/filtered", traj, "map")
+    got = read(tmp_path / "t.mcap")["/odometry/filtered"]
+    assert len(got) == n
+    for i in (0, 17, n - 1):
+        _, msg, _ = got[i]
+        assert stamp_of(msg) == pytest.approx(traj.t[i], abs=1e-6)
+        assert msg.header.frame_id == "map"
+        p = msg.pose.pose.position
+        assert [p.x, p.y, p.z] == list(traj.position[i])
+        np.testing.assert_array_equal(msg.pose.covariance.reshape(6, 6),
+                                      traj.pose_covariance[i])
+        assert msg.twist.twist.angular.z == traj.angular_velocity[i, 2]
+
+
+def stamp_of(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9

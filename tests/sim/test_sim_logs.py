@@ -17,6 +17,7 @@ from graphloc.frames import quat_to_matrix
 from graphloc.measurements import Ackermann, Gnss, Imu, Odometry
 from graphloc.sim import list_scenarios, load_scenario, simulate
 from graphloc.sim.scenarios import find_scenario
+from graphloc.sim.sensors import keep_mask
 from graphloc.sources import open_stream
 from graphloc.sources.msgtypes import typestore
 from graphloc.trajectory import read_tum
@@ -81,12 +82,13 @@ def test_log_topics_rates_and_gaps(logs, name):
     assert {t: len(v) for t, v in got.items()} == res.counts
 
     rates = {sc.ground_truth.topic: sc.ground_truth.rate}
-    windows = {}
+    windows, no_fix = {}, {}
     for s in sc.sensors:
         for key, topic in sc.topics.items():
             if key.split(".")[0] == s.name:
                 rates[topic] = s.rate
                 windows[topic] = s.dropouts
+                no_fix[topic] = getattr(s, "dropout_reports", "") == "no_fix"
     for topic, rate in rates.items():
         t_log = np.array([t for t, _, _ in got[topic]]) * 1e-9
         t_hdr = np.array([stamp(m) for _, m, _ in got[topic]])
@@ -96,6 +98,16 @@ def test_log_topics_rates_and_gaps(logs, name):
         assert rel[-1] == pytest.approx(np.floor(res.duration * rate + 1e-6) / rate, abs=1e-3)
         gaps = np.diff(rel)
         assert np.median(gaps) == pytest.approx(1.0 / rate, abs=1e-6)
+        if no_fix.get(topic):
+            # The receiver goes on publishing: NO_FIX, without a position, in the windows.
+            inside = ~keep_mask(rel, windows[topic])
+            status = np.array([m.status.status for _, m, _ in got[topic]])
+            lat = np.array([m.latitude for _, m, _ in got[topic]])
+            assert inside.any() and np.all(status[inside] == -1)
+            assert np.all(np.isnan(lat[inside])) and np.all(status[~inside] == 0)
+            assert np.all(np.isfinite(lat[~inside]))
+            assert np.max(gaps) == pytest.approx(1 / rate, abs=1e-6)
+            continue
         for w in windows.get(topic, ()):
             assert not np.any((rel >= w.start + 1e-6) & (rel < w.end - 1e-6)), topic
             # The one gap across the window: last stamp before it to the first one after.
@@ -170,10 +182,15 @@ def test_stream_gives_what_the_simulator_produced(logs, name):
         np.testing.assert_allclose(lookup.rotation, s.mount.rotation, atol=1e-12)
     if sc.gnss is not None:
         ms = by_sensor[sc.gnss.name]
-        assert all(isinstance(m, Gnss) for m in ms) and len(ms) == len(res.gnss.t)
-        np.testing.assert_allclose([m.t for m in ms], res.start_time + res.gnss.t, atol=1e-6)
+        fix = res.gnss.fix
+        assert all(isinstance(m, Gnss) for m in ms) and len(ms) == fix.sum()
+        np.testing.assert_allclose([m.t for m in ms], res.start_time + res.gnss.t[fix],
+                                   atol=1e-6)
         # ENU about the configured datum: the simulator's ENU back through pymap3d.
-        np.testing.assert_allclose([m.position for m in ms], res.gnss.enu, atol=1e-6)
+        np.testing.assert_allclose([m.position for m in ms], res.gnss.enu[fix], atol=1e-6)
+        report = stream.report[sc.gnss.name]
+        assert report.read == len(res.gnss.t)
+        assert sum(report.dropped.values()) == (~fix).sum()
         np.testing.assert_allclose(ms[0].covariance, res.gnss.covariance)
     if sc.chassis is not None:
         ms = by_sensor[sc.chassis.name]

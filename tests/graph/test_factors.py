@@ -1,0 +1,204 @@
+"""One small graph per factor kind, each with an answer known in closed form."""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+from graphloc import kinematics
+from graphloc.config import ImuNoise
+from graphloc.graph import factors as F
+from graphloc.graph.conversions import pose_covariance_to_ros
+from graphloc.graph.factors import X
+from graphloc.graph.preintegration import (
+    AckermannIntegrator,
+    ImuPreintegrator,
+    TwistIntegrator,
+    imu_params,
+)
+
+
+def _solve(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.Values:
+    return gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+
+
+def _iso(n: int, sigma: float) -> gtsam.noiseModel.Base:
+    return gtsam.noiseModel.Isotropic.Sigma(n, sigma)
+
+
+def test_gnss_lever_arm_recovers_base_position():
+    # Antenna 1.2 m ahead and 0.8 m above base_link; vehicle yawed 90 degrees: the antenna
+    # sits 1.2 m north of base_link. The fix is the antenna's; the factor must put
+    # base_link 1.2 m south of it.
+    truth = gtsam.Pose3(gtsam.Rot3.Rz(math.pi / 2), np.array([10.0, 20.0, 1.0]))
+    arm = np.array([1.2, 0.0, 0.8])
+    antenna = truth.transformFrom(arm)
+    np.testing.assert_allclose(antenna, [10.0, 21.2, 1.8], atol=1e-12)
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(F.gnss_factor(X(0), antenna, np.eye(3) * 0.01, arm))
+    graph.add(gtsam.PoseRotationPrior3D(X(0), truth.rotation(), _iso(3, 1e-3)))
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3(truth.rotation(), antenna))  # naive guess: at the antenna
+    result = _solve(graph, values).atPose3(X(0))
+    np.testing.assert_allclose(result.translation(), truth.translation(), atol=1e-6)
+    # Zero arm: a plain GPSFactor.
+    assert isinstance(F.gnss_factor(X(0), antenna, np.eye(3), np.zeros(3)), gtsam.GPSFactor)
+    assert isinstance(F.gnss_factor(X(0), antenna, np.eye(3), arm), gtsam.GPSFactorArm)
+
+
+def test_imu_preintegration_constant_acceleration_and_rotation():
+    # Constant body rate w and constant world acceleration a: R(t) = R0 Exp(w t),
+    # p(t) = p0 + v0 t + a t^2 / 2. The accelerometer reads R(t)^T (a - g).
+    g = 9.81
+    w = np.array([0.0, 0.0, 0.3])
+    a = np.array([0.5, -0.2, 0.1])
+    v0 = np.array([2.0, 1.0, 0.0])
+    r0 = gtsam.Rot3.Rz(0.4)
+    gravity = np.array([0.0, 0.0, -g])
+    params = imu_params(ImuNoise(), g, None)
+    imu = ImuPreintegrator(params)
+    dt, duration = 0.001, 2.0
+    n = round(duration / dt)
+    for k in range(n + 1):
+        t = k * dt
+        # Mid-interval sample: the held sample [t, t+dt] represents the interval's middle.
+        r_mid = r0.compose(gtsam.Rot3.Expmap(w * (t + dt / 2)))
+        imu.hold(t, r_mid.matrix().T @ (a - gravity), w)
+    imu.integrate_to(n * dt)
+    assert imu.dt == pytest.approx(duration)
+    start = gtsam.NavState(gtsam.Pose3(r0, np.zeros(3)), v0)
+    nav = imu.pim.predict(start, gtsam.imuBias.ConstantBias())
+    np.testing.assert_allclose(nav.position(), v0 * duration + 0.5 * a * duration**2, atol=2e-3)
+    np.testing.assert_allclose(nav.velocity(), v0 + a * duration, atol=1e-3)
+    expected_r = r0.compose(gtsam.Rot3.Expmap(w * duration))
+    np.testing.assert_allclose(nav.attitude().matrix(), expected_r.matrix(), atol=1e-9)
+
+    # The factor in a graph: priors on the first state pin the second to the same answer.
+    graph = gtsam.NonlinearFactorGraph()
+    from graphloc.graph.factors import B, V
+
+    graph.add(gtsam.PriorFactorPose3(X(0), start.pose(), _iso(6, 1e-4)))
+    graph.add(gtsam.PriorFactorVector(V(0), v0, _iso(3, 1e-4)))
+    graph.add(gtsam.PriorFactorConstantBias(B(0), gtsam.imuBias.ConstantBias(), _iso(6, 1e-4)))
+    graph.add(gtsam.CombinedImuFactor(X(0), V(0), X(1), V(1), B(0), B(1), imu.pim))
+    values = gtsam.Values()
+    values.insert(X(0), start.pose())
+    values.insert(V(0), v0)
+    values.insert(B(0), gtsam.imuBias.ConstantBias())
+    values.insert(X(1), gtsam.Pose3())
+    values.insert(V(1), np.zeros(3))
+    values.insert(B(1), gtsam.imuBias.ConstantBias())
+    p = gtsam.ISAM2Params()
+    p.setFactorization("QR")
+    isam = gtsam.ISAM2(p)
+    isam.update(graph, values)
+    np.testing.assert_allclose(isam.calculateEstimatePose3(X(1)).translation(),
+                               nav.position(), atol=1e-3)
+
+
+def test_ackermann_between_factor_follows_the_arc():
+    wheelbase, speed, steering = 2.7, 5.0, 0.1
+    integ = AckermannIntegrator(wheelbase)
+    dt = 0.02
+    for k in range(51):  # 1 s, the last sample only closes the interval
+        integ.hold(k * dt, speed, steering, 0.01, 1e-4)
+    assert integ.duration == pytest.approx(1.0)
+    pose, cov = integ.increment(lateral_variance=0.0025, out_of_plane_sigma=0.2)
+    expected = kinematics.integrate(np.zeros(3), speed, steering, wheelbase, 1.0)
+    np.testing.assert_allclose([pose.x(), pose.y(), pose.rotation().yaw()], expected, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+    start = gtsam.Pose3(gtsam.Rot3.Rz(0.7), np.array([3.0, -1.0, 0.0]))
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.PriorFactorPose3(X(0), start, _iso(6, 1e-6)))
+    graph.add(F.between_factor(X(0), X(1), pose, cov))
+    values = gtsam.Values()
+    values.insert(X(0), start)
+    values.insert(X(1), start)
+    end = _solve(graph, values).atPose3(X(1))
+    world = kinematics.compose(np.array([3.0, -1.0, 0.7]), expected)
+    np.testing.assert_allclose([end.x(), end.y(), end.rotation().yaw()], world, atol=1e-6)
+    assert abs(end.z()) < 1e-6
+
+
+def test_ackermann_increment_covariance_is_in_the_end_frame():
+    # GTSAM perturbs the increment on the right (end frame): the start-frame (dx, dy)
+    # covariance from kinematics.preintegrate must be turned by -dyaw.
+    from graphloc.graph.preintegration import planar_increment_to_pose3
+
+    cov3 = np.diag([4.0, 1.0, 0.01])
+    _, cov = planar_increment_to_pose3(np.array([1.0, 0.0, math.pi / 2]), cov3, 0.0, 1.0)
+    np.testing.assert_allclose(cov[3:5, 3:5], np.diag([1.0, 4.0]), atol=1e-12)
+    assert cov[2, 2] == pytest.approx(0.01)
+
+
+def test_twist_between_factor_matches_the_arc():
+    v, wz, duration = 2.0, 0.5, 1.0
+    integ = TwistIntegrator()
+    xi = np.array([0.0, 0.0, wz, v, 0.0, 0.0])
+    cov = np.diag([1e2, 1e2, 1e-4, 1e-4, 1e-4, 1e2])  # vz, wx, wy not measured: large
+    n = 100
+    for k in range(n + 1):
+        integ.hold(k * duration / n, xi, cov)
+    inc, _ = kinematics.arc_increment(v, wz, duration)
+    p = integ.increment
+    np.testing.assert_allclose([p.x(), p.y(), p.rotation().yaw()], inc, atol=1e-9)
+    # Unmeasured directions stay loose, measured ones tight.
+    var = np.diag(integ.cov)
+    assert var[0] > 1.0 and var[5] > 1.0 and var[2] < 1e-3 and var[3] < 1e-3
+
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), _iso(6, 1e-6)))
+    graph.add(F.between_factor(X(0), X(1), p, integ.cov))
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3())
+    values.insert(X(1), gtsam.Pose3(gtsam.Rot3(), np.array([1.0, 1.0, 0.0])))
+    end = _solve(graph, values).atPose3(X(1))
+    np.testing.assert_allclose([end.x(), end.y(), end.rotation().yaw()], inc, atol=1e-6)
+
+
+def test_orientation_prior_constrains_only_the_fused_angles():
+    # A yaw-only prior (a magnetometer heading) against a tight roll/pitch prior from
+    # elsewhere: yaw goes to the measurement, roll and pitch stay where the other says.
+    measured = gtsam.Rot3.Ypr(1.0, 0.3, -0.2)  # its roll and pitch must be ignored
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(F.rotation_prior(X(0), measured, np.eye(3) * 1e-4, (False, False, True)))
+    other = gtsam.Pose3(gtsam.Rot3.Ypr(0.0, 0.05, 0.02), np.zeros(3))
+    sig = np.array([1e-4, 1e-4, 10.0, 1e-3, 1e-3, 1e-3])  # roll, pitch, xyz; yaw free
+    graph.add(gtsam.PriorFactorPose3(X(0), other, gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3())
+    r = _solve(graph, values).atPose3(X(0)).rotation()
+    assert r.yaw() == pytest.approx(1.0, abs=1e-3)
+    assert r.pitch() == pytest.approx(0.05, abs=1e-3)
+    assert r.roll() == pytest.approx(0.02, abs=1e-3)
+
+
+def test_planar_prior_holds_z_roll_pitch_only():
+    guess = gtsam.Pose3(gtsam.Rot3.Ypr(0.8, 0.1, -0.1), np.array([5.0, 6.0, 2.0]))
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(F.planar_prior(X(0), guess, z=0.5, z_sigma=0.01, roll_pitch_sigma=0.001))
+    # A loose prior elsewhere on x, y, yaw, and a weak pull on z, roll, pitch.
+    target = gtsam.Pose3(gtsam.Rot3.Ypr(0.9, 0.1, -0.1), np.array([4.0, 7.0, 2.0]))
+    sig = np.array([1.0, 1.0, 0.01, 0.01, 0.01, 1.0])
+    graph.add(gtsam.PriorFactorPose3(X(0), target, gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    values = gtsam.Values()
+    values.insert(X(0), guess)
+    p = _solve(graph, values).atPose3(X(0))
+    assert p.z() == pytest.approx(0.5, abs=0.01)
+    assert abs(p.rotation().roll()) < 0.01 and abs(p.rotation().pitch()) < 0.01
+    np.testing.assert_allclose([p.x(), p.y(), p.rotation().yaw()], [4.0, 7.0, 0.9], atol=0.02)
+
+
+def test_pose_covariance_to_ros_turns_the_position_block_into_the_world():
+    pose = gtsam.Pose3(gtsam.Rot3.Rz(math.pi / 2), np.zeros(3))
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.diag([0.01, 0.02, 0.03])  # body rotation
+    cov[3:, 3:] = np.diag([1.0, 4.0, 9.0])  # body translation: forward, left, up
+    out = pose_covariance_to_ros(pose, cov)
+    # Facing north: body forward is world y, body left is world -x.
+    np.testing.assert_allclose(np.diag(out)[:3], [4.0, 1.0, 9.0], atol=1e-12)
+    np.testing.assert_allclose(np.diag(out)[3:], [0.01, 0.02, 0.03], atol=1e-12)

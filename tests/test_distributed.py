@@ -1,0 +1,128 @@
+"""graphloc.distributed: many logs x parameter sets on a local Dask cluster; the override syntax.
+
+The logs are simulated here (a few seconds of the basic-motion scenario each); one copy is
+cut in half, as a log copied off a vehicle that lost power would be.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from graphloc.config import load_config
+from graphloc.distributed import (
+    apply_overrides,
+    expand_grid,
+    make_tasks,
+    parse_grid_option,
+    run_batch,
+)
+from graphloc.errors import ConfigError
+from graphloc.sim import simulate
+
+SECONDS = 4.0
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    folder = tmp_path_factory.mktemp("fleet")
+    out = []
+    for i in range(3):
+        out.append(simulate("01_basic_motion", folder / f"drive{i}.mcap", seed=i,
+                            duration=SECONDS).log)
+    corrupt = out[2]
+    data = corrupt.read_bytes()
+    corrupt.write_bytes(data[: len(data) // 2])
+    return out
+
+
+def test_batch_on_a_two_worker_cluster(logs: list[Path], tmp_path: Path) -> None:
+    finished = []
+    result = run_batch(
+        logs, None, ["ekf"], grid={"ekf.frequency": [20, 50]}, out_dir=tmp_path,
+        workers=2, reference="/ground_truth",
+        progress=lambda task, res: finished.append((task.log, task.params_id, res.ok)),
+    )
+    assert result.scheduler.startswith("tcp://127.0.0.1:")
+    assert len(finished) == 6  # every task reported as it finished
+    ok = [r for r in result.results if r.ok]
+    assert {Path(r.task.log).name for r in ok} == {"drive0.mcap", "drive1.mcap"}
+    assert len(ok) == 4
+    # The corrupt log: one clear error per parameter set, naming the file.
+    assert len(result.failures) == 2
+    for failure in result.failures:
+        assert "drive2.mcap" in failure.error
+        assert "truncated or damaged" in failure.error
+    # The override reached the worker: ekf_node publishes once per timer tick.
+    for r in ok:
+        (row,) = r.rows
+        frequency = r.task.params["ekf.frequency"]
+        assert row["states"] == pytest.approx(frequency * SECONDS, rel=0.05)
+        # Against the simulator's ground truth, odometry-only dead reckoning over a few
+        # metres stays within centimetres to decimetres.
+        assert 0 < row["ate_rmse_m"] < 0.5
+        folder = tmp_path / Path(r.task.log).stem / r.task.params_id
+        assert (folder / "ekf.online.tum").is_file()
+        assert (folder / "ekf.summary.json").is_file()
+        assert json.loads((folder / "params.json").read_text())["params"] == r.task.params
+    # One table and one report for the whole batch.
+    with open(result.files["csv"], newline="") as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == 6
+    assert sorted(r["status"] for r in table) == ["error", "error", "ok", "ok", "ok", "ok"]
+    assert {r["param:ekf.frequency"] for r in table} == {"20", "50"}
+    report = Path(result.files["report"]).read_text()
+    assert "## Failures" in report and "drive2.mcap" in report
+
+
+def test_override_syntax(logs: list[Path]) -> None:
+    config = load_config(logs[0].with_suffix(".yaml"))
+    changed = apply_overrides(config, {
+        "ekf.frequency": 50,
+        "sensors.chassis.speed_stddev": 0.2,  # sensors by name
+        "graph.lag": 2.5,
+    })
+    assert changed.ekf.frequency == 50.0
+    assert changed.sensor("chassis").speed_stddev == 0.2
+    assert changed.graph.lag == 2.5
+    assert config.ekf.frequency == 30.0  # the original is left as it was
+    assert apply_overrides(config, {}) is config
+
+
+@pytest.mark.parametrize(("key", "value", "named"), [
+    ("ekf.frequncy", 30, "ekf.frequncy"),  # a typo
+    ("sensors.gps.covariance", [1, 1, 4], "sensors.gps.covariance"),  # no sensor 'gps'
+    ("ekf.frequency", -1.0, "ekf.frequency"),  # the configuration's own validation
+    ("sensors.chassis.covariance", [1.0, 2.0], "sensors.chassis.covariance"),  # wrong size
+])
+def test_bad_override_names_the_key(logs: list[Path], key: str, value: object,
+                                    named: str) -> None:
+    config = load_config(logs[0].with_suffix(".yaml"))
+    with pytest.raises(ConfigError) as info:
+        apply_overrides(config, {key: value})
+    assert info.value.key == named
+    assert named in str(info.value)
+
+
+def test_bad_grid_key_fails_before_any_work(logs: list[Path], tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        make_tasks(logs[:1], None, ["ekf"], {"ekf.nope": [1, 2]}, tmp_path)
+    assert info.value.key == "ekf.nope"
+    assert not any(tmp_path.iterdir())
+
+
+def test_grid_option_and_expansion() -> None:
+    assert parse_grid_option("ekf.frequency=30,50") == ("ekf.frequency", [30, 50])
+    # Commas inside brackets belong to the value.
+    assert parse_grid_option("sensors.gnss.covariance=[1,1,4],[4, 4, 16]") == (
+        "sensors.gnss.covariance", [[1, 1, 4], [4, 4, 16]])
+    for bad in ("ekf.frequency", "=1,2", "ekf.frequency=1,,2", "a=[1,2"):
+        with pytest.raises(ConfigError):
+            parse_grid_option(bad)
+    grid = expand_grid({"a": [1, 2], "b": ["x", "y", "z"]})
+    assert len(grid) == 6
+    assert grid[0] == {"a": 1, "b": "x"} and grid[-1] == {"a": 2, "b": "z"}
+    assert expand_grid(None) == [{}]
