@@ -8,6 +8,7 @@ benchmarks/results/ekf.json.
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -59,6 +60,8 @@ def main() -> None:
         "target_rtf": TARGET_RTF,
         "python": platform.python_version(),
         "machine": platform.machine(),
+        # A shared machine inflates wall time; the CPU figure is the process's own time.
+        "load_average_1min": os.getloadavg()[0],
     }
     path = ROOT / "benchmarks" / "results" / "ekf.json"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -148,3 +148,11 @@ def test_missing_and_malformed_files(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_config(_write(tmp_path, "sensors: [\n"))
     assert "YAML" in exc.value.message
+
+
+def test_robot_localization_initial_state(tmp_path, husky_rl_yaml):
+    state = [1.5, -2.0, 0.25] + [0.0] * 12
+    text = _rl_text(husky_rl_yaml, "        frequency: 30.0",
+                    f"        initial_state: {state}\n        frequency: 30.0")
+    config = load_config(_write(tmp_path, text, "ekf.yaml"))
+    assert config.ekf.initial_state == tuple(state)

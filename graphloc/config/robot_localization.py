@@ -37,6 +37,7 @@ _FILTER_KEYS = {
     "sensor_timeout": ("ekf", "sensor_timeout"),
     "process_noise_covariance": ("ekf", "process_noise_covariance"),
     "initial_estimate_covariance": ("ekf", "initial_estimate_covariance"),
+    "initial_state": ("ekf", "initial_state"),
     "dynamic_process_noise_covariance": ("ekf", "dynamic_process_noise_covariance"),
     "two_d_mode": ("two_d_mode",),
     "map_frame": ("frames", "map_frame"),

@@ -49,12 +49,20 @@ def gnss_factor(
 
 
 def rotation_prior(
-    key: int, rot: gtsam.Rot3, cov_rpy: np.ndarray, fused: tuple[bool, bool, bool]
+    key: int, rot: gtsam.Rot3, cov_rpy: np.ndarray, fused: tuple[bool, bool, bool],
+    guess: gtsam.Rot3 | None = None,
 ) -> gtsam.NonlinearFactor:
     """Prior on a pose's orientation; unfused angles among (roll, pitch, yaw) get a huge variance.
 
+    The unfused angles of the measurement are replaced by the current guess's, so that the
+    body-frame error of the fused ones is not mixed with what the sensor did not measure.
     The roll/pitch/yaw covariance is mapped into GTSAM's body-frame rotation tangent.
     """
+    if guess is not None and not all(fused):
+        m = [rot.roll(), rot.pitch(), rot.yaw()]
+        g = [guess.roll(), guess.pitch(), guess.yaw()]
+        r, p, y = (m[i] if fused[i] else g[i] for i in range(3))
+        rot = gtsam.Rot3.Ypr(y, p, r)
     c = np.array(cov_rpy, dtype=float)
     for i, on in enumerate(fused):
         if not on:

@@ -527,7 +527,9 @@ class GraphSmoother:
         if orientation is not None and any(rmask):
             r = gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float)))
             c = cov[3:, 3:].copy()
-            out.append(lambda key, shift: ("orientation", F.rotation_prior(key, r, c, rmask)))
+            out.append(lambda key, shift: ("orientation", F.rotation_prior(
+                key, r, c, rmask, self._predict_pose(self.imu.t if self.imu else self.kf.t)
+                .rotation())))
         return out
 
     def _absolute(self, t: float, builders: list, antenna=None) -> State | None:
@@ -646,7 +648,8 @@ class GraphSmoother:
                 X(prev.index), X(i), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)), i))
         for name, (ot, rot, cov, mask) in self._orientation.items():
             if t - ot <= max(self.cfg.keyframe_period, 0.2):
-                batch.factors.append(("orientation", F.rotation_prior(X(i), rot, cov, mask), i))
+                batch.factors.append(("orientation", F.rotation_prior(
+                    X(i), rot, cov, mask, pose.rotation()), i))
                 self._count(name, "orientation prior")
         if self.config.two_d_mode:
             batch.factors.append(("planar", F.planar_prior(

@@ -57,8 +57,8 @@ NODE_ESTIMATORS = ("ekf", "isam2", "fixed_lag")
 # (a correction without prediction); the smoothers need stamp order, late ones are dropped.
 FUSES_LATE = ("ekf",)
 # Stamp order the smoothers need: hold a measurement this long (s of stamps) so that a
-# message arriving late (the husky IMU: 20-36 ms) still comes in order. About a keyframe.
-SMOOTHER_REORDER_WINDOW = 0.1
+# message arriving late (the husky IMU: 20-36 ms after its stamp) still comes in order.
+SMOOTHER_REORDER_WINDOW = 0.05
 DIAGNOSTICS_PERIOD = 1.0  # s of ROS time, as diagnostic_updater publishes
 
 
@@ -220,7 +220,7 @@ def run_node(
     are read from (/<node name>); without it the node is called ``graphloc`` and reads only
     ``config_path``. ``argv`` may hold ROS remappings (``odometry/filtered:=/other``).
     ``reorder_window`` (s) holds measurements for stamp order (default: 0 for the EKF,
-    which fuses a late one as ekf_node does, 0.1 for the smoothers, which drop late ones).
+    which fuses a late one as ekf_node does, 0.05 for the smoothers, which drop late ones).
     ``factory`` replaces ``make_estimator(estimator, ...)`` (tests).
     """
     if estimator not in NODE_ESTIMATORS and factory is None:
@@ -271,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--node-name", default=None)
     ap.add_argument("--no-publish-tf", action="store_true")
     ap.add_argument("--reorder-window", type=float, default=None,
-                    help="s of stamps to hold for ordering (default: 0 ekf, 0.1 smoothers)")
+                    help="s of stamps to hold for ordering (default: 0 ekf, 0.05 smoothers)")
     ap.add_argument("--tf-wait", type=float, default=1.0)
     args = ap.parse_args(ours)
     try:

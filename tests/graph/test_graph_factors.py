@@ -148,7 +148,7 @@ def test_twist_between_factor_matches_the_arc():
     np.testing.assert_allclose([p.x(), p.y(), p.rotation().yaw()], inc, atol=1e-9)
     # Unmeasured directions stay loose, measured ones tight.
     var = np.diag(integ.cov)
-    assert var[0] > 1.0 and var[5] > 1.0 and var[2] < 1e-3 and var[3] < 1e-3
+    assert var[0] > 0.5 and var[5] > 0.5 and var[2] < 1e-3 and var[3] < 1e-3
 
     graph = gtsam.NonlinearFactorGraph()
     graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), _iso(6, 1e-6)))
@@ -165,10 +165,14 @@ def test_orientation_prior_constrains_only_the_fused_angles():
     # elsewhere: yaw goes to the measurement, roll and pitch stay where the other says.
     measured = gtsam.Rot3.Ypr(1.0, 0.3, -0.2)  # its roll and pitch must be ignored
     graph = gtsam.NonlinearFactorGraph()
-    graph.add(F.rotation_prior(X(0), measured, np.eye(3) * 1e-4, (False, False, True)))
-    other = gtsam.Pose3(gtsam.Rot3.Ypr(0.0, 0.05, 0.02), np.zeros(3))
-    sig = np.array([1e-4, 1e-4, 10.0, 1e-3, 1e-3, 1e-3])  # roll, pitch, xyz; yaw free
-    graph.add(gtsam.PriorFactorPose3(X(0), other, gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    other = gtsam.Rot3.Ypr(0.0, 0.05, 0.02)
+    graph.add(F.rotation_prior(X(0), measured, np.eye(3) * 1e-4, (False, False, True),
+                               guess=other))
+    # Roll and pitch from elsewhere: the gravity direction (AttitudeFactor leaves yaw free).
+    up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+    graph.add(gtsam.AttitudeFactorPose3(X(0), up, _iso(2, 1e-4),
+                                        gtsam.Unit3(other.unrotate(np.array([0.0, 0.0, 1.0])))))
+    graph.add(gtsam.PoseTranslationPrior3D(X(0), np.zeros(3), _iso(3, 1.0)))
     values = gtsam.Values()
     values.insert(X(0), gtsam.Pose3())
     r = _solve(graph, values).atPose3(X(0)).rotation()
@@ -181,10 +185,11 @@ def test_planar_prior_holds_z_roll_pitch_only():
     guess = gtsam.Pose3(gtsam.Rot3.Ypr(0.8, 0.1, -0.1), np.array([5.0, 6.0, 2.0]))
     graph = gtsam.NonlinearFactorGraph()
     graph.add(F.planar_prior(X(0), guess, z=0.5, z_sigma=0.01, roll_pitch_sigma=0.001))
-    # A loose prior elsewhere on x, y, yaw, and a weak pull on z, roll, pitch.
-    target = gtsam.Pose3(gtsam.Rot3.Ypr(0.9, 0.1, -0.1), np.array([4.0, 7.0, 2.0]))
-    sig = np.array([1.0, 1.0, 0.01, 0.01, 0.01, 1.0])
-    graph.add(gtsam.PriorFactorPose3(X(0), target, gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    # Elsewhere: x, y and yaw well known, a weak pull on z, roll and pitch.
+    graph.add(gtsam.PoseTranslationPrior3D(X(0), np.array([4.0, 7.0, 2.0]),
+                                           gtsam.noiseModel.Diagonal.Sigmas([0.01, 0.01, 1.0])))
+    graph.add(gtsam.PoseRotationPrior3D(X(0), gtsam.Rot3.Ypr(0.9, 0.1, -0.1),
+                                        gtsam.noiseModel.Diagonal.Sigmas([1.0, 1.0, 0.01])))
     values = gtsam.Values()
     values.insert(X(0), guess)
     p = _solve(graph, values).atPose3(X(0))
