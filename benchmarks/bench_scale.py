@@ -72,7 +72,10 @@ def child(log: Path, config_path: Path, estimator: str, out_dir: Path,
     rss_start = _status_kib("VmRSS")
     config = load_config(config_path)
     stream = open_stream(log, config)
-    est = make_estimator(estimator, config, stream.frames)
+    streaming = "keep_states" in inspect.signature(run_estimator).parameters
+    # keep_states=False / keep_history=False: the proposed streaming mode (see the report).
+    est = (make_estimator(estimator, config, stream.frames, keep_history=False) if streaming
+           else make_estimator(estimator, config, stream.frames))
     t0 = stream.start_time
     span = max(stream.end_time - t0, 1e-9)
     samples: list[tuple[float, float]] = []  # (fraction of the log, RSS MiB)
@@ -91,10 +94,7 @@ def child(log: Path, config_path: Path, estimator: str, out_dir: Path,
             traces.append(_snapshot(t - t0))
             pending.pop(0)
 
-    kwargs = {}
-    # keep_states=False is the proposed streaming mode of run_estimator (see the report).
-    if "keep_states" in inspect.signature(run_estimator).parameters:
-        kwargs["keep_states"] = False
+    kwargs = {"keep_states": False} if streaming else {}
     wall = time.perf_counter()
     result = run_estimator(stream, est, out_dir, progress=tick,
                            frames=(config.frames.world_frame, config.frames.base_link_frame),
@@ -119,7 +119,8 @@ def child(log: Path, config_path: Path, estimator: str, out_dir: Path,
         "rtf_estimator": result.real_time_factor,
         "online_states": summary["online_states"],
         "smoothed_states": summary["smoothed_states"],
-        "keep_states": kwargs.get("keep_states", True),
+        "streaming": streaming,
+        "graphloc": str(Path(inspect.getfile(run_estimator)).parent),
         "tracemalloc": traces,
     }
 

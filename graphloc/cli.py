@@ -7,8 +7,8 @@ nothing prints a traceback.
 from __future__ import annotations
 
 import functools
-import shutil
 import json
+import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -295,6 +295,29 @@ def demo(output: OutOpt = Path("demo-output")) -> None:
     out.print(f"KITTI drive with GNSS withheld over {DEMO_OUTAGE} s; reference: every fix")
     _compare("kitti", cfg, _drops([DEMO_OUTAGE]), DEFAULT_COMPARE.split(","), "gnss", output,
              align=False)
+
+
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+@_cli_errors
+def node(
+    ctx: typer.Context,
+    config: ConfigOpt = None,
+    estimator: Annotated[str, typer.Option("--estimator", "-e", help="ekf | isam2 | fixed_lag")]
+    = "ekf",
+    static_transforms: TransformsOpt = None,
+    node_name: Annotated[
+        str | None, typer.Option("--node-name", help="read this node's parameters from the "
+                                 "parameter server (a robot_localization launch file's)")
+    ] = None,
+    publish_tf: Annotated[bool, typer.Option("--publish-tf/--no-publish-tf")] = True,
+    reorder_window: Annotated[float | None, typer.Option(help="s to hold messages")] = None,
+) -> None:
+    """Run as a ROS 1 node in place of robot_localization's ekf_node (ROS name:=value
+    remappings pass through)."""
+    from graphloc.ros.node import run_node  # raises GraphlocError when ROS is missing
+
+    run_node(config, estimator, static_transforms, node_name, publish_tf=publish_tf,
+             reorder_window=reorder_window, argv=[sys.argv[0], *ctx.args])
 
 
 def _print_run(result) -> None:

@@ -441,7 +441,13 @@ def make_tasks(
     if unknown or not estimators:
         raise ConfigError(f"unknown estimator(s) {unknown}; choose from {', '.join(ESTIMATORS)}",
                           key="--estimators")
+    from graphloc.sources import parse_drop
+
+    for d in drops:
+        parse_drop(d)  # SENSOR:START-END, or a ConfigError now rather than in every task
     logs = [str(log) for log in logs]
+    if not logs:
+        raise ConfigError("no logs given", key="LOG")
     params = expand_grid(grid)
     width = max(3, len(str(len(params) - 1)))
     ids = ([DEFAULT_PARAMS_ID] if params == [{}]

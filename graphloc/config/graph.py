@@ -53,5 +53,8 @@ class GraphConfig(Model):
     # two_d_mode: a loose prior on z, roll and pitch at every keyframe.
     planar_z_sigma: float = 0.05  # m about the first keyframe's height
     planar_roll_pitch_sigma: float = 0.01  # rad
-    # Records smoothed and filtered covariances (marginals cost ~0.1 ms per keyframe).
+    # Pose marginals of the newest state (and of each state leaving a fixed-lag window):
+    # ~0.1-1 ms per call. Velocity and bias marginals too (State.twist_covariance, and
+    # tighter priors when the solver is rebuilt) cost two more calls per keyframe.
     covariances: bool = True
+    velocity_bias_covariances: bool = False

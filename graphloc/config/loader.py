@@ -38,7 +38,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _validation_error(exc: ValidationError, path: Path) -> ConfigError:
+def validation_error(exc: ValidationError, path: Path) -> ConfigError:
     # An unknown key (a typo) explains the missing one it displaces: report it first.
     errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
     err = errors[0]
@@ -61,7 +61,7 @@ def load_static_transforms(path: str | Path) -> list[StaticTransform]:
         try:
             out.append(StaticTransform.model_validate(item))
         except ValidationError as exc:
-            err = _validation_error(exc, path)
+            err = validation_error(exc, path)
             err.key = f"static_transforms.{i}" + (f".{err.key}" if err.key else "")
             raise ConfigError(err.message, path, err.key) from None
     return out
@@ -104,7 +104,7 @@ def load_config(
     try:
         config = Config.model_validate({**raw, "source": path})
     except ValidationError as exc:
-        raise _validation_error(exc, path) from None
+        raise validation_error(exc, path) from None
     if extra:
         config = config.model_copy(update={"static_transforms": config.static_transforms
                                            + tuple(extra)})

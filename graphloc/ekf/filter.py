@@ -25,6 +25,11 @@ import math
 
 import numpy as np
 
+try:  # numpy's own inverse kernel, without np.linalg.inv's ~8 us of argument checks
+    from numpy.linalg._umath_linalg import inv as _lapack_inv
+except ImportError:  # pragma: no cover - another numpy layout: the public function
+    _lapack_inv = None
+
 N = 15
 X, Y, Z, ROLL, PITCH, YAW, VX, VY, VZ, VROLL, VPITCH, VYAW, AX, AY, AZ = range(N)
 ANGLES = (ROLL, PITCH, YAW)
@@ -108,36 +113,56 @@ def inverse(s: np.ndarray) -> np.ndarray:
             return np.array([[ca, c * h - b * i, b * f - c * e],
                              [cb, a * i - c * g, c * d - a * f],
                              [cc, b * g - a * h, a * e - b * d]]) / det
+    if _lapack_inv is not None:
+        out = _lapack_inv(s, signature="d->d")  # the kernel np.linalg.inv calls: same bits
+        if out.item(0) == out.item(0):  # a singular S comes back as NaN: let numpy raise
+            return out
     return np.linalg.inv(s)
 
 
-def transition(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """The predicted state after dt (angles wrapped) and the Jacobian F of the prediction."""
+def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The predicted state after dt (angles wrapped) and the Jacobian F of the prediction.
+
+    ``out``: an F from an earlier call to fill in place (only its non-constant entries are
+    written; the rest stays the identity). Without it F is a new array."""
     px, py, pz, r, p, y, vx, vy, vz, wr, wp, wy, ax, ay, az = x.tolist()
-    rot, d_r, d_p, d_y = rotation_and_derivatives(r, p, y)
-    h = 0.5 * dt * dt
-    d = (vx * dt + ax * h, vy * dt + ay * h, vz * dt + az * h)  # body-frame displacement
-    move = _mv(rot, d)
+    # rotation_and_derivatives and _mv written out: this runs once per message.
     cr, sr = math.cos(r), math.sin(r)
-    cp = math.cos(p)
+    cp, sp = math.cos(p), math.sin(p)
+    cy, sy = math.cos(y), math.sin(y)
+    r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r20, r21, r22 = -sp, cp * sr, cp * cr
+    h = 0.5 * dt * dt
+    d0, d1, d2 = vx * dt + ax * h, vy * dt + ay * h, vz * dt + az * h  # body displacement
     tp = math.tan(p)
     cpi = 1.0 / cp
     new = np.array([
-        px + move[0], py + move[1], pz + move[2],
+        px + (r00 * d0 + r01 * d1 + r02 * d2),
+        py + (r10 * d0 + r11 * d1 + r12 * d2),
+        pz + (r20 * d0 + r21 * d1 + r22 * d2),
         wrap(r + dt * (wr + sr * tp * wp + cr * tp * wy)),
         wrap(p + dt * (cr * wp - sr * wy)),
         wrap(y + dt * (sr * cpi * wp + cr * cpi * wy)),
         vx + ax * dt, vy + ay * dt, vz + az * dt,
         wr, wp, wy, ax, ay, az,
     ])
-    g_r, g_p, g_y = _mv(d_r, d), _mv(d_p, d), _mv(d_y, d)
-    r0, r1, r2 = rot
+    # d(R d)/d(roll, pitch, yaw), row by row (R's derivatives applied to d)
     values = [
-        g_r[0], g_p[0], g_y[0], g_r[1], g_p[1], g_y[1], g_r[2], g_p[2], g_y[2],
-        r0[0] * dt, r0[1] * dt, r0[2] * dt, r1[0] * dt, r1[1] * dt, r1[2] * dt,
-        r2[0] * dt, r2[1] * dt, r2[2] * dt,
-        r0[0] * h, r0[1] * h, r0[2] * h, r1[0] * h, r1[1] * h, r1[2] * h,
-        r2[0] * h, r2[1] * h, r2[2] * h,
+        0.0 * d0 + (cy * sp * cr + sy * sr) * d1 + (-cy * sp * sr + sy * cr) * d2,
+        -cy * sp * d0 + cy * cp * sr * d1 + cy * cp * cr * d2,
+        -sy * cp * d0 + (-sy * sp * sr - cy * cr) * d1 + (-sy * sp * cr + cy * sr) * d2,
+        0.0 * d0 + (sy * sp * cr - cy * sr) * d1 + (-sy * sp * sr - cy * cr) * d2,
+        -sy * sp * d0 + sy * cp * sr * d1 + sy * cp * cr * d2,
+        r00 * d0 + r01 * d1 + r02 * d2,
+        0.0 * d0 + cp * cr * d1 + -cp * sr * d2,
+        -cp * d0 + -sp * sr * d1 + -sp * cr * d2,
+        0.0 * d0 + 0.0 * d1 + 0.0 * d2,
+        r00 * dt, r01 * dt, r02 * dt, r10 * dt, r11 * dt, r12 * dt,
+        r20 * dt, r21 * dt, r22 * dt,
+        r00 * h, r01 * h, r02 * h, r10 * h, r11 * h, r12 * h,
+        r20 * h, r21 * h, r22 * h,
         # roll' = roll + dt (wr + sr tp wp + cr tp wy)
         1.0 + dt * (cr * tp * wp - sr * tp * wy), dt * (sr * wp + cr * wy) * cpi * cpi,
         dt, dt * sr * tp, dt * cr * tp,
@@ -148,7 +173,7 @@ def transition(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         dt * sr * cpi, dt * cr * cpi,
         dt, dt, dt,
     ]
-    f = _EYE.copy()
+    f = _EYE.copy() if out is None else out
     f.put(_F_FLAT, values)
     return new, f
 
@@ -164,6 +189,7 @@ class Filter:
         self.time = math.nan  # robot_localization's lastMeasurementTime
         self.initialized = False
         self.dynamic_process_noise = dynamic_process_noise
+        self._F = _EYE.copy()  # the Jacobian, refilled in place by every prediction
 
     def process_noise(self) -> tuple[np.ndarray, float]:
         """Q, and the factor its pose block was scaled by (dynamic_process_noise_covariance:
@@ -176,8 +202,9 @@ class Filter:
         return q, scale
 
     def predict(self, dt: float) -> tuple[np.ndarray, float]:
-        """Advance by dt; returns F and the pose-block noise scale (for a smoother)."""
-        self.x, f = transition(self.x, dt)
+        """Advance by dt; returns F (valid until the next prediction, which refills it) and
+        the pose-block noise scale (for a smoother)."""
+        self.x, f = transition(self.x, dt, self._F)
         if self.dynamic_process_noise:
             q, scale = self.process_noise()
         else:
@@ -218,10 +245,9 @@ class Filter:
                 lever: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2. Returns whether it was fused."""
-        dg = rm.diagonal()
-        if dg.min() < FLOOR:  # negative variances flip sign, tiny ones are floored
+        if min(rm.diagonal().tolist()) < FLOOR:  # negative variances flip, tiny ones floor
             rm = rm.copy()
-            np.fill_diagonal(rm, np.maximum(np.abs(dg), FLOOR))
+            np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
         y, h = self.innovation(idx, z, angle_pos, lever)
         p = self.P
         if h is None:  # H selects fields: P H^T and H P are columns and rows of P
@@ -231,7 +257,8 @@ class Filter:
             pht = p.dot(h.T)
             s = h.dot(pht) + rm
         s_inv = inverse(s)
-        if float(y.dot(s_inv.dot(y))) >= threshold * threshold:
+        # (an infinite threshold passes everything, NaN distances included: no need to ask)
+        if threshold != math.inf and float(y.dot(s_inv.dot(y))) >= threshold * threshold:
             return False
         k = pht.dot(s_inv)
         x = self.x + k.dot(y)

@@ -76,10 +76,10 @@ class Ekf:
         self.models = SensorModels(config, frames)
         self.period = 1.0 / ekf.frequency
         self.sensor_timeout = ekf.timeout
-        self._queue: list[tuple[float, int, int, Part]] = []  # (stamp, seq, message, part)
+        self._queue: list[tuple[float, int, list[Part]]] = []  # (stamp, seq, parts)
         self._seq = 0
         self._messages = 0
-        self._joint_cache: dict[tuple[int, ...], tuple[tuple[np.ndarray, ...], Part]] = {}
+        self._joint_cache: dict[tuple[int, ...], tuple[list[np.ndarray], tuple]] = {}
         self._t0: float | None = None
         self._k = 0  # next tick: t0 + k * period
         self._last_published = -math.inf
@@ -113,8 +113,9 @@ class Ekf:
             st.longest_silence = max(st.longest_silence, m.t - st.last_stamp)
         st.last_stamp = m.t if st.last_stamp is None else max(st.last_stamp, m.t)
         self._messages += 1
-        for part in self.models.parts(m, self.filter.x):
-            heapq.heappush(self._queue, (part.t, self._seq, self._messages, part))
+        parts = self.models.parts(m, self.filter.x)
+        if parts:  # all parts of a message carry its stamp: one queue entry for them all
+            heapq.heappush(self._queue, (m.t, self._seq, parts))
             self._seq += 1
         return out
 
@@ -178,16 +179,25 @@ class Ekf:
         q = self._queue
         if q:
             while q and q[0][0] <= now:
-                _, _, msg, part = heapq.heappop(q)
-                group = [part]
-                # The parts of one message that no gate can reject are fused in one update:
-                # with a linear H and independent noise that equals fusing them one after
-                # another (the gates are what makes the order matter), at a third the cost.
-                if part.threshold == math.inf and part.lever is None:
-                    while (q and q[0][2] == msg and q[0][3].threshold == math.inf
-                           and q[0][3].lever is None):
-                        group.append(heapq.heappop(q)[3])
-                self._process(group)
+                parts = heapq.heappop(q)[2]
+                if len(parts) == 1:
+                    self._process(parts)
+                    continue
+                # The consecutive parts of one message that no gate can reject are fused in
+                # one update: with a linear H and independent noise that equals fusing them
+                # one after another (the gates are what makes the order matter), at a third
+                # of the cost. A gated part (or one with a lever arm) goes alone.
+                group: list[Part] = []
+                for part in parts:
+                    if part.threshold == math.inf and part.lever is None:
+                        group.append(part)
+                        continue
+                    if group:
+                        self._process(group)
+                        group = []
+                    self._process([part])
+                if group:
+                    self._process(group)
         elif f.initialized and now - f.time >= self.sensor_timeout:
             self._predict(now - f.time)
             f.time = now
@@ -211,34 +221,44 @@ class Ekf:
     def _process(self, parts: list[Part]) -> None:
         """Parts of one message, same stamp: predict to it if it is ahead, then correct."""
         f = self.filter
-        clean = []
-        for part in parts:
-            if not math.isfinite(part.z.sum()):  # NaN or Inf somewhere: drop those fields
-                finite = np.isfinite(part.z)
-                self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
-                part = _subset(part, finite)
-            if part is not None:
-                clean.append(part)
-        if not clean:
-            return
-        if not f.initialized:
-            first = clean.pop(0)
-            f.initialize(first.idx, first.z, first.R, first.lever)
-            f.time = first.t
-            if self._history is not None:
-                self._history.open()
-            self._count(first)
+        z = parts[0].z if len(parts) == 1 else np.concatenate([p.z for p in parts])
+        clean = parts
+        if not (f.initialized and math.isfinite(z.sum())):
+            clean = []
+            for part in parts:
+                if not math.isfinite(part.z.sum()):  # NaN or Inf somewhere: drop those fields
+                    finite = np.isfinite(part.z)
+                    self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
+                    part = _subset(part, finite)
+                if part is not None:
+                    clean.append(part)
             if not clean:
                 return
-        t = clean[0].t
+            if not f.initialized:
+                first = clean.pop(0)
+                f.initialize(first.idx, first.z, first.R, first.lever)
+                f.time = first.t
+                if self._history is not None:
+                    self._history.open()
+                self._count(first)
+                if not clean:
+                    return
+            z = clean[0].z if len(clean) == 1 else np.concatenate([p.z for p in clean])
+        first = clean[0]
+        t = first.t
         dt = t - f.time
         if dt > 0:
             self._predict(dt)
         elif dt < 0:
             for part in clean:
                 self.stats[part.sensor].older_than_filter += 1
-        part = clean[0] if len(clean) == 1 else self._joint(clean)
-        if f.correct(part.idx, part.z, part.R, part.threshold, part.angle_pos, part.lever):
+        if len(clean) == 1:
+            fused = f.correct(first.idx, z, first.R, first.threshold, first.angle_pos,
+                              first.lever)
+        else:
+            idx, r, angle_pos = self._joint(clean)
+            fused = f.correct(idx, z, r, math.inf, angle_pos)
+        if fused:
             for part in clean:
                 self._count(part)
         else:
@@ -247,8 +267,9 @@ class Ekf:
         if dt >= 0:
             f.time = t
 
-    def _joint(self, parts: list[Part]) -> Part:
-        """One part stacking several (block-diagonal R; layouts and R cached by identity)."""
+    def _joint(self, parts: list[Part]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...] | None]:
+        """Fields, block-diagonal R and angle positions of several parts stacked (cached by
+        the identity of their R, which the sensor models cache per layout)."""
         key = tuple(map(id, parts_r := [p.R for p in parts]))
         hit = self._joint_cache.get(key)
         if hit is None or not all(map(operator.is_, hit[0], parts_r)):
@@ -263,12 +284,8 @@ class Ekf:
                 k += n
             if len(self._joint_cache) > 1024:
                 self._joint_cache.clear()
-            hit = self._joint_cache[key] = (parts_r, Part(
-                parts[0].t, parts[0].sensor, parts[0].group, idx, idx, r, math.inf,
-                tuple(angle_pos) or None))
-        tmpl = hit[1]
-        return Part(parts[0].t, tmpl.sensor, tmpl.group, tmpl.idx,
-                    np.concatenate([p.z for p in parts]), tmpl.R, math.inf, tmpl.angle_pos)
+            hit = self._joint_cache[key] = (parts_r, (idx, r, tuple(angle_pos) or None))
+        return hit[1]
 
     def _predict(self, dt: float) -> None:
         if dt > _MAX_DELTA:

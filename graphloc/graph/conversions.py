@@ -70,7 +70,12 @@ def make_state(
     velocity_cov_world: np.ndarray | None = None,
 ) -> State:
     """A State: pose in the world, velocity turned into base_link (R^T v_world)."""
-    r = pose.rotation().matrix()
+    rot = pose.rotation()
+    r = rot.matrix()
+    q = rot.toQuaternion()  # C++: ~10x cheaper than frames.matrix_to_quat at IMU rate
+    orientation = np.array([q.x(), q.y(), q.z(), q.w()])
+    if orientation[3] < 0:
+        orientation = -orientation
     twist_cov = None
     if velocity_cov_world is not None:
         twist_cov = np.zeros((6, 6))
@@ -78,7 +83,7 @@ def make_state(
     return State(
         t=float(t),
         position=np.asarray(pose.translation(), dtype=float),
-        orientation=matrix_to_quat(r),
+        orientation=orientation,
         linear_velocity=r.T @ np.asarray(velocity_world, dtype=float),
         angular_velocity=np.asarray(angular_velocity, dtype=float),
         pose_covariance=pose_cov_ros,

@@ -695,7 +695,25 @@ class GraphSmoother:
         position = antenna - kf.pose.rotation().matrix() @ arm
         err = position - np.asarray(kf.pose.translation())
         if self._last_reset is not None and kf.t - self._last_reset[0] > 0.2:
-            kf.velocity = kf.velocity + err / max(kf.t - self._last_reset[0], 1.0)
+            t_last = self._last_reset[0]
+            span = kf.t - t_last
+            kf.velocity = kf.velocity + err / max(span, 1.0)
+            # Spread the jump over the guesses since the last fix: dead-reckoning error grows
+            # about quadratically (a velocity error growing linearly), so a quadratic ramp on
+            # positions and a linear one on velocities. After a long outage Levenberg-
+            # Marquardt then starts near the answer, not hundreds of metres off.
+            for old in reversed(self.keyframes):
+                if old.t <= t_last:
+                    break
+                if old is kf:
+                    continue
+                u = (old.t - t_last) / span
+                p = self.backend.values.atPose3(X(old.index))
+                self.backend.set_initial(X(old.index), gtsam.Pose3(
+                    p.rotation(), np.asarray(p.translation()) + err * u * u))
+                if self.imu is not None:
+                    v = np.asarray(self.backend.values.atVector(V(old.index)))
+                    self.backend.set_initial(V(old.index), v + 2.0 * err * u / span)
         kf.pose = gtsam.Pose3(kf.pose.rotation(), position)
         self._last_reset = (kf.t, position)
         if values is not None:
@@ -735,7 +753,7 @@ class GraphSmoother:
             self.backend.update(self._graph(batch.factors), batch.values, batch.stamps)
             self._read(batch)
         except (RuntimeError, IndexError) as exc:
-            self._recover(batch, str(exc))
+            self._recover(batch, f"{type(exc).__name__}: {exc}")
         self.latencies.append(time.perf_counter() - start)
 
     def _record_smoothed(self, index: int) -> None:
@@ -762,7 +780,7 @@ class GraphSmoother:
             kf.bias = self.backend.bias(B(i))
         if self.cfg.covariances and self.backend.has_marginals:
             kf.covariances["x"] = self.backend.covariance(X(i))
-            if self.imu is not None:
+            if self.imu is not None and self.cfg.velocity_bias_covariances:
                 kf.covariances["v"] = self.backend.covariance(V(i))
                 kf.covariances["b"] = self.backend.covariance(B(i))
         self._accept(batch, kf)
@@ -786,8 +804,7 @@ class GraphSmoother:
 
     def _recovered(self, message: str) -> None:
         self.recoveries += 1
-        self.recovery_log.append(message.strip().splitlines()[0][:200] if message.strip()
-                                 else "failure")
+        self.recovery_log.append(" ".join(message.split())[:160] or "failure")
 
     def _recover(self, batch: _Batch, message: str) -> None:
         """Rebuild the solver from our copy of the window; retry with less and less."""
@@ -800,7 +817,7 @@ class GraphSmoother:
             graph, values, stamps = self._window_graph()
             sub = _Batch(batch.t, batch.keyframe, [], gtsam.Values(), {})
             for key in batch.values.keys():
-                if gtsam.Symbol(key).chr() == ord("z"):
+                if gtsam.Symbol(key).chr() == ord("z") and attempt is not batch.factors:
                     continue  # values that only the injected fault used
                 sub.values.insert(key, batch.values.atPose3(key) if gtsam.Symbol(key).chr()
                                   == ord("x") else _value(batch.values, key))
@@ -820,7 +837,8 @@ class GraphSmoother:
                 self._read(sub)
                 return
             except (RuntimeError, IndexError) as exc:
-                self.recovery_log.append(f"  retry failed: {str(exc).splitlines()[0][:120]}")
+                text = " ".join(str(exc).split())[:120]
+                self.recovery_log.append(f"  retry failed: {type(exc).__name__}: {text}")
         # Nothing worked: keep the prediction as the estimate and start over from it next time.
         self.backend = make_backend(self.name, self.cfg)
         kf = batch.keyframe or self.kf

@@ -41,52 +41,19 @@ from typing import Any
 
 import numpy as np
 
-from graphloc.config import Config, Datum
+from graphloc.config import Config
 from graphloc.errors import ConfigError
 from graphloc.estimator import Estimator
 from graphloc.frames import FrameTree, Transform
-from graphloc.geodetic import LocalTangentPlane
-from graphloc.measurements import Gnss, Measurement
+from graphloc.measurements import Measurement
 from graphloc.ros.convert import sensor_frames
-from graphloc.sources.stream import StreamReport, _override, validate
+from graphloc.sources.stream import MessageChecks, StreamReport
 from graphloc.trajectory import State
 
 EstimatorFactory = Callable[[Config, FrameTree], Estimator]
 TransformLookup = Callable[[str, str], Transform | None]  # (target, source) -> target<-source
 
 DEFAULT_SENSOR_TIMEOUT = 1.0  # s without a message before a sensor is reported timed out
-
-
-class LiveValidator:
-    """The Stream's per-message checks (graphloc.sources.stream), one message at a time."""
-
-    def __init__(self, config: Config, report: StreamReport):
-        self.sensors = {s.name: s for s in config.sensors}
-        self.report = report
-        self.datum: Datum | None = config.datum
-        self._ltp = LocalTangentPlane(self.datum) if self.datum is not None else None
-
-    def __call__(self, m: Measurement) -> Measurement | None:
-        sensor = self.sensors[m.sensor]
-        findings: list[str] = []
-        out = validate(_override(m, sensor), findings)
-        for f in findings:
-            self.report.issue(m.sensor, f)
-        if out is None:
-            self.report.drop(m.sensor, "no_usable_field")
-            return None
-        if isinstance(out, Gnss):
-            if int(out.status) < sensor.min_fix_status:
-                self.report.drop(m.sensor, "no_fix")
-                return None
-            if out.position is None:
-                if self._ltp is None:
-                    self.datum = Datum(latitude=out.latitude, longitude=out.longitude,
-                                       altitude=out.altitude)
-                    self._ltp = LocalTangentPlane(self.datum)
-                out = dataclasses.replace(
-                    out, position=self._ltp.to_enu(out.latitude, out.longitude, out.altitude))
-        return out
 
 
 @dataclasses.dataclass(order=True)
@@ -124,7 +91,7 @@ class LiveFilter:
         self.report = StreamReport()
         for s in config.sensors:
             self.report[s.name]  # every configured sensor appears, also with no messages
-        self.validate = LiveValidator(config, self.report)
+        self.checks = MessageChecks(config, self.report)
         self.frames = FrameTree(config.static_transforms)
         self.estimator: Estimator | None = None
         self._lock = threading.Lock()
@@ -194,7 +161,7 @@ class LiveFilter:
         """Build the estimator now? Every sensor heard with its mount known, or tf_wait."""
         heard = {q.m.sensor for q in self._queue}
         resolved = all(self._resolve(f) for q in self._queue for f in sensor_frames(q.m))
-        if resolved and heard >= set(self.validate.sensors):
+        if resolved and heard >= set(self.checks.sensors):
             return True
         first = self._first_arrival_ros
         return first is not None and now_ros - first >= self.tf_wait
@@ -238,7 +205,7 @@ class LiveFilter:
         if not all(self._resolve(f) for f in sensor_frames(m)):
             self.report.drop(m.sensor, "no_transform")
             return
-        out = self.validate(m)
+        out = self.checks(m)
         if out is None:
             return
         assert self.estimator is not None
@@ -289,5 +256,5 @@ class LiveFilter:
             "queued": queued,
             "sensors": sensors,
             "latency_ms": self.latency_ms(),
-            "datum": None if self.validate.datum is None else self.validate.datum.model_dump(),
+            "datum": None if self.checks.datum is None else self.checks.datum.model_dump(),
         }

@@ -12,8 +12,17 @@ odom -> base_link another node publishes), and diagnostic_msgs/DiagnosticArray o
 a node name, the parameters a robot_localization launch file loaded into /<node name>
 configure it. /use_sim_time is honoured by rospy itself.
 
-The ROS 1 Python packages are Debian's (built for /usr/bin/python3, 3.11); graphloc's venv
-runs 3.11 too, so ``ensure_ros`` appends their directory to sys.path here and only here.
+In a robot_localization launch file, keep the <rosparam> and start this in the node's place:
+
+    <rosparam command="load" file="$(find my_robot)/ekf.yaml" ns="ekf_se"/>
+    $ graphloc node --node-name ekf_se        (or, from a wrapper package's script:
+                                               exec python -m graphloc.ros.node "$@")
+
+The ROS 1 Python packages are Debian's (built for /usr/bin/python3, 3.11). graphloc's venv
+runs 3.11 too, so ``ensure_ros`` appends their directory to sys.path, here and only here;
+running /usr/bin/python3 with the venv's site-packages works as well and is no faster
+(both import gtsam, rosbags and rospy in ~0.55 s), but would run graphloc on a Python it
+was not installed for.
 """
 
 from __future__ import annotations

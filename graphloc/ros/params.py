@@ -18,7 +18,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from graphloc.config import Config, load_config, load_static_transforms
-from graphloc.config.loader import _validation_error
+from graphloc.config.loader import validation_error
 from graphloc.config.robot_localization import is_robot_localization, read_robot_localization
 from graphloc.errors import ConfigError
 
@@ -68,7 +68,7 @@ def config_from_parameters(
     try:
         return Config.model_validate({**data, "source": base.source if base else where})
     except ValidationError as exc:
-        raise _validation_error(exc, where) from None
+        raise validation_error(exc, where) from None
 
 
 def _file_node(config_path: str | Path, node: str) -> str | None:

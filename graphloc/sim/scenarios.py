@@ -40,7 +40,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 import graphloc
 from graphloc.config import Datum
 from graphloc.config.base import Model
-from graphloc.config.loader import read_yaml
+from graphloc.config.loader import read_yaml, validation_error
 from graphloc.errors import ConfigError
 from graphloc.sim.sensors import ChassisSpec, GnssSpec, ImuSpec
 from graphloc.sim.vehicle import Drive, Manoeuvre, VehicleSpec, Wait
@@ -208,14 +208,4 @@ def load_scenario(scenario: str | Path) -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise _validation_error(exc, path) from None
-
-
-def _validation_error(exc: ValidationError, path: Path) -> ConfigError:
-    """graphloc.config.loader's error style, naming an unknown key before anything else:
-    a misspelt key also makes the key it meant 'missing', and the typo is the news."""
-    errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-    err = errors[0]
-    key = ".".join(str(p) for p in err["loc"]) or None
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return ConfigError(f"{err['msg']}{more}", path, key)
+        raise validation_error(exc, path) from None

@@ -251,6 +251,42 @@ def validate(m: Measurement, findings: list[str]) -> Measurement | None:
     return dataclasses.replace(m, **changes)
 
 
+class MessageChecks:
+    """The per-message half of the stream, shared with the live ROS node: the sensor's
+    covariance override, the fix status, field validation, and GNSS positions in local ENU
+    about the datum (the configured one, or the first valid fix). Counts go to ``report``.
+    """
+
+    def __init__(self, config: Config, report: StreamReport):
+        self.sensors = {s.name: s for s in config.sensors}
+        self.report = report
+        self.datum: Datum | None = config.datum
+        self._ltp = LocalTangentPlane(self.datum) if self.datum is not None else None
+
+    def __call__(self, m: Measurement) -> Measurement | None:
+        sensor = self.sensors[m.sensor]
+        # A receiver without a fix often publishes NaN positions: that is "no fix",
+        # not a corrupt field, so the status is checked first.
+        if isinstance(m, Gnss) and int(m.status) < sensor.min_fix_status:
+            self.report.drop(m.sensor, "no_fix")
+            return None
+        findings: list[str] = []
+        out = validate(_override(m, sensor), findings)
+        for f in findings:
+            self.report.issue(m.sensor, f)
+        if out is None:
+            self.report.drop(m.sensor, "no_usable_field")
+            return None
+        if isinstance(out, Gnss) and out.position is None:
+            if self._ltp is None:
+                self.datum = Datum(latitude=out.latitude, longitude=out.longitude,
+                                   altitude=out.altitude)
+                self._ltp = LocalTangentPlane(self.datum)
+            out = dataclasses.replace(
+                out, position=self._ltp.to_enu(out.latitude, out.longitude, out.altitude))
+        return out
+
+
 class Stream:
     """Measurements of one log in non-decreasing stamp order, validated (see module doc).
 
@@ -319,7 +355,6 @@ class Stream:
             self.report[name]  # every configured sensor appears, also with no messages
         self.withheld = []
         self.datum = self.config.datum
-        ltp = LocalTangentPlane(self.datum) if self.datum is not None else None
 
         heap: list[tuple[float, int, Measurement]] = []
         last_stamp: dict[str, float] = {}
@@ -327,29 +362,13 @@ class Stream:
         newest = -math.inf
         seq = 0
 
+        checks = MessageChecks(self.config, self.report)
+
         def release(m: Measurement) -> Measurement | None:
-            nonlocal ltp
-            sensor = self._sensors[m.sensor]
-            # A receiver without a fix often publishes NaN positions: that is "no fix",
-            # not a corrupt field, so the status is checked first.
-            if isinstance(m, Gnss) and int(m.status) < sensor.min_fix_status:
-                self.report.drop(m.sensor, "no_fix")
-                return None
-            findings: list[str] = []
-            out = validate(_override(m, sensor), findings)
-            for f in findings:
-                self.report.issue(m.sensor, f)
+            out = checks(m)
+            self.datum = checks.datum
             if out is None:
-                self.report.drop(m.sensor, "no_usable_field")
                 return None
-            if isinstance(out, Gnss):
-                if out.position is None:
-                    if ltp is None:
-                        self.datum = Datum(latitude=out.latitude, longitude=out.longitude,
-                                           altitude=out.altitude)
-                        ltp = LocalTangentPlane(self.datum)
-                    out = dataclasses.replace(
-                        out, position=ltp.to_enu(out.latitude, out.longitude, out.altitude))
             rel = out.t - start
             if any(d.start <= rel < d.end and d.sensor in ("*", out.sensor) for d in self.drops):
                 self.withheld.append(out)

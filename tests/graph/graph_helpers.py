@@ -17,9 +17,9 @@ DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 RL = DATA / "robot_localization"
 
 # KITTI's metadata sigmas make the IMU far stiffer than this drive's GPS/INS positions
-# agree with (1 s predictions miss the next fix by metres). Two tunings, found on this
-# drive (see the report): LOOSE follows the fixes (alternate-fix test), MID with the
-# no-side-slip constraint bridges a 60 s outage better.
+# agree with (1 s predictions miss the next fix by metres). LOOSE, found on this drive,
+# follows the fixes best (alternate-fix test); the metadata's own sigmas bridge a 60 s
+# outage best (gap test). MID is in between (see the report).
 KITTI_LOOSE = ImuNoise(accel_noise_density=0.5, gyro_noise_density=0.005,
                        accel_bias_random_walk=0.01, gyro_bias_random_walk=1e-4)
 KITTI_MID = ImuNoise(accel_noise_density=0.2, gyro_noise_density=0.002,

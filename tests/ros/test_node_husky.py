@@ -111,13 +111,16 @@ def test_ekf_node_outputs(scenario, husky_bag, husky_rl_yaml):
     config = load_config(husky_rl_yaml)
     with AnyReader([husky_bag]) as reader:  # the bag's own index: messages per topic
         per_topic = {t: i.msgcount for t, i in reader.topics.items()}
+    unfused = 0
     for s in config.sensors:
         counts = summary["sensors"][s.name]
         assert counts["read"] == per_topic[s.topic], (s.name, counts)
-        # The EKF fuses a late message as ekf_node does: nothing dropped, at most the last
-        # one still queued when the clock stopped.
+        # The EKF fuses a late message as ekf_node does: nothing is dropped.
         assert counts["dropped"] == {}
-        assert counts["passed"] >= counts["read"] - 1
+        unfused += counts["read"] - counts["passed"]
+    # Every message is accounted for: fused, or still queued when /clock stopped (the bag's
+    # last ~1/30 s, which no timer tick reached).
+    assert unfused == summary["queued"] <= 10
     names = set(harness["/diagnostics"])
     assert {f"/graphloc_ekf: {s.name}" for s in config.sensors} | {"/graphloc_ekf: filter"} \
         <= names

@@ -1,0 +1,119 @@
+"""Factor-graph smoother speed on the KITTI drive: real-time factor and update latency.
+
+Per backend: the whole drive (IMU 100 Hz, GPS 1 Hz, keyframes every 0.1 s) is read into
+memory first, then fed one measurement at a time; only the estimator is timed (process()
+for every measurement, then finish()). Latencies: one keyframe update (solver update,
+reading the newest state and its marginals) and one process() call.
+
+    .venv/bin/python benchmarks/bench_graph.py [--backends isam2,fixed_lag] [--noise spec]
+
+Targets: isam2 and fixed_lag >= 100x real time with p99 update <= 10 ms; batch over the
+whole log < 10 s. Prints a table and writes benchmarks/results/graph.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from graphloc.config import ImuNoise, load_config
+from graphloc.graph import GraphSmoother
+from graphloc.sources import open_stream
+
+ROOT = Path(__file__).resolve().parents[1]
+BACKENDS = ("isam2", "fixed_lag", "batch", "batch_fixed_lag")
+# The tuning the KITTI tests use (tests/graph/graph_helpers.py): the metadata's IMU sigmas
+# disagree with this drive's GPS, which also makes iSAM2 relinearize far more.
+TUNED = ImuNoise(accel_noise_density=0.5, gyro_noise_density=0.005,
+                 accel_bias_random_walk=0.01, gyro_bias_random_walk=1e-4)
+
+
+def bench(backend: str, config, frames, measurements) -> dict:
+    smoother = GraphSmoother(config, frames, backend)
+    per_call = np.empty(len(measurements))
+    start = time.perf_counter()
+    for i, m in enumerate(measurements):
+        t0 = time.perf_counter()
+        smoother.process(m)
+        per_call[i] = time.perf_counter() - t0
+    online = time.perf_counter() - start
+    t0 = time.perf_counter()
+    trajectory = smoother.finish()
+    finish = time.perf_counter() - t0
+    total = online + finish
+    duration = measurements[-1].t - measurements[0].t
+    updates = np.array(smoother.latencies)
+    summary = smoother.summary()
+    return {
+        "backend": backend,
+        "log_seconds": round(duration, 2),
+        "keyframes": summary["keyframes"],
+        "states_out": len(trajectory),
+        "online_s": round(online, 3),
+        "finish_s": round(finish, 3),
+        "total_s": round(total, 3),
+        "real_time_factor": round(duration / total, 1),
+        "online_real_time_factor": round(duration / online, 1),
+        "update_ms_p50": round(float(np.percentile(updates, 50)) * 1e3, 3),
+        "update_ms_p99": round(float(np.percentile(updates, 99)) * 1e3, 3),
+        "update_ms_max": round(float(updates.max()) * 1e3, 3),
+        "process_ms_p50": round(float(np.percentile(per_call, 50)) * 1e3, 4),
+        "process_ms_p99": round(float(np.percentile(per_call, 99)) * 1e3, 3),
+        "recoveries": summary["recoveries"],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--backends", default=",".join(BACKENDS))
+    parser.add_argument("--noise", choices=("tuned", "spec"), default="tuned")
+    parser.add_argument("--keyframe-period", type=float, default=0.1)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" /
+                        "graph.json")
+    args = parser.parse_args()
+
+    config = load_config(ROOT / "config" / "kitti.yaml")
+    if args.noise == "tuned":
+        config = config.model_copy(update={"sensors": tuple(
+            s.model_copy(update={"imu_noise": TUNED}) if s.kind == "imu" else s
+            for s in config.sensors)})
+    config = config.model_copy(update={"graph": config.graph.model_copy(
+        update={"keyframe_period": args.keyframe_period})})
+    stream = open_stream("kitti", config)
+    measurements = list(stream)
+
+    rows = [bench(b, config, stream.frames, measurements) for b in args.backends.split(",")]
+    header = (f"{'backend':16} {'RTF':>7} {'online RTF':>10} {'total s':>8} {'upd p50 ms':>10} "
+              f"{'upd p99 ms':>10} {'proc p99 ms':>11} {'keyframes':>9} {'recov':>5}")
+    print(f"KITTI drive, {len(measurements)} measurements, keyframes every "
+          f"{args.keyframe_period} s, IMU noise: {args.noise}")
+    print(header)
+    for r in rows:
+        print(f"{r['backend']:16} {r['real_time_factor']:7.1f} {r['online_real_time_factor']:10.1f} "
+              f"{r['total_s']:8.2f} {r['update_ms_p50']:10.3f} {r['update_ms_p99']:10.3f} "
+              f"{r['process_ms_p99']:11.3f} {r['keyframes']:9d} {r['recoveries']:5d}")
+    targets = {
+        "isam2_and_fixed_lag_rtf_ge_100": all(r["real_time_factor"] >= 100 for r in rows
+                                              if r["backend"] in ("isam2", "fixed_lag")),
+        "isam2_and_fixed_lag_p99_update_le_10ms": all(
+            r["update_ms_p99"] <= 10 for r in rows if r["backend"] in ("isam2", "fixed_lag")),
+        "batch_total_lt_10s": all(r["total_s"] < 10 for r in rows if r["backend"] == "batch"),
+    }
+    for k, v in targets.items():
+        print(f"  {k}: {'met' if v else 'NOT met'}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({
+        "benchmark": "graph", "data": "kitti", "keyframe_period": args.keyframe_period,
+        "imu_noise": args.noise, "machine": platform.processor() or platform.machine(),
+        "python": platform.python_version(), "results": rows, "targets": targets,
+    }, indent=2) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
