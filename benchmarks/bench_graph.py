@@ -73,6 +73,8 @@ def main() -> None:
     parser.add_argument("--backends", default=",".join(BACKENDS))
     parser.add_argument("--noise", choices=("tuned", "spec"), default="tuned")
     parser.add_argument("--keyframe-period", type=float, default=0.1)
+    parser.add_argument("--no-covariances", action="store_true",
+                        help="skip the marginal covariances (pose covariance of each State)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" /
                         "graph.json")
     args = parser.parse_args()
@@ -83,7 +85,8 @@ def main() -> None:
             s.model_copy(update={"imu_noise": TUNED}) if s.kind == "imu" else s
             for s in config.sensors)})
     config = config.model_copy(update={"graph": config.graph.model_copy(
-        update={"keyframe_period": args.keyframe_period})})
+        update={"keyframe_period": args.keyframe_period,
+                "covariances": not args.no_covariances})})
     stream = open_stream("kitti", config)
     measurements = list(stream)
 
@@ -91,10 +94,12 @@ def main() -> None:
     header = (f"{'backend':16} {'RTF':>7} {'online RTF':>10} {'total s':>8} {'upd p50 ms':>10} "
               f"{'upd p99 ms':>10} {'proc p99 ms':>11} {'keyframes':>9} {'recov':>5}")
     print(f"KITTI drive, {len(measurements)} measurements, keyframes every "
-          f"{args.keyframe_period} s, IMU noise: {args.noise}")
+          f"{args.keyframe_period} s, IMU noise: {args.noise}, covariances: "
+          f"{not args.no_covariances}")
     print(header)
     for r in rows:
-        print(f"{r['backend']:16} {r['real_time_factor']:7.1f} {r['online_real_time_factor']:10.1f} "
+        print(f"{r['backend']:16} {r['real_time_factor']:7.1f} "
+              f"{r['online_real_time_factor']:10.1f} "
               f"{r['total_s']:8.2f} {r['update_ms_p50']:10.3f} {r['update_ms_p99']:10.3f} "
               f"{r['process_ms_p99']:11.3f} {r['keyframes']:9d} {r['recoveries']:5d}")
     targets = {
@@ -109,7 +114,8 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
         "benchmark": "graph", "data": "kitti", "keyframe_period": args.keyframe_period,
-        "imu_noise": args.noise, "machine": platform.processor() or platform.machine(),
+        "imu_noise": args.noise, "covariances": not args.no_covariances,
+        "machine": platform.processor() or platform.machine(),
         "python": platform.python_version(), "results": rows, "targets": targets,
     }, indent=2) + "\n")
     print(f"wrote {args.out}")

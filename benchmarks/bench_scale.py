@@ -162,6 +162,8 @@ def main() -> None:
     ap.add_argument("--tracemalloc", default="",
                     help="log seconds at which to take tracemalloc snapshots (slow)")
     ap.add_argument("--json", type=Path, default=RESULTS / "scale.json")
+    ap.add_argument("--update", action="store_true",
+                    help="keep the other estimators' runs already in --json")
     args = ap.parse_args()
     trace_at = [float(a) for a in args.tracemalloc.split(",") if a]
     if args.child:
@@ -171,13 +173,25 @@ def main() -> None:
 
     labels = [d for d in args.durations.split(",") if d]
     logs = make_logs(args.logs, {k: DURATIONS[k] for k in labels})
-    load = os.getloadavg()
     runs: dict[str, dict[str, dict]] = {}
+    if args.update and args.json.exists():
+        runs.update(json.loads(args.json.read_text())["runs"])
+    result = {
+        "scenario": "one_hour",
+        "durations_s": {k: DURATIONS[k] for k in labels},
+        "runs": runs,
+        "target_fixed_lag_ratio": TARGET_RATIO,
+        "load_average_at_start": os.getloadavg(),
+        "python": platform.python_version(),
+        "cpus": os.cpu_count(),
+    }
     for est in [e for e in args.estimators.split(",") if e]:
         runs[est] = {}
         for label in labels:
             r = run_child(logs[label], est, args.logs / "out", trace_at)
+            r["load_average_after"] = os.getloadavg()
             runs[est][label] = r
+            _write(args.json, result)  # after every run: a long one may be cut short
             curve = " ".join(f"{m:.0f}" for _, m in r["rss_samples_mib"])
             print(f"{est:10s} {label:6s} peak RSS {r['peak_rss_mib']:7.1f} MiB  "
                   f"RTF {r['rtf_end_to_end']:6.1f}x end-to-end ({r['rtf_estimator']:6.1f}x "
@@ -187,19 +201,14 @@ def main() -> None:
             runs[est]["peak_rss_ratio"] = b / a
             print(f"{est:10s} peak RSS {labels[1]} / {labels[0]} = {b / a:.2f}"
                   + (f" (target <= {TARGET_RATIO})" if est == "fixed_lag" else ""), flush=True)
-    result = {
-        "scenario": "one_hour",
-        "durations_s": {k: DURATIONS[k] for k in labels},
-        "runs": runs,
-        "target_fixed_lag_ratio": TARGET_RATIO,
-        "load_average_at_start": load,
-        "load_average_at_end": os.getloadavg(),
-        "python": platform.python_version(),
-        "cpus": os.cpu_count(),
-    }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(result, indent=2) + "\n")
+    result["load_average_at_end"] = os.getloadavg()
+    _write(args.json, result)
     print(f"wrote {args.json}")
+
+
+def _write(path: Path, result: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ dotted path into the configuration (see ``apply_overrides``).
 from __future__ import annotations
 
 import csv
+import inspect
 import itertools
 import json
 import math
@@ -293,10 +294,15 @@ def _run(task: Task) -> list[dict[str, Any]]:
                 fixes.append(m)
             yield m
 
-    est = make_estimator(task.estimator, config, stream.frames)
+    # A worker's memory should not grow with its log: where the pipeline can stream (the
+    # online states written, not kept; read back from the CSV to be measured), it does.
+    streaming = "keep_states" in inspect.signature(run_estimator).parameters
+    est = (make_estimator(task.estimator, config, stream.frames, keep_history=False)
+           if streaming else make_estimator(task.estimator, config, stream.frames))
     run = run_estimator(measurements(), est, out,
                         frames=(config.frames.world_frame, config.frames.base_link_frame),
-                        stream_report=lambda: stream.report.to_dict())
+                        stream_report=lambda: stream.report.to_dict(),
+                        **({"keep_states": False} if streaming else {}))
     body = None
     if gnss_reference:
         reference = load_reference(task.reference, task.log, stream.withheld, fixes)
@@ -614,7 +620,12 @@ def write_results(batch: BatchResult) -> dict[str, str]:
     except ImportError:
         pass
     else:
-        table = pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in rows])
+        records = [{c: r.get(c) for c in columns} for r in rows]
+        try:
+            table = pa.Table.from_pylist(records)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):  # a column of mixed types: as text
+            table = pa.Table.from_pylist([{c: None if v is None else str(v)
+                                           for c, v in rec.items()} for rec in records])
         files["parquet"] = str(batch.out_dir / "results.parquet")
         pq.write_table(table, files["parquet"])
     files["report"] = str(batch.out_dir / "report.md")

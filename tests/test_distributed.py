@@ -29,14 +29,14 @@ SECONDS = 4.0
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     folder = tmp_path_factory.mktemp("fleet")
-    out = []
-    for i in range(3):
-        out.append(simulate("01_basic_motion", folder / f"drive{i}.mcap", seed=i,
-                            duration=SECONDS).log)
-    corrupt = out[2]
-    data = corrupt.read_bytes()
+    out = [simulate("01_basic_motion", folder / f"drive{i}.mcap", seed=i,
+                    duration=SECONDS).log for i in range(2)]
+    # A copy of drive1 cut in half, with its configuration beside it.
+    corrupt = folder / "drive2.mcap"
+    data = out[1].read_bytes()
     corrupt.write_bytes(data[: len(data) // 2])
-    return out
+    (folder / "drive2.yaml").write_text((folder / "drive1.yaml").read_text())
+    return [*out, corrupt]
 
 
 def test_batch_on_a_two_worker_cluster(logs: list[Path], tmp_path: Path) -> None:
@@ -126,3 +126,23 @@ def test_grid_option_and_expansion() -> None:
     assert len(grid) == 6
     assert grid[0] == {"a": 1, "b": "x"} and grid[-1] == {"a": 2, "b": "z"}
     assert expand_grid(None) == [{}]
+
+
+def test_batch_on_an_existing_scheduler(logs: list[Path], tmp_path: Path) -> None:
+    """scheduler="tcp://HOST:PORT" sends the same work to a cluster someone else started."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        result = run_batch(logs[:1], None, ["ekf"], out_dir=tmp_path, scheduler=address)
+        assert result.scheduler == address
+        assert [r.ok for r in result.results] == [True]
+        assert (tmp_path / "drive0" / "default" / "ekf.online.tum").is_file()
+        assert len(cluster.scheduler.workers) == 1  # the cluster outlives the batch
+
+
+def test_unreachable_scheduler_is_a_config_error(logs: list[Path], tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as info:
+        run_batch(logs[:1], None, ["ekf"], out_dir=tmp_path, scheduler="localhost:1")
+    assert info.value.key == "--scheduler"

@@ -127,49 +127,48 @@ def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
     ``out``: an F from an earlier call to fill in place (only its non-constant entries are
     written; the rest stays the identity). Without it F is a new array."""
     px, py, pz, r, p, y, vx, vy, vz, wr, wp, wy, ax, ay, az = x.tolist()
-    # rotation_and_derivatives and _mv written out: this runs once per message.
+    # rotation_and_derivatives and _mv written out: this runs once per message. Products
+    # are formed left to right as there, so the numbers are the same to the last bit.
     cr, sr = math.cos(r), math.sin(r)
     cp, sp = math.cos(p), math.sin(p)
     cy, sy = math.cos(y), math.sin(y)
-    r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    cysp, sysp, cycp, sycp = cy * sp, sy * sp, cy * cp, sy * cp
+    r00, r01, r02 = cycp, cysp * sr - sy * cr, cysp * cr + sy * sr
+    r10, r11, r12 = sycp, sysp * sr + cy * cr, sysp * cr - cy * sr
     r20, r21, r22 = -sp, cp * sr, cp * cr
     h = 0.5 * dt * dt
     d0, d1, d2 = vx * dt + ax * h, vy * dt + ay * h, vz * dt + az * h  # body displacement
+    m0 = r00 * d0 + r01 * d1 + r02 * d2  # R d
+    m1 = r10 * d0 + r11 * d1 + r12 * d2
     tp = math.tan(p)
     cpi = 1.0 / cp
+    srtp, crtp = sr * tp, cr * tp
+    srwp_crwy = sr * wp + cr * wy
+    crwp_srwy = cr * wp - sr * wy
     new = np.array([
-        px + (r00 * d0 + r01 * d1 + r02 * d2),
-        py + (r10 * d0 + r11 * d1 + r12 * d2),
-        pz + (r20 * d0 + r21 * d1 + r22 * d2),
-        wrap(r + dt * (wr + sr * tp * wp + cr * tp * wy)),
-        wrap(p + dt * (cr * wp - sr * wy)),
+        px + m0, py + m1, pz + (r20 * d0 + r21 * d1 + r22 * d2),
+        wrap(r + dt * (wr + srtp * wp + crtp * wy)),
+        wrap(p + dt * crwp_srwy),
         wrap(y + dt * (sr * cpi * wp + cr * cpi * wy)),
         vx + ax * dt, vy + ay * dt, vz + az * dt,
         wr, wp, wy, ax, ay, az,
     ])
-    # d(R d)/d(roll, pitch, yaw), row by row (R's derivatives applied to d)
+    # d(R d)/d(roll, pitch, yaw): dR/droll = R [e_x]x (columns R2, -R1), dR/dyaw = [e_z]x R
     values = [
-        0.0 * d0 + (cy * sp * cr + sy * sr) * d1 + (-cy * sp * sr + sy * cr) * d2,
-        -cy * sp * d0 + cy * cp * sr * d1 + cy * cp * cr * d2,
-        -sy * cp * d0 + (-sy * sp * sr - cy * cr) * d1 + (-sy * sp * cr + cy * sr) * d2,
-        0.0 * d0 + (sy * sp * cr - cy * sr) * d1 + (-sy * sp * sr - cy * cr) * d2,
-        -sy * sp * d0 + sy * cp * sr * d1 + sy * cp * cr * d2,
-        r00 * d0 + r01 * d1 + r02 * d2,
-        0.0 * d0 + cp * cr * d1 + -cp * sr * d2,
-        -cp * d0 + -sp * sr * d1 + -sp * cr * d2,
-        0.0 * d0 + 0.0 * d1 + 0.0 * d2,
+        r02 * d1 + -r01 * d2, -cysp * d0 + cycp * sr * d1 + cycp * cr * d2, -m1,
+        r12 * d1 + -r11 * d2, -sysp * d0 + sycp * sr * d1 + sycp * cr * d2, m0,
+        r22 * d1 + -r21 * d2, -cp * d0 + -sp * sr * d1 + -sp * cr * d2, 0.0,
         r00 * dt, r01 * dt, r02 * dt, r10 * dt, r11 * dt, r12 * dt,
         r20 * dt, r21 * dt, r22 * dt,
         r00 * h, r01 * h, r02 * h, r10 * h, r11 * h, r12 * h,
         r20 * h, r21 * h, r22 * h,
         # roll' = roll + dt (wr + sr tp wp + cr tp wy)
-        1.0 + dt * (cr * tp * wp - sr * tp * wy), dt * (sr * wp + cr * wy) * cpi * cpi,
+        1.0 + dt * (crtp * wp - srtp * wy), dt * srwp_crwy * cpi * cpi,
         dt, dt * sr * tp, dt * cr * tp,
         # pitch' = pitch + dt (cr wp - sr wy)
         dt * (-sr * wp - cr * wy), dt * cr, -dt * sr,
         # yaw' = yaw + dt (sr wp + cr wy) / cp
-        dt * (cr * wp - sr * wy) * cpi, dt * (sr * wp + cr * wy) * tp * cpi,
+        dt * crwp_srwy * cpi, dt * srwp_crwy * tp * cpi,
         dt * sr * cpi, dt * cr * cpi,
         dt, dt, dt,
     ]
@@ -248,7 +247,16 @@ class Filter:
         if min(rm.diagonal().tolist()) < FLOOR:  # negative variances flip, tiny ones floor
             rm = rm.copy()
             np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
-        y, h = self.innovation(idx, z, angle_pos, lever)
+        if lever is None:  # innovation() inlined for the common case: H selects fields
+            y = z - self.x.take(idx)
+            if angle_pos is not None:
+                for k in angle_pos:
+                    v = y.item(k)
+                    if not -_PI <= v <= _PI:
+                        y[k] = wrap(v)
+            h = None
+        else:
+            y, h = self.innovation(idx, z, angle_pos, lever)
         p = self.P
         if h is None:  # H selects fields: P H^T and H P are columns and rows of P
             pht = p.take(idx, 1)

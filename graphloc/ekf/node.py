@@ -103,19 +103,25 @@ class Ekf:
         if not self.filter.initialized and not self._queue:
             # Nothing to do before the first measurement: skip idle ticks in one go.
             self._k = max(self._k, math.ceil((m.t - self._t0) / self.period - 1e-9))
-        while self._tick_time() < m.t:
+        t = m.t
+        while self._t0 + self._k * self.period < t:  # the next tick comes before m
             out = self._tick() or out
         st = self.stats.get(m.sensor)
         if st is None:
             st = self.stats[m.sensor] = SensorStats(self.sensor_timeout)
         st.messages += 1
-        if st.last_stamp is not None:
-            st.longest_silence = max(st.longest_silence, m.t - st.last_stamp)
-        st.last_stamp = m.t if st.last_stamp is None else max(st.last_stamp, m.t)
+        last = st.last_stamp
+        if last is None:
+            st.last_stamp = t
+        else:
+            if t - last > st.longest_silence:
+                st.longest_silence = t - last
+            if t > last:
+                st.last_stamp = t
         self._messages += 1
         parts = self.models.parts(m, self.filter.x)
         if parts:  # all parts of a message carry its stamp: one queue entry for them all
-            heapq.heappush(self._queue, (m.t, self._seq, parts))
+            heapq.heappush(self._queue, (t, self._seq, parts))
             self._seq += 1
         return out
 

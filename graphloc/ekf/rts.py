@@ -15,6 +15,19 @@ import numpy as np
 
 from graphloc.ekf.filter import _EYE, _F_FLAT, ANGLES, wrap
 
+try:  # numpy's own solve kernel, without np.linalg.solve's argument checks (same bits)
+    from numpy.linalg._umath_linalg import solve as _lapack_solve
+except ImportError:  # pragma: no cover - another numpy layout
+    _lapack_solve = None
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    if _lapack_solve is not None:
+        out = _lapack_solve(a, b, signature="dd->d")
+        if out.item(0) == out.item(0):  # a singular a comes back as NaN: let numpy raise
+            return out
+    return np.linalg.solve(a, b)
+
 
 class RtsHistory:
     """The forward run, lean: float64 arrays appended to lists. Per node a 15x15 covariance,
@@ -68,24 +81,29 @@ class RtsHistory:
         xs: list[np.ndarray] = [np.empty(0)] * n
         ps: list[np.ndarray] = [np.empty(0)] * n
         xs[-1], ps[-1] = self.x_post[-1], self.p_post[-1]
+        f_full = _EYE.copy()  # compact F filled in place: the identity elsewhere
         for k in range(n - 2, -1, -1):
             f = self.f[k + 1]
             if self.compact:
-                f = _EYE.copy()
-                f.put(_F_FLAT, self.f[k + 1])
+                f_full.put(_F_FLAT, f)
+                f = f_full
             pk = self.p_post[k]
             fp = f @ pk
             p_prior = fp @ f.T + self.dt[k + 1] * self._q(k + 1)
             try:
-                c = np.linalg.solve(p_prior, fp).T  # P_k F^T P_prior^-1 (P_prior symmetric)
+                c = _solve(p_prior, fp).T  # P_k F^T P_prior^-1 (P_prior symmetric)
             except np.linalg.LinAlgError:
                 c = (np.linalg.pinv(p_prior) @ fp).T
             d = xs[k + 1] - self.x_prior[k + 1]
             for a in ANGLES:
-                d[a] = wrap(float(d[a]))
+                v = d.item(a)
+                if not -np.pi <= v <= np.pi:
+                    d[a] = wrap(v)
             x = self.x_post[k] + c @ d
             for a in ANGLES:
-                x[a] = wrap(float(x[a]))
+                v = x.item(a)
+                if not -np.pi <= v <= np.pi:
+                    x[a] = wrap(v)
             xs[k] = x
             ps[k] = pk + c @ (ps[k + 1] - p_prior) @ c.T
         return xs, ps

@@ -66,12 +66,13 @@ class Part:
 class _Layout:
     idx: np.ndarray
     angle_pos: tuple[int, ...] | None
+    fields: tuple[int, ...] = ()  # idx as Python ints
 
     @classmethod
     def of(cls, mask: tuple[bool, ...]) -> _Layout:
         idx = np.flatnonzero(np.array(mask, dtype=bool)).astype(np.intp)
         pos = tuple(k for k, i in enumerate(idx.tolist()) if i in ANGLES)
-        return cls(idx, pos or None)
+        return cls(idx, pos or None, tuple(idx.tolist()))
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,15 +103,20 @@ class Mount:
     rpy: tuple[float, float, float]
     rows: Rows = field(default=())  # rotation as Python floats
     t: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # Shortcuts (exact: rotating by I or adding a zero lever arm changes no number)
+    identity: bool = False  # the rotation is exactly the identity
+    at_origin: bool = True  # the translation is exactly zero
 
     @classmethod
     def of(cls, tf: Transform) -> Mount:
         r = tf.rotation
         rpy = tuple(float(a) for a in matrix_to_rpy(r))
         ry = rpy_to_matrix(0.0, 0.0, rpy[2])
+        t = tuple(float(v) for v in tf.translation)
         return cls(r, tf.translation, _block2(r), _block2(ry), rpy,  # type: ignore[arg-type]
                    tuple(tuple(float(v) for v in row) for row in r),
-                   tuple(float(v) for v in tf.translation))  # type: ignore[arg-type]
+                   t, bool(np.array_equal(r, np.eye(3))),  # type: ignore[arg-type]
+                   t == (0.0, 0.0, 0.0))
 
 
 def _block2(r: np.ndarray) -> np.ndarray:
@@ -206,6 +212,8 @@ class SensorModels:
         self.sensors = {s.name: s for s in config.sensors}
         self._mounts: dict[tuple[str, str], Mount] = {}
         self._layouts: dict[tuple, _Layout] = {}
+        self._plans: dict[tuple, tuple[Mount, _Layout]] = {}  # per sensor, part and frame
+        self._thresholds: dict[tuple[str, str], float] = {}
         self._cov_cache: dict[tuple, np.ndarray] = {}
         self._last_stamp: dict[tuple[str, str], float] = {}  # per sensor and part
         self._previous: dict[str, tuple] = {}  # differential: last pose, covariance, stamp
@@ -266,14 +274,20 @@ class SensorModels:
                 self._cov_cache[key] = r
         return r
 
-    def _part(self, s: Sensor, t: float, group: str, lay: _Layout, z15: np.ndarray,
-              r: np.ndarray, threshold_group: str | None = None,
+    def _part(self, s: Sensor, t: float, group: str, lay: _Layout,
+              z15: np.ndarray | list[float], r: np.ndarray, threshold_group: str | None = None,
               lever: tuple[np.ndarray, np.ndarray] | None = None) -> Part:
+        """z15: the 15 state fields (array or list), of which the layout's are measured."""
         if self.two_d:
             for f in TWO_D_FIELDS:
                 z15[f] = 0.0
-        thr = getattr(s, _GROUP_THRESHOLD[threshold_group or group])
-        return Part(t, s.name, group, lay.idx, z15.take(lay.idx), r, thr, lay.angle_pos, lever)
+        key = (s.name, threshold_group or group)
+        thr = self._thresholds.get(key)
+        if thr is None:
+            thr = self._thresholds[key] = getattr(s, _GROUP_THRESHOLD[key[1]])
+        z = (z15.take(lay.idx) if type(z15) is np.ndarray
+             else np.array([z15[i] for i in lay.fields]))
+        return Part(t, s.name, group, lay.idx, z, r, thr, lay.angle_pos, lever)
 
     # -- dispatch ------------------------------------------------------------------------
     def parts(self, m: Measurement, x: np.ndarray) -> list[Part]:
@@ -438,19 +452,23 @@ class SensorModels:
     def _twist(self, s: Sensor, t: float, frame: str, lin: tuple[float, ...],
                ang: tuple[float, ...], cov6: np.ndarray, mask6: tuple[bool, ...], group: str,
                x: np.ndarray, out: list[Part]) -> None:
-        mount = self.mount(self.base, frame)
         key = (s.name, group, frame)
-        lay = self._layouts.get(key)
-        if lay is None:
+        plan = self._plans.get(key)
+        if plan is None:
+            mount = self.mount(self.base, frame)
             m6 = rotate_mask(mount.rotation, mask6[:3]) + rotate_mask(mount.rotation, mask6[3:])
-            lay = self.layout(key, (False,) * 6 + m6 + (False,) * 3)
+            plan = self._plans[key] = (mount, self.layout(key, (False,) * 6 + m6 + (False,) * 3))
+        mount, lay = plan
         # v_base = R v + t x w (w: the filter's rates in base_link), w_base = R w
-        w_state = tuple(x[VX + 3:AX].tolist())
-        rv = _apply(mount.rows, lin)
-        lever = _cross(mount.t, w_state)
-        z15 = np.zeros(N)
-        z15[VX:AX] = (rv[0] + lever[0], rv[1] + lever[1], rv[2] + lever[2],
-                      *_apply(mount.rows, ang))
+        z15 = [0.0] * N
+        if mount.identity:
+            z15[VX:AX] = (*lin, *ang)
+        else:
+            z15[VX:AX] = (*_apply(mount.rows, lin), *_apply(mount.rows, ang))
+        if not mount.at_origin:
+            lever = _cross(mount.t, tuple(x[VX + 3:AX].tolist()))
+            z15[VX], z15[VX + 1], z15[VX + 2] = (z15[VX] + lever[0], z15[VX + 1] + lever[1],
+                                                 z15[VX + 2] + lever[2])
         # cov6: 6x6 over the twist, or (an IMU's) 3x3 over the angular velocity alone
         if cov6.shape[0] == 6:
             r = self._covariance(lay, VX, cov6, mount.rot6)
@@ -481,11 +499,13 @@ class SensorModels:
     # -- linear acceleration -----------------------------------------------------------------
     def _accel(self, s: Sensor, t: float, frame: str, acc: np.ndarray, cov3: np.ndarray,
                orientation: np.ndarray | None, x: np.ndarray, out: list[Part]) -> None:
-        mount = self.mount(self.base, frame)
         key = (s.name, "linear_acceleration", frame)
-        lay = self._layouts.get(key)
-        if lay is None:
+        plan = self._plans.get(key)
+        if plan is None:
+            mount = self.mount(self.base, frame)
             lay = self.layout(key, (False,) * 12 + rotate_mask(mount.rotation, s.fuse[12:15]))
+            plan = self._plans[key] = (mount, lay)
+        mount, lay = plan
         a = tuple(acc.tolist())
         if s.remove_gravitational_acceleration:
             # Gravity is removed in the IMU frame, with the IMU's own orientation, BEFORE the
@@ -499,21 +519,35 @@ class SensorModels:
                 up = (2 * (qx * qz - qy * qw) / n2, 2 * (qy * qz + qx * qw) / n2,
                       1 - 2 * (qx * qx + qy * qy) / n2)
             else:
-                # No orientation: ekf_node turns the state's angle vector by imu <- base
-                # (the angles, not the rotation) and uses that attitude.
-                r, p, y = _apply(_transpose(mount.rows), tuple(x[ROLL:VX].tolist()))
-                up = rpy_rows(r, p, y)[2]
+                up = self._up_from_state(mount, x)
             g = s.gravity
             a = (a[0] - g * up[0], a[1] - g * up[1], a[2] - g * up[2])
-        ab = _apply(mount.rows, a)
-        # The IMU sits a lever arm t from base_link: remove the centripetal w x (w x t) with
-        # the filter's rates (angular acceleration is not in the state and is left out).
-        w = tuple(x[VX + 3:AX].tolist())
-        cen = _cross(w, _cross(w, mount.t))
-        z15 = np.zeros(N)
-        z15[AX:] = (ab[0] - cen[0], ab[1] - cen[1], ab[2] - cen[2])
+        ab = a if mount.identity else _apply(mount.rows, a)
+        z15 = [0.0] * N
+        if mount.at_origin:
+            z15[AX:] = ab
+        else:
+            # The IMU sits a lever arm t from base_link: remove the centripetal w x (w x t)
+            # with the filter's rates (angular acceleration is not in the state: left out).
+            w = tuple(x[VX + 3:AX].tolist())
+            cen = _cross(w, _cross(w, mount.t))
+            z15[AX:] = (ab[0] - cen[0], ab[1] - cen[1], ab[2] - cen[2])
         out.append(self._part(s, t, "linear_acceleration", lay, z15,
                               self._covariance(lay, AX, cov3, mount.rotation)))
+
+    @staticmethod
+    def _up_from_state(mount: Mount, x: np.ndarray) -> tuple[float, float, float]:
+        """The world's up in the IMU frame from the filter's attitude, for an IMU that reports
+        no orientation (KITTI's). graphloc's extension, not ekf_node ROS 1's letter (which
+        feeds the filter's angle vector, turned by the mount, to setRPY): the IMU's attitude
+        is the filter's composed with the mount, R_world_imu = R(roll, pitch, yaw) R_base_imu,
+        and up = R_world_imu^T e_z = R_base_imu^T (third row of R(roll, pitch, yaw)), which
+        yaw does not enter. (robot_localization's ROS 2 prepareAcceleration composes the
+        same way.) For a mount without rotation both readings agree."""
+        r, p = x.item(ROLL), x.item(PITCH)
+        cp = math.cos(p)
+        up_base = (-math.sin(p), cp * math.sin(r), cp * math.cos(r))
+        return up_base if mount.identity else _apply(_transpose(mount.rows), up_base)
 
     # -- GNSS ----------------------------------------------------------------------------------
     def _gnss(self, s: Sensor, m: Gnss, frame: str, out: list[Part]) -> None:

@@ -46,7 +46,7 @@ def rpy_of(rot: gtsam.Rot3) -> np.ndarray:
 
 
 def pose_covariance_to_ros(pose: gtsam.Pose3, cov: np.ndarray) -> np.ndarray:
-    """GTSAM (rot, trans) body-frame covariance -> (x, y, z, roll, pitch, yaw), position in world."""
+    """GTSAM (rot, trans) body-frame covariance -> (x y z roll pitch yaw), position in world."""
     j = np.zeros((6, 6))
     j[:3, 3:] = pose.rotation().matrix()
     j[3:, :3] = body_rate_to_rpy_rate(rpy_of(pose.rotation()))

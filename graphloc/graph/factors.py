@@ -29,10 +29,11 @@ def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
 
 def robust(model: gtsam.noiseModel.Base, kernel: str, width: float) -> gtsam.noiseModel.Base:
     """Wrap a noise model in a Huber or Cauchy M-estimator (width in sigmas)."""
+    m = gtsam.noiseModel.mEstimator
     if kernel == "huber":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(width), model)
+        return gtsam.noiseModel.Robust.Create(m.Huber.Create(width), model)
     if kernel == "cauchy":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(width), model)
+        return gtsam.noiseModel.Robust.Create(m.Cauchy.Create(width), model)
     return model
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import statistics
+import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +38,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from graphloc import kinematics
 from graphloc.config import Config, Sensor
 from graphloc.frames import FrameTree, Transform, quat_to_matrix
 from graphloc.graph import factors as F
@@ -97,8 +99,9 @@ class GraphSmoother:
         self.gnss_configured = any(s.kind == "gnss" for s in config.sensors)
         self.position_configured = self.gnss_configured or any(
             s.kind in ("pose", "odometry") and _fuses_any(s, ("x", "y")) for s in config.sensors)
-        self.heading_sensor = next((s for s in config.sensors if s.kind in ("imu", "pose", "odometry")
-                                    and _fuses_any(s, ("yaw",))), None)
+        self.heading_sensor = next((s for s in config.sensors if s.kind in
+                                    ("imu", "pose", "odometry") and _fuses_any(s, ("yaw",))),
+                                   None)
         self._transforms: dict[str, Transform] = {}
         # Integrators between keyframes.
         self.imu: ImuPreintegrator | None = None
@@ -345,9 +348,14 @@ class GraphSmoother:
         else:
             rp, rp_sigma = np.zeros(2), cfg.init_yaw_sigma
         rot = gtsam.Rot3.Ypr(yaw, rp[1], rp[0])
+        first_fix = None
         if self.gnss_configured:
-            _, antenna, pos_cov = self._fixes[-1]
+            _, antenna, fix_cov = self._fixes[-1]
             position = antenna - rot.matrix() @ self._arm
+            # The fix itself goes in as a GNSS factor (with its lever arm, so a yaw error at
+            # start-up is not frozen into the position); the prior only keeps it bounded.
+            first_fix = F.gnss_factor(X(0), antenna, fix_cov, self._arm)
+            pos_cov = fix_cov + np.eye(3) * (1.0 + float(np.dot(self._arm, self._arm)))
         else:
             position, pos_cov = np.zeros(3), np.eye(3) * cfg.init_position_sigma**2
         pose = gtsam.Pose3(rot, position)
@@ -360,6 +368,8 @@ class GraphSmoother:
         batch = _Batch(t, kf, [], gtsam.Values(), {X(0): t})
         batch.values.insert(X(0), pose)
         batch.factors.append(("prior", gtsam.PriorFactorPose3(X(0), pose, F.gaussian(cov)), 0))
+        if first_fix is not None:
+            batch.factors.append(("gnss", first_fix, 0))
         if self.imu_sensor is not None:
             last = self._last_imu
             noise = self.imu_sensor.imu_noise
@@ -429,8 +439,8 @@ class GraphSmoother:
         lin = np.zeros(3) if lin is None else np.asarray(lin, float)
         ang = np.zeros(3) if ang is None else np.asarray(ang, float)
         cov = np.eye(6) * 1e-2 if cov is None else np.array(cov, dtype=float)
-        if sensor.covariance is not None and isinstance(m, Twist):
-            cov = np.diag(sensor.covariance)
+        if sensor.covariance is not None:  # the configuration overrides the message
+            cov = np.diag(sensor.covariance[-6:]).astype(float)
         free = self.cfg.unfused_twist_sigma**2
         floor = self.cfg.twist_min_sigma**2
         for i, on in enumerate(fuse):
@@ -519,6 +529,8 @@ class GraphSmoother:
         """Partial pose priors: translation and rotation, masked by the sensor's fuse fields."""
         out = []
         cov = np.eye(6) * 1e-2 if cov is None else np.asarray(cov, float)
+        if sensor.covariance is not None:  # pose sensors list 6, odometry 12 (pose first)
+            cov = np.diag(sensor.covariance[:6]).astype(float)
         pmask, rmask = tuple(sensor.fuse[0:3]), tuple(sensor.fuse[3:6])
         if position is not None and any(pmask):
             p = np.asarray(position, float)
@@ -599,8 +611,7 @@ class GraphSmoother:
                 return integ.xi[:3]
         for integ in self.ackermanns.values():
             if integ.sample is not None:
-                from graphloc.kinematics import yaw_rate
-                return np.array([0, 0, yaw_rate(integ.sample[0], integ.sample[1],
+                return np.array([0, 0, kinematics.yaw_rate(integ.sample[0], integ.sample[1],
                                                 self.config.vehicle.wheelbase)])
         return np.zeros(3)
 
@@ -634,7 +645,8 @@ class GraphSmoother:
         for sensor_name, integ in self.ackermanns.items():
             if integ.duration > 0:
                 s = self.sensors[sensor_name]
-                inc, cov = integ.increment(s.lateral_stddev**2, self.cfg.ackermann_out_of_plane_sigma)
+                inc, cov = integ.increment(s.lateral_stddev**2,
+                                           self.cfg.ackermann_out_of_plane_sigma)
                 batch.factors.append(("ackermann", F.between_factor(X(prev.index), X(i), inc, cov),
                                       i))
                 motion = True
@@ -660,7 +672,7 @@ class GraphSmoother:
             batch.factors.append((kind, f, i))
         if isinstance(self.backend, Batch):
             # Batch's online output is dead reckoning; keep its guesses near the fixes.
-            for name, (_ot, rot, _c, mask) in self._orientation.items():
+            for _ot, rot, _c, mask in self._orientation.values():
                 if all(mask):
                     kf.pose = gtsam.Pose3(rot, kf.pose.translation())
                     batch.values.update(X(i), kf.pose)
@@ -735,8 +747,6 @@ class GraphSmoother:
 
     def _commit(self, batch: _Batch) -> None:
         """Hand one update to the backend; on failure rebuild and retry (see the module doc)."""
-        import time
-
         # Record the states the fixed-lag smoother is about to marginalize.
         for key in self.backend.leaving(batch.t):
             if gtsam.Symbol(key).chr() == ord("x"):
@@ -827,7 +837,7 @@ class GraphSmoother:
                 sub.factors = [("prior", f, kf.index) for f in self._priors(kf, loose=True)]
             elif attempt != "prediction":
                 sub.factors = list(attempt)
-            for k, f, _ in sub.factors:
+            for _k, f, _ in sub.factors:
                 graph.add(f)
             values.insert(sub.values)
             stamps.update(sub.stamps)

@@ -5,6 +5,12 @@ message, in the order the log stores them (arrival order; the Stream sorts by st
 never loads the log into memory: each ``messages()`` call opens the log and streams it.
 The values are taken as the message gives them; validation is the Stream's job.
 
+A damaged log is read as far as it goes: a read error inside the log (a corrupt chunk)
+skips ahead in receive time past the damage, the messages the index promised but that could
+not be read are counted per sensor (``unread()``, the Stream reports them as ``unreadable``)
+and each damage is described in ``errors``. A log that cannot be opened at all (its index
+lost to truncation) is a LogError. A log with no messages at all is an empty source.
+
 Static transforms come from ``/tf_static`` (all of it) and from ``/tf`` pairs that never
 change over the log (a robot's URDF published on /tf by an old robot_state_publisher);
 pairs that do change (odom -> base_link) are dynamic and left out. Both topics are read up
@@ -184,12 +190,14 @@ def open_reader(path: Path) -> Iterator[AnyReader]:
 
 
 def read(
-    reader: AnyReader, path: Path, conns: Sequence[Any], deserialize: bool = True
+    reader: AnyReader, path: Path, conns: Sequence[Any], deserialize: bool = True,
+    start: int | None = None,
 ) -> Iterator[tuple[Any, int, Any]]:
-    """(connection, receive time ns, message or raw bytes); a read failure is a LogError.
+    """(connection, receive time ns, message or raw bytes) from receive time ``start`` (ns)
+    on; a read failure is a LogError.
 
     Only the reading is guarded: errors in the caller's own code are not disguised."""
-    it = reader.messages(connections=conns)
+    it = reader.messages(connections=conns, start=start)
     while True:
         try:
             conn, ts, raw = next(it)
@@ -209,8 +217,45 @@ def _describe(exc: BaseException, ros1: bool) -> str:
     return f"cannot read the log, it looks truncated or damaged or is not a ROS bag ({text})"
 
 
-def _tf_transforms(reader: AnyReader, path: Path) -> tuple[list[StaticTransform], list[str]]:
-    """Static transforms from /tf_static (all) and constant /tf pairs; also the dynamic pairs."""
+# Skipping past damage: first 0.1 s of receive time after the last good message, doubling
+# up to this many tries (0.1 s * 2^40: past the end of any log).
+_SKIP_FIRST_NS = 100_000_000
+_SKIP_TRIES = 40
+
+
+def read_salvaging(
+    reader: AnyReader, path: Path, conns: Sequence[Any], errors: list[str],
+    deserialize: bool = True,
+) -> Iterator[tuple[Any, int, Any]]:
+    """``read``, but a read error skips ahead in receive time past the damaged part (and
+    is described in ``errors``) instead of ending the log."""
+    start: int | None = None
+    last: int | None = None
+    skip = _SKIP_FIRST_NS
+    for _ in range(_SKIP_TRIES):
+        try:
+            for item in read(reader, path, conns, deserialize, start):
+                last, skip = item[1], _SKIP_FIRST_NS
+                yield item
+            return
+        except LogError as exc:
+            if skip == _SKIP_FIRST_NS:  # one description per damaged part
+                where = (reader.start_time if last is None else last) * 1e-9
+                errors.append(f"{exc.message} after receive time {where:.3f} s")
+            base = reader.start_time if last is None else last
+            start = base + skip
+            if start > reader.end_time:
+                return
+            skip *= 2
+    errors.append("gave up skipping past damage")
+
+
+def _tf_transforms(
+    reader: AnyReader, path: Path, errors: list[str] | None = None
+) -> tuple[list[StaticTransform], list[str]]:
+    """Static transforms from /tf_static (all) and constant /tf pairs; also the dynamic pairs.
+
+    With ``errors`` a damaged part of the log is skipped (and described there)."""
     static: dict[tuple[str, str], StaticTransform] = {}
     first_tf: dict[tuple[str, str], StaticTransform] = {}
     dynamic: set[tuple[str, str]] = set()
@@ -218,7 +263,9 @@ def _tf_transforms(reader: AnyReader, path: Path) -> tuple[list[StaticTransform]
              if _norm_topic(c.topic) in TF_TOPICS and c.msgtype == TF_MSGTYPE]
     if not conns:
         return [], []
-    for conn, _, msg in read(reader, path, conns):
+    messages = read(reader, path, conns) if errors is None else read_salvaging(
+        reader, path, conns, errors)
+    for conn, _, msg in messages:
         is_static = _norm_topic(conn.topic) == "/tf_static"
         for ts in msg.transforms:
             key = (ts.header.frame_id.lstrip("/"), ts.child_frame_id.lstrip("/"))
@@ -255,11 +302,22 @@ class RosbagSource:
         self.path = Path(path)
         self.name = str(self.path)
         self.config = config
+        self.errors: list[str] = []  # damage found while reading, described
+        self.expected: dict[str, int] = {}  # sensor -> messages the index lists
+        self._delivered: dict[str, int] = {}
         with open_reader(self.path) as reader:
             topics = {_norm_topic(t): info for t, info in reader.topics.items()}
+            # A log with no messages at all (a recorder that never got any): an empty run,
+            # not a configuration error.
+            empty = sum(info.msgcount for info in topics.values()) == 0
+            if empty:
+                self.errors.append("the log holds no messages")
             self.count_hint = 0
             for sensor in config.sensors:
                 info = topics.get(_norm_topic(sensor.topic))
+                if info is None and empty:
+                    self.expected[sensor.name] = 0
+                    continue
                 if info is None:
                     have = ", ".join(sorted(topics)) or "none"
                     raise LogError(f"topic '{sensor.topic}' of sensor '{sensor.name}' is not "
@@ -270,24 +328,37 @@ class RosbagSource:
                                    f"'{sensor.name}' is of kind {sensor.kind} which reads "
                                    f"{want}", self.path, sensor.topic)
                 self.count_hint += info.msgcount
-            self.static_transforms, self.dynamic_tf = _tf_transforms(reader, self.path)
+                self.expected[sensor.name] = info.msgcount
+            self.static_transforms, self.dynamic_tf = _tf_transforms(reader, self.path,
+                                                                     self.errors)
             # Receive times of the log (ns); header stamps may differ (the Stream's start).
             self.start_time = reader.start_time * 1e-9
             self.end_time = reader.end_time * 1e-9
+        self._open_errors = len(self.errors)
 
     def messages(self) -> Iterator[Measurement]:
-        """The configured topics' messages as measurements, in the log's storage order."""
+        """The configured topics' messages as measurements, in the log's storage order;
+        damaged parts are skipped (see the module doc)."""
         by_topic: dict[str, list[Sensor]] = {}
         for sensor in self.config.sensors:
             by_topic.setdefault(_norm_topic(sensor.topic), []).append(sensor)
+        self._delivered = {s.name: 0 for s in self.config.sensors}
+        del self.errors[self._open_errors:]  # each reading describes its own damage
         with open_reader(self.path) as reader:
             conns = [c for c in reader.connections if _norm_topic(c.topic) in by_topic]
             if not conns:  # AnyReader reads every topic when given no connections
                 return
-            for conn, _, msg in read(reader, self.path, conns):
+            for conn, _, msg in read_salvaging(reader, self.path, conns, self.errors):
                 # One topic may feed several sensors (e.g. two configurations of one IMU).
                 for sensor in by_topic[_norm_topic(conn.topic)]:
+                    self._delivered[sensor.name] += 1
                     yield CONVERTERS[sensor.kind](msg, sensor)
+
+    def unread(self) -> dict[str, int]:
+        """Per sensor: messages the index lists that the last ``messages()`` did not deliver
+        (lost to damage). Meaningful once ``messages()`` has been read to the end."""
+        return {name: n - self._delivered.get(name, 0) for name, n in self.expected.items()
+                if n > self._delivered.get(name, 0)}
 
 
 def header_stamp_reader(reader: AnyReader, msgtype: str) -> Callable[[bytes], float] | None:

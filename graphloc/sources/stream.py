@@ -15,13 +15,19 @@ angular velocity, linear acceleration; pose and twist; ...). A group with a non-
 or covariance becomes None (``nan_<group>``); covariances are repaired as robot_localization
 repairs them (negative diagonal -> absolute value, diagonal < 1e-9 -> 1e-9), symmetrized when
 they are not symmetric beyond rounding, and a group whose covariance is still not positive
-semi-definite is dropped. A message with no usable group left is dropped
+semi-definite is dropped; variances above 1e9 pass but are counted (``covariance_absurd``).
+A message with no usable group left is dropped
 (``no_usable_field``). A sensor's ``covariance`` in the configuration replaces the message's.
 
 GNSS fixes below the sensor's ``min_fix_status`` are dropped (``no_fix``); the others get
 ``position`` in local ENU about the datum (the configured one, or the first valid fix).
 Finally the configured drop windows withhold measurements (``withheld``), which are kept in
 ``stream.withheld`` for evaluation.
+
+A damaged log does not end the run: what the source could read is delivered, the messages it
+lost are counted per sensor as ``unreadable`` (a source that knows, ``RosbagSource``, says how
+many), and the damage is described in ``stream.errors`` and, in the report, under the
+pseudo-sensor ``(log)``.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ import numpy as np
 
 from graphloc.config import Config, Datum, Sensor, StaticTransform
 from graphloc.config.models import Drop
-from graphloc.errors import ConfigError
+from graphloc.errors import ConfigError, LogError
 from graphloc.frames import FrameTree, Transform
 from graphloc.geodetic import LocalTangentPlane
 from graphloc.measurements import (
@@ -53,6 +59,9 @@ from graphloc.measurements import (
 )
 
 COVARIANCE_FLOOR = 1e-9  # robot_localization's floor for a covariance diagonal
+# A variance above this (m^2, rad^2, ...) says "do not trust me": it passes (it weighs
+# nothing) but is counted, since it usually marks a driver's placeholder or a corrupt field.
+COVARIANCE_ABSURD = 1e9
 
 # Field groups: (name, value fields, covariance field). Their order is the order of the
 # variances in a sensor's covariance override (config.models.COVARIANCE_SIZES).
@@ -101,6 +110,8 @@ class StreamReport:
 
     sensors: dict[str, SensorCounts] = field(default_factory=dict)
 
+    LOG = "(log)"  # pseudo-sensor: damage of the log itself, one issue per description
+
     def __getitem__(self, sensor: str) -> SensorCounts:
         return self.sensors.setdefault(sensor, SensorCounts())
 
@@ -148,6 +159,8 @@ def check_drops(drops: Iterable[Drop], config: Config) -> tuple[Drop, ...]:
 def _repair_covariance(cov: np.ndarray, findings: list[str]) -> np.ndarray | None:
     """A finite covariance repaired the robot_localization way, or None if it is unusable."""
     d = cov.diagonal()
+    if np.abs(d).max() > COVARIANCE_ABSURD:
+        findings.append("covariance_absurd")
     if d.min() >= COVARIANCE_FLOOR and np.count_nonzero(cov) == np.count_nonzero(d):
         return cov  # the common case: a proper diagonal covariance, nothing to repair
     cov = np.array(cov, dtype=float)
@@ -210,6 +223,8 @@ def validate(m: Measurement, findings: list[str]) -> Measurement | None:
             findings.append("nan_drive")
             return None
         v = np.array([m.speed_variance, m.steering_variance])
+        if np.abs(v).max() > COVARIANCE_ABSURD:
+            findings.append("covariance_absurd")
         if (v < 0).any():
             findings.append("covariance_negative")
             v = np.abs(v)
@@ -311,6 +326,7 @@ class Stream:
         self.report = StreamReport()
         self.withheld: list[Measurement] = []
         self.datum: Datum | None = config.datum
+        self.errors: list[str] = []  # damage of the log, described (see the module doc)
         self._start: float | None = None
 
     @property
@@ -340,13 +356,31 @@ class Stream:
         # The first measurement the reorder buffer releases: the smallest stamp seen before
         # a stamp one window later arrives.
         first, newest = math.inf, -math.inf
-        for m in self.source.messages():
-            if not math.isfinite(m.t):
-                continue
-            first, newest = min(first, m.t), max(newest, m.t)
-            if newest - self.window >= first:
-                break
+        try:
+            for m in self.source.messages():
+                if not math.isfinite(m.t):
+                    continue
+                first, newest = min(first, m.t), max(newest, m.t)
+                if newest - self.window >= first:
+                    break
+        except LogError:
+            pass  # reported by the iteration proper
         return first if math.isfinite(first) else math.nan
+
+    def _messages(self) -> Iterator[Measurement]:
+        """The source's messages; a LogError mid-log ends them (what was read stands)."""
+        self.errors = []
+        try:
+            yield from self.source.messages()
+        except LogError as exc:
+            self.errors.append(exc.message)
+        self.errors = list(getattr(self.source, "errors", [])) + self.errors
+        unread = getattr(self.source, "unread", None)
+        for sensor, n in (unread() if unread is not None else {}).items():
+            self.report[sensor].read += n
+            self.report[sensor].dropped["unreadable"] = n
+        for e in self.errors:
+            self.report.issue(StreamReport.LOG, e)
 
     def __iter__(self) -> Iterator[Measurement]:
         start = self.start_time
@@ -377,7 +411,7 @@ class Stream:
             self.report[out.sensor].passed += 1
             return out
 
-        for m in self.source.messages():
+        for m in self._messages():
             counts = self.report[m.sensor]
             counts.read += 1
             t = m.t

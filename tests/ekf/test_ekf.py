@@ -143,6 +143,31 @@ def test_imu_prepared_as_robot_localization_with_the_husky_mount():
                                [0, 0, 9.80665], atol=1e-9)
 
 
+def test_imu_without_orientation_removes_gravity_with_the_filter_attitude():
+    # graphloc's extension (KITTI's IMU reports no orientation): the IMU's attitude is the
+    # filter's roll/pitch/yaw composed with the mount. A tilted base at rest, Husky mount.
+    s = Sensor(name="imu0", kind="imu", topic="/imu", fuse=["ax", "ay", "az"],
+               remove_gravitational_acceleration=True)
+    mount = StaticTransform(parent="base_link", child="imu_link",
+                            rpy=(math.pi / 2, 0, -math.pi / 2))
+    config, frames = make(s, transforms=[mount])
+    models = SensorModels(config, frames)
+    base_rpy = (0.2, -0.3, 1.1)
+    full = _imu_at(0.0, base_rpy)
+    m = Imu(0.0, "imu0", "imu_link", None, None, None, None, full.linear_acceleration,
+            np.eye(3) * 1e-3)
+    x = np.zeros(15)
+    x[ROLL], x[PITCH], x[YAW] = base_rpy
+    (acc,) = models.parts(m, x)
+    np.testing.assert_allclose(acc.z, 0.0, atol=1e-9)
+    # A filter that believes the base level leaves the tilt's share of gravity in: in
+    # base_link the result is R_base^T g e_z - g e_z (R_base^T e_z: R_base's third row).
+    x[ROLL] = x[PITCH] = 0.0
+    (acc,) = SensorModels(config, frames).parts(m, x)
+    expect = rpy_to_matrix(*base_rpy)[2] * 9.80665 - np.array([0, 0, 9.80665])
+    np.testing.assert_allclose(acc.z, expect, atol=1e-9)
+
+
 def test_imu_lever_arm_removes_centripetal_acceleration():
     s = Sensor(name="imu0", kind="imu", topic="/imu", fuse=["ax", "ay", "az"])
     config, frames = make(s, transforms=[StaticTransform(parent="base_link", child="imu_link",

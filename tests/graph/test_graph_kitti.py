@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from graph_helpers import KITTI_LOOSE, rmse_against, run, with_graph, with_imu_noise
 
 from graphloc.config import load_config
 from graphloc.config.models import Drop
 from graphloc.graph import GraphSmoother
 from graphloc.measurements import Gnss
 from graphloc.sources import open_stream
-
-from graph_helpers import KITTI_LOOSE, rmse_against, run, with_graph, with_imu_noise
 
 CONFIG = "config/kitti.yaml"
 GAP = (200.0, 260.0)  # s after the first fix

@@ -1,0 +1,141 @@
+"""Writes the notebooks from these cell lists (outputs stripped): edit here, run, commit.
+
+    python notebooks/make_notebooks.py
+"""
+
+from pathlib import Path
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+HERE = Path(__file__).resolve().parent
+
+NOTEBOOKS = {
+    "01_kitti_gnss_outage.ipynb": [
+        new_markdown_cell(
+            "# KITTI: a 60 s GNSS outage, filter against smoothers\n\n"
+            "The KITTI drive shipped with gtsam (IMU at 100 Hz, GPS at 1 Hz). GPS is withheld "
+            "from 200 s to 260 s after the first fix; every estimator sees the same stream. "
+            "The withheld fixes measure what each estimator made of the outage."
+        ),
+        new_code_cell(
+            "from pathlib import Path\n"
+            "from IPython.display import Image, Markdown, display\n\n"
+            "from graphloc.config import load_config\n"
+            "from graphloc.estimator import make_estimator\n"
+            "from graphloc.evaluation import compare, dropout_windows, load_reference\n"
+            "from graphloc.sources import open_stream\n\n"
+            "config = load_config(Path('..') / 'config' / 'kitti.yaml')\n"
+            "stream = open_stream('kitti', config, drops=['gps:200-260'])\n"
+            "measurements = list(stream)\n"
+            "print(len(measurements), 'measurements;', len(stream.withheld), 'fixes withheld')"
+        ),
+        new_code_cell(
+            "names = ['ekf', 'ekf_rts', 'isam2', 'batch']\n"
+            "result = compare(\n"
+            "    measurements,\n"
+            "    {n: (lambda n=n: make_estimator(n, config, stream.frames)) for n in names},\n"
+            "    reference=load_reference('gnss', 'kitti', stream.withheld, measurements),\n"
+            "    windows=dropout_windows(stream.drops, stream.start_time),\n"
+            "    out_dir=Path('kitti-outage'),\n"
+            ")\n"
+            "for ev in result.evaluated:\n"
+            "    inside = ev.metrics.dropouts['inside']\n"
+            "    print(f\"{ev.label:22s} ATE {ev.metrics.ate['rmse']:9.2f} m   \"\n"
+            "          f\"in the outage {inside['rmse']:9.2f} m\")"
+        ),
+        new_markdown_cell(
+            "The online estimates (the EKF and each smoother's newest state) can only dead-"
+            "reckon through the outage on the IMU; the smoothed trajectories are re-estimated "
+            "once GPS returns and bridge it."
+        ),
+        new_code_cell(
+            "display(Image('kitti-outage/trajectories.png'))\n"
+            "display(Image('kitti-outage/errors.png'))"
+        ),
+    ],
+    "02_simulated_scenarios.ipynb": [
+        new_markdown_cell(
+            "# The five simulated scenarios, against ground truth\n\n"
+            "The thesis this project grew from tried its EKF in five situations; the simulator "
+            "replays them with ground truth: basic motion, a rapid change of direction, an IMU "
+            "dropout, GNSS + odometry only, and two IMUs dropping out while reversing."
+        ),
+        new_code_cell(
+            "from pathlib import Path\n\n"
+            "from graphloc.config import load_config\n"
+            "from graphloc.estimator import make_estimator\n"
+            "from graphloc.evaluation import compare, reference_from_topic\n"
+            "from graphloc.sim import list_scenarios, simulate\n"
+            "from graphloc.sources import open_stream\n\n"
+            "scenarios = [name for name, _ in list_scenarios() if name[:2].isdigit()]\n"
+            "scenarios"
+        ),
+        new_code_cell(
+            "names = ['ekf', 'ekf_rts', 'isam2', 'batch']\n"
+            "rows = {}\n"
+            "for scenario in scenarios:\n"
+            "    # 120 s of each keeps the notebook quick; `graphloc simulate` runs them whole.\n"
+            "    sim = simulate(scenario, Path('sim') / scenario, seed=1, duration=120,\n"
+            "                   overwrite=True)\n"
+            "    config = load_config(sim.config)\n"
+            "    stream = open_stream(sim.log, config)\n"
+            "    measurements = list(stream)\n"
+            "    result = compare(\n"
+            "        measurements,\n"
+            "        {n: (lambda n=n: make_estimator(n, config, stream.frames)) for n in names},\n"
+            "        reference=reference_from_topic(sim.log, '/ground_truth'),\n"
+            "    )\n"
+            "    rows[scenario] = {ev.label: ev.metrics.ate['rmse'] for ev in result.evaluated}"
+        ),
+        new_code_cell(
+            "labels = list(next(iter(rows.values())))\n"
+            "print(f\"{'scenario':30s}\" + ''.join(f'{l:>20s}' for l in labels))\n"
+            "for scenario, ate in rows.items():\n"
+            "    print(f'{scenario:30s}' + ''.join(f'{ate[l]:20.3f}' for l in labels))"
+        ),
+    ],
+    "03_robot_localization_bag.ipynb": [
+        new_markdown_cell(
+            "# robot_localization's own bag test\n\n"
+            "husky_bag1.bag with the package's own EKF parameter file and the static transform "
+            "its test publishes. robot_localization's EKF ends at the position in "
+            "husky_bag1_expected.yaml; graphloc's EKF should too."
+        ),
+        new_code_cell(
+            "from pathlib import Path\n\n"
+            "import numpy as np\n"
+            "import yaml\n\n"
+            "from graphloc.config import load_config\n"
+            "from graphloc.estimator import make_estimator\n"
+            "from graphloc.pipeline import run_estimator\n"
+            "from graphloc.sources import open_stream\n\n"
+            "data = Path('..') / '..' / 'shared' / 'data' / 'robot_localization'\n"
+            "expected = yaml.safe_load((data / 'husky_bag1_expected.yaml').read_text())['ekf']\n"
+            "config = load_config(data / 'husky_bag1_ekf.yaml',\n"
+            "                     static_transforms=data / 'husky_bag1_expected.yaml')\n"
+            "stream = open_stream(data / 'husky_bag1.bag', config)\n"
+            "measurements = list(stream)"
+        ),
+        new_code_cell(
+            "for name in ('ekf', 'fixed_lag'):\n"
+            "    run = run_estimator(measurements, make_estimator(name, config, stream.frames))\n"
+            "    final = run.final.position[-1]\n"
+            "    d = np.linalg.norm(final - expected['final_position'])\n"
+            "    print(f'{name:10s} final {np.round(final, 3)}  {d:.3f} m from robot_localization'\n"
+            "          f\" (tolerance {expected['tolerance']} m), {run.real_time_factor:.0f}x real time\")"
+        ),
+    ],
+}
+
+
+def main() -> None:
+    for name, cells in NOTEBOOKS.items():
+        nb = new_notebook(cells=cells)
+        nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3",
+                                     "language": "python"}
+        nbformat.write(nb, HERE / name)
+
+
+if __name__ == "__main__":
+    main()

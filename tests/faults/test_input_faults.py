@@ -1,0 +1,139 @@
+"""Input faults x every estimator, on the husky bag and on a simulated drive.
+
+For each fault: no exception escapes, the estimates stay finite (covariances symmetric and
+positive semi-definite), the run summary counts what the stream dropped or flagged per
+sensor and reason, the output files are complete and readable, and after a GNSS jump the
+error stays below twice the clean run's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from fault_helpers import (
+    FAULT_AT,
+    FAULT_NAMES,
+    FAULTS,
+    LONG_WINDOW,
+    ListSource,
+    MATRIX,
+    WINDOW,
+    Fault,
+    check_files,
+    check_finite,
+    reference_error,
+    run_all,
+    silent,
+)
+
+from graphloc.measurements import Gnss, Imu
+from graphloc.sources import Stream
+
+
+def _counted(report: dict, sensor: str | None, what: str, prefix: str) -> int:
+    rows = report.values() if sensor is None else [report.get(sensor, {})]
+    return sum(n for row in rows for k, n in row.get(what, {}).items() if k.startswith(prefix))
+
+
+@pytest.fixture(scope="session")
+def clean_runs(log, tmp_path_factory):
+    """The clean window of each log through every estimator (the baseline)."""
+    stream = log.stream(log.window(WINDOW))
+    ms = list(stream)
+    fixes = [m for m in ms if isinstance(m, Gnss)]
+    return run_all(stream, tmp_path_factory.mktemp(f"clean_{log.name}"), ms=ms), fixes
+
+
+@pytest.mark.parametrize("fault", FAULTS, ids=FAULT_NAMES)
+def test_fault(log, fault: Fault, clean_runs, tmp_path):
+    clean, clean_fixes = clean_runs
+    raw = log.window(fault.window)
+    stream = log.stream(fault.apply(raw, log.t0))
+    ms = list(stream)
+    report = stream.report.to_dict()
+    failures = []
+    # The stream says what it dropped or repaired, per sensor and reason...
+    for kind, what, prefix in fault.expect:
+        sensor = None if kind == "*" else log.sensor(kind)
+        if _counted(report, sensor, what, prefix) == 0:
+            failures.append(f"stream report counts no {what} '{prefix}*' for {kind}: {report}")
+    # ... and every message read is passed or dropped for a reason.
+    for name, row in report.items():
+        if row["read"] != row["passed"] + sum(row["dropped"].values()):
+            failures.append(f"{name}: read {row['read']} != passed + dropped ({row})")
+
+    outcomes = run_all(stream, tmp_path, ms=ms) if fault.name != "clean" else clean
+    for est, o in outcomes.items():
+        row = {"status": "survived"}
+        if o.error is not None:
+            row["status"] = f"raised {type(o.error).__name__}: {o.error}"
+            failures.append(f"{est}: {row['status']}")
+            MATRIX[(log.name, fault.name, est)] = row
+            continue
+        r = o.result
+        problems = check_finite(r) + check_files(r)
+        if len(r.final) == 0:
+            problems.append("no estimate at all")
+        if r.summary["stream"] != report:
+            problems.append("summary['stream'] is not the stream's report")
+        if fault.jump is not None and len(r.final):
+            since = log.t0 + FAULT_AT
+            err = reference_error(log, r.final, clean_fixes, since)
+            base = reference_error(log, clean[est].result.final, clean_fixes, since)
+            row.update(error_after=err, clean_error=base)
+            if not err < 2 * base:
+                problems.append(f"error after the {fault.jump} m jump {err:.2f} m >= 2 x clean "
+                                f"{base:.2f} m")
+        if problems:
+            row["status"] = "; ".join(problems)
+            failures += [f"{est}: {p}" for p in problems]
+        MATRIX[(log.name, fault.name, est)] = row
+    assert not failures, "\n".join(failures)
+
+
+def test_gnss_jump_rejected_by_the_ekf_gate(log, tmp_path):
+    """A 10 m jump is rejected by the EKF's Mahalanobis gate, and counted as such."""
+    fault = next(f for f in FAULTS if f.name == "gnss_jump_10m")
+    stream = log.stream(fault.apply(log.window(WINDOW), log.t0))
+    ms = list(stream)
+    gps = log.sensor("gnss")
+    jumped = sum(1 for m in ms if isinstance(m, Gnss)
+                 and log.t0 + FAULT_AT <= m.t < log.t0 + FAULT_AT + 3)
+    for name, o in run_all(stream, tmp_path, ("ekf", "ekf_rts"), ms=ms).items():
+        assert o.error is None, o.error
+        rejected = o.result.summary["estimator_summary"]["sensors"][gps]["rejected_by_gate"]
+        assert rejected >= jumped, f"{name}: {rejected} of {jumped} jumped fixes rejected"
+
+
+SILENCES = {"husky": Gnss, "sim": Imu}  # the sensor silenced for 120 s in each log
+
+
+def test_one_sensor_silent_120s(log, tmp_path):
+    kind = SILENCES[log.name]
+    ms = silent((kind,), 5.0, 120.0)(log.window(LONG_WINDOW), log.t0)
+    # Keyframes every second: 130 s of log at the suite's cost of 20 s.
+    graph = log.config.graph.model_copy(update={"keyframe_period": 1.0})
+    stream = Stream(ListSource(ms, log.static_transforms), log.config.model_copy(
+        update={"graph": graph}))
+    ms = list(stream)
+    name = next(s.name for s in log.config.sensors
+                if s.kind == ("gnss" if kind is Gnss else "imu"))
+    failures = []
+    for est, o in run_all(stream, tmp_path, ms=ms).items():
+        if o.error is not None:
+            failures.append(f"{est}: raised {o.error!r}")
+            MATRIX[(log.name, f"{name}_silent_120s", est)] = {"status": f"raised {o.error!r}"}
+            continue
+        r = o.result
+        problems = check_finite(r) + check_files(r)
+        if not r.final.t[-1] > log.t0 + LONG_WINDOW - 5:
+            problems.append("the run did not reach the end of the log")
+        if est.startswith("ekf"):
+            silence = r.summary["estimator_summary"]["sensors"][name]["longest_silence"]
+            if not math.isclose(silence, 120.0, abs_tol=1.0):
+                problems.append(f"summary: longest silence of {name} {silence:.1f} s, not 120")
+        MATRIX[(log.name, f"{name}_silent_120s", est)] = {
+            "status": "; ".join(problems) or "survived"}
+        failures += [f"{est}: {p}" for p in problems]
+    assert not failures, "\n".join(failures)

@@ -1,0 +1,112 @@
+"""The smoother end to end on small synthetic drives whose truth is known exactly."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from graphloc import kinematics
+from graphloc.config import Config, Sensor, StaticTransform
+from graphloc.frames import FrameTree, quat_to_rpy
+from graphloc.graph import GraphSmoother
+from graphloc.measurements import Ackermann, FixStatus, Gnss, Twist
+
+WHEELBASE = 2.7
+ARM = (1.0, 0.5, 1.5)  # antenna in base_link
+
+
+def _config(*sensors: Sensor, two_d: bool = True) -> Config:
+    return Config(
+        sensors=sensors, two_d_mode=two_d,
+        static_transforms=(StaticTransform(parent="base_link", child="gps", translation=ARM),),
+        vehicle={"wheelbase": WHEELBASE},
+    )
+
+
+def _drive(duration: float = 40.0, speed: float = 5.0, steering: float = 0.05):
+    """Truth (x, y, yaw) at 50 Hz for a constant-speed, constant-steering arc."""
+    dt = 0.02
+    pose = np.array([0.0, 0.0, 0.3])
+    out = []
+    for k in range(round(duration / dt) + 1):
+        out.append((k * dt, pose.copy()))
+        pose = kinematics.integrate(pose, speed, steering, WHEELBASE, dt)
+    return out
+
+
+def _antenna(pose: np.ndarray) -> np.ndarray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return np.array([pose[0] + c * ARM[0] - s * ARM[1], pose[1] + s * ARM[0] + c * ARM[1],
+                     ARM[2]])
+
+
+def _fix(t: float, pose: np.ndarray, status: FixStatus = FixStatus.FIX) -> Gnss:
+    return Gnss(t, "gps", "gps", math.nan, math.nan, math.nan, np.eye(3) * 1e-4, status,
+                _antenna(pose))
+
+
+@pytest.mark.parametrize("backend", ["isam2", "fixed_lag", "batch", "batch_fixed_lag"])
+def test_ackermann_and_gnss_with_lever_arm(backend):
+    speed, steering = 5.0, 0.05
+    config = _config(Sensor(name="chassis", kind="ackermann", topic="/a"),
+                     Sensor(name="gps", kind="gnss", topic="/fix"))
+    smoother = GraphSmoother(config, FrameTree(config.static_transforms), backend)
+    truth = _drive(speed=speed, steering=steering)
+    fixes_at = {round(t, 2) for t, _ in truth if abs(t - round(t)) < 1e-9}
+    outputs = []
+    for t, pose in truth:
+        if round(t, 2) in fixes_at:
+            # One fix a second, with a bad one (no fix) that must be skipped.
+            status = FixStatus.NO_FIX if round(t) == 7 else FixStatus.FIX
+            # Stamped 3 ms after the chassis sample: between samples, as fixes come.
+            at_fix = kinematics.integrate(pose, speed, steering, WHEELBASE, 0.003)
+            outputs.append(smoother.process(_fix(t + 0.003, at_fix, status)))
+        outputs.append(smoother.process(Ackermann(t, "chassis", "base_link", speed, steering,
+                                                  0.01, 1e-4)))
+    states = [s for s in outputs if s is not None]
+    assert states, "never initialized"
+    # Start-up waited for GNSS motion (heading_baseline metres): nothing before.
+    assert states[0].t >= 1.0
+    final = smoother.finish()
+    truth_t = np.array([t for t, _ in truth])
+    truth_xy = np.array([p[:2] for _, p in truth])
+    truth_yaw = np.array([p[2] for _, p in truth])
+    err = [np.linalg.norm(final.position[i, :2] - [np.interp(t, truth_t, truth_xy[:, 0]),
+                                                   np.interp(t, truth_t, truth_xy[:, 1])])
+           for i, t in enumerate(final.t)]
+    assert max(err) < 0.05, backend
+    yaw = np.array([quat_to_rpy(q)[2] for q in final.orientation])
+    yaw_err = np.angle(np.exp(1j * (yaw - np.interp(final.t, truth_t, truth_yaw))))
+    assert np.max(np.abs(yaw_err)) < 0.01
+    assert np.max(np.abs(final.position[:, 2])) < 0.05  # two_d_mode: z stays at the start's
+    s = smoother.summary()
+    assert s["skipped_fixes"] == 1
+    assert s["factors"]["ackermann"] >= len(final) - 1
+    assert s["factors"]["planar"] >= len(final) - 1
+    assert s["recoveries"] == 0
+    # Keyframes: every 0.1 s, and none closer than min_keyframe_gap.
+    gaps = np.diff(final.t)
+    assert gaps.min() >= smoother.cfg.min_keyframe_gap - 1e-9
+    assert gaps.max() <= smoother.cfg.keyframe_period + 0.021
+
+
+def test_twist_only_dead_reckons_in_the_odom_frame():
+    # No absolute sensor: the first keyframe is the odom origin, heading zero, and a
+    # masked twist (vx, vyaw fused) drives the arc exactly.
+    config = _config(Sensor(name="wheels", kind="twist", topic="/tw",
+                            fuse=["vx", "vy", "vyaw"]), two_d=False)
+    smoother = GraphSmoother(config, FrameTree(config.static_transforms), "isam2")
+    v, w = 2.0, 0.2
+    cov = np.diag([1e-4, 1e-4, 1.0, 1.0, 1.0, 1e-4])
+    last = None
+    for k in range(501):
+        last = smoother.process(Twist(k * 0.02, "wheels", "base_link", np.array([v, 0.0, 0.0]),
+                                      np.array([0.0, 0.0, w]), cov)) or last
+    final = smoother.finish()
+    inc, _ = kinematics.arc_increment(v, w, final.t[-1] - final.t[0])
+    np.testing.assert_allclose(final.position[-1, :2], inc[:2], atol=1e-3)
+    assert quat_to_rpy(final.orientation[-1])[2] == pytest.approx(inc[2], abs=1e-3)
+    np.testing.assert_allclose(last.linear_velocity[:2], [v, 0.0], atol=1e-2)
+    assert smoother.summary()["factors"]["odometry"] == len(final) - 1
