@@ -43,16 +43,18 @@ def bench(name: str, log: str | Path, config_path: Path, static: Path | None = N
             walls.append(time.perf_counter() - w)
             cpus.append(time.process_time() - c)
         key = ekf.name
+        us = min(cpus) / len(measurements) * 1e6
         out[key] = {"wall_seconds": min(walls), "cpu_seconds": min(cpus),
                     "rtf": log_s / min(walls), "rtf_cpu": log_s / min(cpus),
-                    "published": ekf.summary()["published"]}
+                    "cpu_us_per_message": us, "published": ekf.summary()["published"]}
         print(f"{name:6s} {key:8s} {len(measurements):6d} msgs  {log_s:7.1f} s of log  "
               f"wall {min(walls):6.3f} s  RTF {log_s / min(walls):6.0f}x  "
-              f"(CPU {log_s / min(cpus):6.0f}x; target {TARGET_RTF:.0f}x)")
+              f"(CPU {log_s / min(cpus):6.0f}x, {us:5.1f} us/msg; target {TARGET_RTF:.0f}x)")
     return out
 
 
 def main() -> None:
+    load_before = os.getloadavg()[0]
     results = {
         "husky": bench("husky", DATA / "husky_bag1.bag", DATA / "husky_bag1_ekf.yaml",
                        DATA / "husky_bag1_expected.yaml"),
@@ -61,8 +63,10 @@ def main() -> None:
         "python": platform.python_version(),
         "machine": platform.machine(),
         # A shared machine inflates wall time; the CPU figure is the process's own time.
-        "load_average_1min": os.getloadavg()[0],
+        "load_average_1min": [load_before, os.getloadavg()[0]],  # before, after
     }
+    print(f"load average (1 min) {load_before:.2f} before, {os.getloadavg()[0]:.2f} after "
+          f"on {os.cpu_count()} cores")
     path = ROOT / "benchmarks" / "results" / "ekf.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(results, indent=2) + "\n")

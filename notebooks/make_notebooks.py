@@ -72,11 +72,11 @@ NOTEBOOKS = {
             "scenarios"
         ),
         new_code_cell(
-            "names = ['ekf', 'ekf_rts', 'isam2', 'batch']\n"
+            "names = ['ekf', 'ekf_rts', 'batch']\n"
             "rows = {}\n"
             "for scenario in scenarios:\n"
-            "    # 120 s of each keeps the notebook quick; `graphloc simulate` runs them whole.\n"
-            "    sim = simulate(scenario, Path('sim') / scenario, seed=1, duration=120,\n"
+            "    # 60 s of each keeps the notebook quick; `graphloc simulate` runs them whole.\n"
+            "    sim = simulate(scenario, Path('sim') / scenario, seed=1, duration=60,\n"
             "                   overwrite=True)\n"
             "    config = load_config(sim.config)\n"
             "    stream = open_stream(sim.log, config)\n"

@@ -32,6 +32,11 @@ class GraphConfig(Model):
     message_imu_noise_scale: float = 10.0
     # Earth's rotation seen by the gyroscope (deg latitude); None: the datum's, if any.
     earth_rotation_latitude: float | None = None
+    # An IMU sample is held at most this many nominal sample periods; an IMU silent for
+    # longer is out: keyframes then get a bias random walk and a loose velocity prior (m/s)
+    # from the prediction (odometry's when there is odometry) instead of an IMU factor.
+    imu_max_hold_samples: float = 3.0
+    imu_outage_velocity_sigma: float = 1.0
     # Start-up: GNSS heading needs this much antenna motion between two fixes.
     heading_baseline: float = 5.0  # m
     gravity_window: float = 1.0  # s of IMU averaged for roll/pitch at start-up
@@ -48,8 +53,10 @@ class GraphConfig(Model):
     unfused_twist_sigma: float = 10.0  # m/s or rad/s
     ackermann_out_of_plane_sigma: float = 0.2  # m/s or rad/s
     twist_min_sigma: float = 1e-3  # floor on twist standard deviations
-    # Wheeled vehicles: no sideways or vertical velocity of base_link (m/s); None: off.
+    # Wheeled vehicles: no sideways (nonholonomic_sigma) or vertical velocity of base_link
+    # (m/s), a factor on each keyframe's pose and velocity (IMU only); None: off.
     nonholonomic_sigma: float | None = None
+    nonholonomic_vertical_sigma: float = 0.1
     # two_d_mode: a loose prior on z, roll and pitch at every keyframe.
     planar_z_sigma: float = 0.05  # m about the first keyframe's height
     planar_roll_pitch_sigma: float = 0.01  # rad

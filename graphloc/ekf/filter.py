@@ -22,8 +22,14 @@ the filter runs hundreds of times faster than real time on one core.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
+
+# A singular S makes the raw kernel warn before inverse() hands it to np.linalg.inv, which
+# raises LinAlgError: the warning says nothing the exception does not.
+warnings.filterwarnings("ignore", "invalid value encountered in inv", RuntimeWarning,
+                        module=__name__)
 
 try:  # numpy's own inverse kernel, without np.linalg.inv's ~8 us of argument checks
     from numpy.linalg._umath_linalg import inv as _lapack_inv
@@ -145,11 +151,14 @@ def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
     srtp, crtp = sr * tp, cr * tp
     srwp_crwy = sr * wp + cr * wy
     crwp_srwy = cr * wp - sr * wy
+    r1 = r + dt * (wr + srtp * wp + crtp * wy)
+    p1 = p + dt * crwp_srwy
+    y1 = y + dt * (sr * cpi * wp + cr * cpi * wy)
     new = np.array([
         px + m0, py + m1, pz + (r20 * d0 + r21 * d1 + r22 * d2),
-        wrap(r + dt * (wr + srtp * wp + crtp * wy)),
-        wrap(p + dt * crwp_srwy),
-        wrap(y + dt * (sr * cpi * wp + cr * cpi * wy)),
+        r1 if -_PI <= r1 <= _PI else wrap(r1),
+        p1 if -_PI <= p1 <= _PI else wrap(p1),
+        y1 if -_PI <= y1 <= _PI else wrap(y1),
         vx + ax * dt, vy + ay * dt, vz + az * dt,
         wr, wp, wy, ax, ay, az,
     ])

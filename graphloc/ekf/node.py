@@ -265,8 +265,12 @@ class Ekf:
             idx, r, angle_pos = self._joint(clean)
             fused = f.correct(idx, z, r, math.inf, angle_pos)
         if fused:
-            for part in clean:
-                self._count(part)
+            stats = self.stats
+            for part in clean:  # _count, inlined
+                st = stats[part.sensor]
+                st.fused += 1
+                by = st.by_part
+                by[part.group] = by.get(part.group, 0) + 1
         else:
             for part in clean:
                 self.stats[part.sensor].rejected += 1

@@ -17,6 +17,9 @@ robot_localization's quirks kept on purpose (they decide its answers):
 
 Inputs robot_localization lacks: Ackermann (speed, steering) becomes a body twist through
 graphloc.kinematics; a GNSS fix measures the antenna at p + R(rpy) t_lever.
+
+graphloc extension (not ekf_node ROS 1 behaviour): gravity removal for an IMU that reports
+no orientation (KITTI's) uses the filter's own roll and pitch composed with the mount.
 """
 
 from __future__ import annotations

@@ -106,3 +106,30 @@ def between_factor(
 ) -> gtsam.NonlinearFactor:
     """Relative pose (GTSAM tangent order: rotation, translation; right perturbation)."""
     return gtsam.BetweenFactorPose3(key_from, key_to, increment, gaussian(cov))
+
+
+def nonholonomic_factor(pose_key: int, velocity_key: int, sigma_lateral: float,
+                        sigma_vertical: float) -> gtsam.NonlinearFactor:
+    """A wheeled vehicle neither slides sideways nor leaves the road: base_link's velocity in
+    its own frame, R^T v, has (almost) no y and z component.
+
+    Error e = [R^T v]_(y, z). With GTSAM's right perturbation R Exp(theta),
+    R^T v -> R^T v + [R^T v]x theta, so d e / d theta = rows y, z of skew(R^T v), and
+    d e / d v = rows y, z of R^T (the pose's translation does not enter). A Python
+    CustomFactor (no native one does this); one per keyframe.
+    """
+    model = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_lateral, sigma_vertical]))
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
+        r = values.atPose3(pose_key).rotation().matrix()
+        v = values.atVector(velocity_key)
+        vb = r.T @ v
+        if jacobians is not None:
+            skew = np.array([[0.0, -vb[2], vb[1]], [vb[2], 0.0, -vb[0]], [-vb[1], vb[0], 0.0]])
+            jp = np.zeros((2, 6))
+            jp[:, :3] = skew[1:]
+            jacobians[0] = jp
+            jacobians[1] = r.T[1:]
+        return vb[1:]
+
+    return gtsam.CustomFactor(model, [pose_key, velocity_key], error)

@@ -71,26 +71,71 @@ def roll_pitch_from_gravity(mean_specific_force_body: np.ndarray) -> tuple[float
 
 
 class ImuPreintegrator:
-    """Preintegrated combined IMU measurements since the last keyframe, with a held sample."""
+    """Preintegrated combined IMU measurements since the last keyframe, with a held sample.
 
-    def __init__(self, params: gtsam.PreintegrationCombinedParams):
+    Samples are moved into base_link here rather than by GTSAM's body_P_sensor, whose
+    lever-arm correction keeps the centripetal term w x (w x r) but drops the angular
+    acceleration's, dw/dt x r (on a car with the IMU 1.2 m ahead of the rear axle that is
+    metres of drift through every curve entry): f_b = R f_s - dw/dt x r - w x (w x r),
+    with dw/dt the difference of successive gyro samples (its integral telescopes, so the
+    differenced noise never accumulates).
+
+    A held sample is integrated at most ``max_hold`` past its stamp: an IMU that falls
+    silent must not have its last reading extrapolated through the outage. ``t`` is the time
+    covered up to; ``t_sample`` the held sample's stamp.
+    """
+
+    def __init__(self, params: gtsam.PreintegrationCombinedParams,
+                 rotation: np.ndarray | None = None, lever_arm: np.ndarray | None = None,
+                 max_hold: float = math.inf):
         self.params = params
         self.pim = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
+        self.rotation = None if rotation is None or np.allclose(rotation, np.eye(3)) else \
+            np.asarray(rotation, float)
+        self.arm = None if lever_arm is None or np.allclose(lever_arm, 0.0) else \
+            np.asarray(lever_arm, float)
+        self.max_hold = max_hold
         self.t = None  # time integrated up to
+        self.t_sample: float | None = None
         self.acc: np.ndarray | None = None
-        self.gyro: np.ndarray | None = None
+        self.gyro: np.ndarray | None = None  # base_link
+
+    def to_body(self, t: float, acc: np.ndarray, gyro: np.ndarray):
+        if self.rotation is not None:
+            acc, gyro = self.rotation @ acc, self.rotation @ gyro
+        if self.arm is not None:
+            acc = acc - np.cross(gyro, np.cross(gyro, self.arm))
+            if self.gyro is not None and self.t_sample is not None and \
+                    0.0 < t - self.t_sample <= self.max_hold:
+                acc = acc - np.cross((gyro - self.gyro) / (t - self.t_sample), self.arm)
+        return acc, gyro
 
     def hold(self, t: float, acc: np.ndarray, gyro: np.ndarray) -> None:
         """A new sample: integrate the previous one up to ``t``, then hold this one."""
         self.integrate_to(t)
+        self.acc, self.gyro = self.to_body(t, acc, gyro)
         self.t = t
-        self.acc, self.gyro = acc, gyro
+        self.t_sample = t
 
     def integrate_to(self, t: float) -> None:
-        if self.acc is not None and self.t is not None and t > self.t:
+        if self.acc is None or self.t is None or t <= self.t:
+            return
+        end = min(t, self.t_sample + self.max_hold)
+        if end > self.t:
+            self.pim.integrateMeasurement(self.acc, self.gyro, end - self.t)
+            self.t = end
+
+    def finish_interval(self, t: float) -> None:
+        """The IMU fell silent inside this interval: hold its sample to the keyframe (less
+        than one keyframe period), so the factor spans the whole interval."""
+        if self.acc is not None and self.t is not None and self.pim.deltaTij() > 0 and t > self.t:
             self.pim.integrateMeasurement(self.acc, self.gyro, t - self.t)
-        if self.t is None or t > self.t:
             self.t = t
+
+    @property
+    def silent(self) -> bool:
+        """No sample for longer than ``max_hold``: the IMU is out."""
+        return self.t_sample is None or self.t - self.t_sample >= self.max_hold - 1e-9
 
     def reset(self, bias: gtsam.imuBias.ConstantBias) -> None:
         self.pim.resetIntegrationAndSetBias(bias)

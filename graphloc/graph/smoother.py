@@ -56,7 +56,7 @@ from graphloc.graph.preintegration import (
 from graphloc.measurements import Accel, Ackermann, Gnss, Imu, Measurement, Odometry, Pose, Twist
 from graphloc.trajectory import State, Trajectory
 
-_MOTION = {"imu", "odometry", "ackermann", "link"}  # factors that chain keyframes
+_MOTION = {"imu", "imu_outage", "odometry", "ackermann", "link"}  # factors that chain keyframes
 
 
 @dataclass
@@ -267,9 +267,15 @@ class GraphSmoother:
         return True
 
     def _gnss_cov(self, m: Gnss, sensor: Sensor) -> np.ndarray:
-        if sensor.covariance is not None:
-            return np.diag(sensor.covariance)
-        return np.asarray(m.covariance, dtype=float)
+        cov = np.diag(sensor.covariance) if sensor.covariance is not None else \
+            np.array(m.covariance, dtype=float)
+        if self.config.two_d_mode:
+            # robot_localization's two_d_mode: the vehicle lives on z = 0; a fix's height
+            # (the least accurate GNSS axis) would only fight the planar prior.
+            cov[2, :] = 0.0
+            cov[:, 2] = 0.0
+            cov[2, 2] = F.BIG_VARIANCE
+        return cov
 
     # ------------------------------------------------------------------ start-up
 
@@ -358,6 +364,12 @@ class GraphSmoother:
             pos_cov = fix_cov + np.eye(3) * (1.0 + float(np.dot(self._arm, self._arm)))
         else:
             position, pos_cov = np.zeros(3), np.eye(3) * cfg.init_position_sigma**2
+        if self.config.two_d_mode:  # z = 0, as robot_localization's two_d_mode
+            position = np.array([position[0], position[1], 0.0])
+            pos_cov = np.array(pos_cov, dtype=float)
+            pos_cov[2, :] = 0.0
+            pos_cov[:, 2] = 0.0
+            pos_cov[2, 2] = cfg.planar_z_sigma**2
         pose = gtsam.Pose3(rot, position)
         self._z0 = float(position[2])
         # Prior covariance in GTSAM's body tangent (rotation, translation).
@@ -380,13 +392,15 @@ class GraphSmoother:
                                             last.linear_acceleration_covariance, rate,
                                             self.cfg.message_imu_noise_scale)
             tf = self._transform(self._frame(self.imu_sensor, last.frame_id))
-            body_p_sensor = None if tf.is_identity else gtsam.Pose3(gtsam.Rot3(tf.rotation),
-                                                                    tf.translation)
             lat = self.cfg.earth_rotation_latitude
             if lat is None and self.config.datum is not None:
                 lat = self.config.datum.latitude
-            params = imu_params(noise, self.imu_sensor.gravity, body_p_sensor, lat)
-            self.imu = ImuPreintegrator(params)
+            # Samples are moved into base_link by the preintegrator (lever arm with the
+            # angular-acceleration term), so GTSAM sees a body-frame IMU.
+            params = imu_params(noise, self.imu_sensor.gravity, None, lat)
+            dt = statistics.median(self._imu_dts) if self._imu_dts else 0.01
+            self.imu = ImuPreintegrator(params, tf.rotation, tf.translation,
+                                        max(self.cfg.imu_max_hold_samples * dt, 1e-3))
             self.imu.hold(last.t, last.linear_acceleration, last.angular_velocity)
             self.imu.t = t
             self.imu.reset(gtsam.imuBias.ConstantBias())
@@ -418,6 +432,9 @@ class GraphSmoother:
             self._orientation[sensor.name] = (m.t, *o)
         if sensor is self.imu_sensor and m.linear_acceleration is not None \
                 and m.angular_velocity is not None:
+            if self.imu.silent and m.t > self.imu.t and m.t > self.kf.t:
+                # Back after an outage: the first factor starts at this sample.
+                self._keyframe(m.t, [])
             self._advance(m.t)
             self.imu.hold(m.t, m.linear_acceleration, m.angular_velocity)
             self._count(sensor.name, "preintegrated")
@@ -604,8 +621,7 @@ class GraphSmoother:
 
     def _omega(self) -> np.ndarray:
         if self.imu is not None and self.imu.gyro is not None:
-            tf = self._transform(self._frame(self.imu_sensor, self._last_imu.frame_id))
-            return tf.rotation @ (self.imu.gyro - self.kf.bias.gyroscope())
+            return self.imu.gyro - self.kf.bias.gyroscope()  # base_link already
         for integ in self.twists.values():
             if integ.xi is not None:
                 return integ.xi[:3]
@@ -631,12 +647,17 @@ class GraphSmoother:
         batch.values.insert(X(i), pose)
         motion = False
         if self.imu is not None:
-            batch.factors.append(("imu", gtsam.CombinedImuFactor(
-                X(prev.index), V(prev.index), X(i), V(i), B(prev.index), B(i), self.imu.pim), i))
             batch.values.insert(V(i), vel)
             batch.values.insert(B(i), prev.bias)
             batch.stamps.update({V(i): t, B(i): t})
-            motion = True
+            if self.imu.dt > 0 and t - self.imu.t <= self.cfg.keyframe_period + 1e-9:
+                self.imu.finish_interval(t)
+                batch.factors.append(("imu", gtsam.CombinedImuFactor(
+                    X(prev.index), V(prev.index), X(i), V(i), B(prev.index), B(i),
+                    self.imu.pim), i))
+                motion = True
+            else:
+                batch.factors.extend((k, f, i) for k, f in self._imu_outage(prev, i, vel, t))
         for integ in self.twists.values():
             if integ.duration > 0:
                 batch.factors.append(("odometry", F.between_factor(
@@ -651,7 +672,9 @@ class GraphSmoother:
                                       i))
                 motion = True
         if self.cfg.nonholonomic_sigma is not None and self.imu is not None:
-            batch.factors.append(("nonholonomic", self._nonholonomic(prev, pose, t), i))
+            batch.factors.append(("nonholonomic", F.nonholonomic_factor(
+                X(i), V(i), self.cfg.nonholonomic_sigma, self.cfg.nonholonomic_vertical_sigma),
+                i))
         if not motion:
             # Nothing moved us since the last keyframe: a loose "stay" link keeps the graph
             # connected (never an unconstrained variable in the solver).
@@ -687,19 +710,18 @@ class GraphSmoother:
             integ.reset()
         return self.kf.state
 
-    def _nonholonomic(self, prev: Keyframe, pose: gtsam.Pose3, t: float) -> gtsam.NonlinearFactor:
-        """A wheeled vehicle does not slide sideways or jump: between two keyframes base_link
-        moves along its own x axis. A native BetweenFactorPose3 whose measured increment is the
-        predicted one with lateral and vertical displacement set to zero; rotation and forward
-        displacement are left free (huge sigma), so only those two directions are informed."""
-        inc = prev.pose.between(pose)
-        forward = float(inc.translation()[0])
-        measured = gtsam.Pose3(inc.rotation(), np.array([forward, 0.0, 0.0]))
-        free = math.sqrt(F.BIG_VARIANCE)
-        s = self.cfg.nonholonomic_sigma * max(t - prev.t, 1e-3)
-        sigmas = np.array([free, free, free, free, s, s])
-        return gtsam.BetweenFactorPose3(X(prev.index), X(self.kf.index + 1), measured,
-                                        gtsam.noiseModel.Diagonal.Sigmas(sigmas))
+    def _imu_outage(self, prev: Keyframe, i: int, vel: np.ndarray, t: float):
+        """No IMU over this interval: the bias walks on, the velocity follows the prediction
+        (odometry's, if any) loosely."""
+        dt = max(t - prev.t, 1e-3)
+        n = self.imu.params
+        walk = np.concatenate([np.sqrt(np.diag(n.getBiasAccCovariance())),
+                               np.sqrt(np.diag(n.getBiasOmegaCovariance()))]) * math.sqrt(dt)
+        yield "imu_outage", gtsam.BetweenFactorConstantBias(
+            B(prev.index), B(i), gtsam.imuBias.ConstantBias(),
+            gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9)))
+        yield "imu_outage", gtsam.PriorFactorVector(
+            V(i), vel, gtsam.noiseModel.Isotropic.Sigma(3, self.cfg.imu_outage_velocity_sigma))
 
     def _dead_reckon_reset(self, kf: Keyframe, antenna: np.ndarray, arm: np.ndarray,
                            values: gtsam.Values | None = None) -> None:

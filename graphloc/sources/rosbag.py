@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -250,23 +251,170 @@ def read_salvaging(
     errors.append("gave up skipping past damage")
 
 
+# ---------------------------------------------------------------- salvaging a truncated log
+# A recorder killed mid-write leaves a ROS 1 bag or an MCAP file without its index (ROS 1)
+# or summary and footer (MCAP), which rosbags needs to open it. Both formats are sequences
+# of self-describing records, so such a log is read front to back, record by record, up to
+# where the data breaks off. Raw records: (topic, msgtype, receive time ns, serialized bytes).
+
+RawRecord = tuple[str, str, int, bytes]
+
+
+def _ros1_fields(buf: bytes) -> dict[str, bytes]:
+    out, i = {}, 0
+    while i + 4 <= len(buf):
+        (n,) = struct.unpack_from("<I", buf, i)
+        name, _, value = buf[i + 4:i + 4 + n].partition(b"=")
+        out[name.decode("ascii", "replace")] = value
+        i += 4 + n
+    return out
+
+
+def _ros1_records(data: bytes) -> Iterator[tuple[dict[str, bytes], bytes]]:
+    """(header fields, data) of each complete record; stops where the data breaks off."""
+    i = 0
+    while i + 4 <= len(data):
+        (hlen,) = struct.unpack_from("<I", data, i)
+        if i + 8 + hlen > len(data):
+            return
+        header = _ros1_fields(data[i + 4:i + 4 + hlen])
+        (dlen,) = struct.unpack_from("<I", data, i + 4 + hlen)
+        start = i + 8 + hlen
+        if start + dlen > len(data) or "op" not in header:
+            return
+        yield header, data[start:start + dlen]
+        i = start + dlen
+
+
+def _decompress(kind: str, blob: bytes, size: int) -> bytes | None:
+    if kind in ("none", ""):
+        return blob
+    try:
+        if kind == "bz2":
+            import bz2
+
+            return bz2.decompress(blob)
+        if kind == "lz4":
+            import lz4.frame
+
+            return lz4.frame.decompress(blob)
+    except Exception:  # noqa: BLE001 - a damaged chunk: the caller stops there
+        return None
+    return None  # a compression we cannot read (e.g. zstd without zstandard)
+
+
+def _ros1_type(name: str) -> str:
+    pkg, _, typ = name.partition("/")
+    return name if "/msg/" in name else f"{pkg}/msg/{typ}"
+
+
+def scan_ros1(path: Path) -> Iterator[RawRecord]:
+    magic = b"#ROSBAG V2.0\n"
+    data = path.read_bytes()
+    if not data.startswith(magic):
+        return
+    conns: dict[int, tuple[str, str]] = {}
+
+    def walk(buf: bytes) -> Iterator[RawRecord]:
+        for header, body in _ros1_records(buf):
+            op = header["op"][:1]
+            if op == b"\x07":  # connection
+                (cid,) = struct.unpack("<I", header["conn"])
+                info = _ros1_fields(body)
+                conns[cid] = (header.get("topic", b"").decode(),
+                              _ros1_type(info.get("type", b"").decode()))
+            elif op == b"\x02":  # message data
+                (cid,) = struct.unpack("<I", header["conn"])
+                sec, nsec = struct.unpack("<II", header["time"])
+                if cid in conns:
+                    yield (*conns[cid], sec * 1_000_000_000 + nsec, body)
+            elif op == b"\x05":  # chunk
+                size = struct.unpack("<I", header.get("size", b"\0\0\0\0"))[0]
+                inner = _decompress(header.get("compression", b"none").decode(), body, size)
+                if inner is None:
+                    return
+                yield from walk(inner)
+
+    yield from walk(data[len(magic):])
+
+
+def _mcap_str(buf: bytes, i: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, i)
+    return buf[i + 4:i + 4 + n].decode("utf-8", "replace"), i + 4 + n
+
+
+def scan_mcap(path: Path) -> Iterator[RawRecord]:
+    magic = b"\x89MCAP0\r\n"
+    data = path.read_bytes()
+    if not data.startswith(magic):
+        return
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+
+    def walk(buf: bytes, i: int) -> Iterator[RawRecord]:
+        while i + 9 <= len(buf):
+            op = buf[i]
+            (n,) = struct.unpack_from("<Q", buf, i + 1)
+            body = buf[i + 9:i + 9 + n]
+            if len(body) < n:
+                return
+            i += 9 + n
+            if op == 0x03:  # schema: id, name, encoding, data
+                (sid,) = struct.unpack_from("<H", body, 0)
+                schemas[sid], _ = _mcap_str(body, 2)
+            elif op == 0x04:  # channel: id, schema id, topic, ...
+                cid, sid = struct.unpack_from("<HH", body, 0)
+                topic, _ = _mcap_str(body, 4)
+                channels[cid] = (topic, schemas.get(sid, ""))
+            elif op == 0x05:  # message: channel, sequence, log time, publish time, data
+                cid, _, log_time = struct.unpack_from("<HIQ", body, 0)
+                if cid in channels:
+                    yield (*channels[cid], log_time, bytes(body[22:]))
+            elif op == 0x06:  # chunk: start, end, size, crc, compression, records
+                size = struct.unpack_from("<Q", body, 16)[0]
+                kind, j = _mcap_str(body, 28)
+                (m,) = struct.unpack_from("<Q", body, j)
+                inner = _decompress(kind, body[j + 8:j + 8 + m], size)
+                if inner is None:
+                    return
+                yield from walk(inner, 0)
+            elif op == 0x02:  # footer: the end
+                return
+
+    yield from walk(data, len(magic))
+
+
+def scan_log(path: Path) -> Iterator[RawRecord]:
+    """The raw records of a ROS 1 bag or MCAP file read front to back, index or not."""
+    if path.is_file() and path.suffix == ".bag":
+        return scan_ros1(path)
+    if path.is_file() and path.suffix == ".mcap":
+        return scan_mcap(path)
+    return iter(())
+
+
 def _tf_transforms(
     reader: AnyReader, path: Path, errors: list[str] | None = None
 ) -> tuple[list[StaticTransform], list[str]]:
     """Static transforms from /tf_static (all) and constant /tf pairs; also the dynamic pairs.
 
     With ``errors`` a damaged part of the log is skipped (and described there)."""
-    static: dict[tuple[str, str], StaticTransform] = {}
-    first_tf: dict[tuple[str, str], StaticTransform] = {}
-    dynamic: set[tuple[str, str]] = set()
     conns = [c for c in reader.connections
              if _norm_topic(c.topic) in TF_TOPICS and c.msgtype == TF_MSGTYPE]
     if not conns:
         return [], []
     messages = read(reader, path, conns) if errors is None else read_salvaging(
         reader, path, conns, errors)
-    for conn, _, msg in messages:
-        is_static = _norm_topic(conn.topic) == "/tf_static"
+    return collect_tf((conn.topic, msg) for conn, _, msg in messages)
+
+
+def collect_tf(messages: Iterable[tuple[str, Any]]) -> tuple[list[StaticTransform], list[str]]:
+    """(topic, TFMessage) pairs -> static transforms and the dynamic pairs' names."""
+    static: dict[tuple[str, str], StaticTransform] = {}
+    first_tf: dict[tuple[str, str], StaticTransform] = {}
+    dynamic: set[tuple[str, str]] = set()
+    for topic, msg in messages:
+        is_static = _norm_topic(topic) == "/tf_static"
         for ts in msg.transforms:
             key = (ts.header.frame_id.lstrip("/"), ts.child_frame_id.lstrip("/"))
             tr, q = ts.transform.translation, ts.transform.rotation
@@ -290,6 +438,12 @@ def _same(a: StaticTransform, b: StaticTransform) -> bool:
                 and min(np.abs(qa - qb).max(), np.abs(qa + qb).max()) < 1e-6)
 
 
+@dataclass
+class _TopicInfo:
+    msgtype: str
+    msgcount: int
+
+
 class RosbagSource:
     """The configured topics of one ROS log, converted message by message.
 
@@ -305,6 +459,77 @@ class RosbagSource:
         self.errors: list[str] = []  # damage found while reading, described
         self.expected: dict[str, int] = {}  # sensor -> messages the index lists
         self._delivered: dict[str, int] = {}
+        self.salvaged = False  # read record by record: the index was lost
+        try:
+            self._open_indexed()
+        except LogError as exc:
+            if not self._open_salvaged():
+                raise exc from None
+        self._open_errors = len(self.errors)
+
+    def _check_topics(self, topics: dict[str, Any], empty: bool) -> None:
+        """Every configured topic in the log with its kind's message type (or LogError)."""
+        self.count_hint = 0
+        for sensor in self.config.sensors:
+            info = topics.get(_norm_topic(sensor.topic))
+            if info is None and empty:
+                self.expected[sensor.name] = 0
+                continue
+            if info is None:
+                have = ", ".join(sorted(topics)) or "none"
+                raise LogError(f"topic '{sensor.topic}' of sensor '{sensor.name}' is not "
+                               f"in the log (topics: {have})", self.path, sensor.topic)
+            want = MSGTYPES[sensor.kind]
+            if info.msgtype != want:
+                raise LogError(f"topic '{sensor.topic}' holds {info.msgtype}, but sensor "
+                               f"'{sensor.name}' is of kind {sensor.kind} which reads "
+                               f"{want}", self.path, sensor.topic)
+            self.count_hint += info.msgcount
+            self.expected[sensor.name] = info.msgcount
+
+    def _open_salvaged(self) -> bool:
+        """A log rosbags cannot open (truncated: no index or footer), scanned front to
+        back. False if the scan finds no message either: then it is not a log at all."""
+        topics: dict[str, _TopicInfo] = {}
+        first = last = None
+        end = 0
+        for topic, msgtype, t, _ in scan_log(self.path):
+            info = topics.setdefault(_norm_topic(topic), _TopicInfo(msgtype, 0))
+            info.msgcount += 1
+            first = t if first is None else min(first, t)
+            last = t if last is None else max(last, t)
+            end += 1
+        if not topics:
+            return False
+        self.salvaged = True
+        self.errors.append(f"the log's index is lost (a truncated recording?): read record "
+                           f"by record, {end} messages up to where its data breaks off")
+        self._check_topics(topics, False)
+        self._store = typestore(1 if self.path.suffix == ".bag" else 2)
+        self.static_transforms, self.dynamic_tf = collect_tf(
+            (topic, msg) for topic, msg in self._salvaged_messages(set(TF_TOPICS),
+                                                                   TF_MSGTYPE))
+        self.start_time, self.end_time = first * 1e-9, last * 1e-9
+        return True
+
+    def _salvaged_messages(self, topics: set[str], msgtype: str | None = None
+                           ) -> Iterator[tuple[str, Any]]:
+        """(topic, message) of the given topics from a salvaged log; a message that does
+        not deserialize is damage (described), not the end."""
+        deserialize = (self._store.deserialize_ros1 if self.path.suffix == ".bag"
+                       else self._store.deserialize_cdr)
+        for topic, mtype, _, raw in scan_log(self.path):
+            if _norm_topic(topic) not in topics or (msgtype is not None and mtype != msgtype):
+                continue
+            try:
+                msg = deserialize(raw, mtype)
+            except _READ_ERRORS as exc:
+                self.errors.append(f"a damaged {mtype} message on {topic}: "
+                                   f"{type(exc).__name__}")
+                continue
+            yield topic, msg
+
+    def _open_indexed(self) -> None:
         with open_reader(self.path) as reader:
             topics = {_norm_topic(t): info for t, info in reader.topics.items()}
             # A log with no messages at all (a recorder that never got any): an empty run,
@@ -312,29 +537,12 @@ class RosbagSource:
             empty = sum(info.msgcount for info in topics.values()) == 0
             if empty:
                 self.errors.append("the log holds no messages")
-            self.count_hint = 0
-            for sensor in config.sensors:
-                info = topics.get(_norm_topic(sensor.topic))
-                if info is None and empty:
-                    self.expected[sensor.name] = 0
-                    continue
-                if info is None:
-                    have = ", ".join(sorted(topics)) or "none"
-                    raise LogError(f"topic '{sensor.topic}' of sensor '{sensor.name}' is not "
-                                   f"in the log (topics: {have})", self.path, sensor.topic)
-                want = MSGTYPES[sensor.kind]
-                if info.msgtype != want:
-                    raise LogError(f"topic '{sensor.topic}' holds {info.msgtype}, but sensor "
-                                   f"'{sensor.name}' is of kind {sensor.kind} which reads "
-                                   f"{want}", self.path, sensor.topic)
-                self.count_hint += info.msgcount
-                self.expected[sensor.name] = info.msgcount
+            self._check_topics(topics, empty)
             self.static_transforms, self.dynamic_tf = _tf_transforms(reader, self.path,
                                                                      self.errors)
             # Receive times of the log (ns); header stamps may differ (the Stream's start).
             self.start_time = reader.start_time * 1e-9
             self.end_time = reader.end_time * 1e-9
-        self._open_errors = len(self.errors)
 
     def messages(self) -> Iterator[Measurement]:
         """The configured topics' messages as measurements, in the log's storage order;
@@ -344,6 +552,12 @@ class RosbagSource:
             by_topic.setdefault(_norm_topic(sensor.topic), []).append(sensor)
         self._delivered = {s.name: 0 for s in self.config.sensors}
         del self.errors[self._open_errors:]  # each reading describes its own damage
+        if self.salvaged:
+            for topic, msg in self._salvaged_messages(set(by_topic)):
+                for sensor in by_topic[_norm_topic(topic)]:
+                    self._delivered[sensor.name] += 1
+                    yield CONVERTERS[sensor.kind](msg, sensor)
+            return
         with open_reader(self.path) as reader:
             conns = [c for c in reader.connections if _norm_topic(c.topic) in by_topic]
             if not conns:  # AnyReader reads every topic when given no connections

@@ -225,3 +225,25 @@ def test_dynamic_process_noise_scales_the_pose_block_by_the_squared_speed():
     scaled, scale = f.process_noise()
     assert scale == pytest.approx(25.0)
     np.testing.assert_allclose(np.diag(scaled), [2.5] * 6 + [0.1] * 9)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered in inv")  # the raw kernel's
+def test_large_inverse_is_numpys_and_a_singular_one_raises():
+    # Above 3x3 inverse() calls numpy's LAPACK kernel directly: the same bits as np.linalg.inv,
+    # and a singular S still raises rather than filling the filter with NaN.
+    rng = np.random.default_rng(8)
+    a = rng.normal(size=(8, 8))
+    s = a @ a.T + np.eye(8)
+    np.testing.assert_array_equal(inverse(s), np.linalg.inv(s))
+    with pytest.raises(np.linalg.LinAlgError):
+        inverse(np.ones((6, 6)))
+
+
+def test_prediction_refills_its_jacobian_in_place():
+    # Filter.predict reuses one F; each call must give the Jacobian at the current state.
+    rng = np.random.default_rng(9)
+    f = _filter(rng.normal(size=15) * 0.3)
+    for _ in range(3):
+        x = f.x.copy()
+        jac, _ = f.predict(0.05)
+        np.testing.assert_array_equal(jac, transition(x, 0.05)[1])

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 import pytest
-from fault_helpers import MATRIX, Log, husky_base, sim_base
+from fault_helpers import EXAMPLES, MATRIX, Log, husky_base, sim_base
 
 
 @pytest.fixture(scope="session")
@@ -27,9 +27,11 @@ def log(request) -> Log:
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ARG001
+    tr = terminalreporter
+    for test, n in sorted(EXAMPLES.items()):
+        tr.write_line(f"hypothesis: {test} ran {n} examples")
     if not MATRIX:
         return
-    tr = terminalreporter
     tr.section("fault matrix (survived; error after fault / clean, m)")
     for (logname, fault, est), row in sorted(MATRIX.items()):
         err = row.get("error_after")

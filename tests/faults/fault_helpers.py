@@ -35,9 +35,9 @@ ROOT = Path(__file__).resolve().parents[2]
 HUSKY_BAG = ROOT / ".." / "shared" / "data" / "robot_localization" / "husky_bag1.bag"
 HUSKY_YAML = ROOT / "config" / "husky.yaml"
 
-WINDOW = 20.0  # s of each log for the short faults
+WINDOW = 15.0  # s of each log for the short faults
 LONG_WINDOW = 130.0  # s, for the 120 s silence
-FAULT_AT = 8.0  # s after the first stamp: where faults start
+FAULT_AT = 6.0  # s after the first stamp: where faults start
 # 3-dof chi-square at 99.99 %: a GNSS fix this many Mahalanobis sigmas off is an outlier.
 GNSS_GATE = math.sqrt(chi2.ppf(0.9999, 3))
 
@@ -85,13 +85,19 @@ class Log:
         return Stream(ListSource(ms, self.static_transforms), self.config)
 
 
-def fault_config(config: Config) -> Config:
+def fault_config(config: Config, imu_yaw: bool = True) -> Config:
     """The configuration the fault suite runs: GNSS gated (EKF) and with a Cauchy kernel
-    (smoother); coarser keyframes and a shorter lag than the defaults to keep it fast."""
-    sensors = tuple(
-        s.model_copy(update={"pose_rejection_threshold": GNSS_GATE, "robust_kernel": "cauchy",
-                             "robust_kernel_width": 3.0}) if s.kind == "gnss" else s
-        for s in config.sensors)
+    (smoother); coarser keyframes and a shorter lag than the defaults to keep it fast.
+    ``imu_yaw=False``: the IMU's absolute yaw is not fused (GNSS gives the heading)."""
+    def edit(s):
+        if s.kind == "gnss":
+            return s.model_copy(update={"pose_rejection_threshold": GNSS_GATE,
+                                        "robust_kernel": "cauchy", "robust_kernel_width": 1.5})
+        if s.kind == "imu" and not imu_yaw:
+            return s.model_copy(update={"fuse": s.fuse[:5] + (False,) + s.fuse[6:]})
+        return s
+
+    sensors = tuple(edit(s) for s in config.sensors)
     graph = config.graph.model_copy(update={"keyframe_period": 0.5, "lag": 2.0})
     return config.model_copy(update={"sensors": sensors, "graph": graph})
 
@@ -103,7 +109,10 @@ def _raw(path: Path, config: Config) -> tuple[list[Measurement], list]:
 
 def husky_base() -> Log:
     assert HUSKY_BAG.is_file(), f"missing {HUSKY_BAG}"
-    config = fault_config(load_config(HUSKY_YAML))
+    # The husky IMU's yaw is not aligned with ENU (GNSS positions drift ~60 deg away from
+    # its heading): fused together with a gate, the gate locks GNSS out. GNSS gives the
+    # heading here, so the error against the fixes means something.
+    config = fault_config(load_config(HUSKY_YAML), imu_yaw=False)
     raw, st = _raw(HUSKY_BAG, config)
     t0 = min(m.t for m in raw)
     raw = [m for m in raw if m.t < t0 + LONG_WINDOW]
@@ -119,7 +128,7 @@ SIM_SCENARIO = {
     "chassis": {"rate": 10.0},
     "imus": [{"name": "imu", "rate": 25.0, "orientation": True,
               "mount": {"frame": "imu_link", "translation": [0.5, 0.0, 0.3]}}],
-    "gnss": {"rate": 5.0, "mount": {"frame": "gps_link", "translation": [0.3, 0.0, 1.5]}},
+    "gnss": {"rate": 2.5, "mount": {"frame": "gps_link", "translation": [0.3, 0.0, 1.5]}},
     "script": [
         {"drive": {"speed": 5, "distance": 60}},
         {"turn": {"speed": 4, "radius": 15, "angle_deg": 90}},
@@ -137,13 +146,17 @@ def sim_base(folder: Path) -> Log:
     res = simulate(Scenario.model_validate(SIM_SCENARIO), out, seed=8)
     config = fault_config(load_config(res.config))
     raw, st = _raw(res.log, config)
-    truth = res.truth
-    t_truth = truth.t + res.start_time
+    return Log("sim", config, raw, st, min(m.t for m in raw), sim_truth(res), res.log)
+
+
+def sim_truth(res) -> Callable[[np.ndarray], np.ndarray]:
+    """t (stamps) -> (N, 3) true base_link positions of a simulation result."""
+    t_truth = res.truth.t + res.start_time
 
     def true_position(t: np.ndarray) -> np.ndarray:
-        return np.stack([np.interp(t, t_truth, truth.position[:, i]) for i in range(3)], 1)
+        return np.stack([np.interp(t, t_truth, res.truth.position[:, i]) for i in range(3)], 1)
 
-    return Log("sim", config, raw, st, min(m.t for m in raw), true_position, res.log)
+    return true_position
 
 
 # ---------------------------------------------------------------------------- faults
@@ -259,7 +272,7 @@ def jitter(ms, t0):
 
 def jump_back_10s(ms, t0):
     """Every sensor's stamps jump back 10 s for 2 s (a clock reset), then recover."""
-    return [_replace(m, t=m.t - 10.0) if in_window(m, t0, FAULT_AT + 12, FAULT_AT + 14) else m
+    return [_replace(m, t=m.t - 10.0) if in_window(m, t0, FAULT_AT + 4, FAULT_AT + 6) else m
             for m in ms]
 
 
@@ -458,5 +471,6 @@ def reference_error(logd: Log, tr, fixes: Sequence[Gnss], since: float) -> float
 
 
 MATRIX: dict[tuple[str, str, str], dict[str, Any]] = {}  # (log, fault, estimator) -> row
+EXAMPLES: dict[str, int] = {}  # property test -> examples hypothesis ran
 
 

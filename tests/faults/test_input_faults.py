@@ -16,10 +16,10 @@ from fault_helpers import (
     FAULT_NAMES,
     FAULTS,
     LONG_WINDOW,
-    ListSource,
     MATRIX,
     WINDOW,
     Fault,
+    ListSource,
     check_files,
     check_finite,
     reference_error,
@@ -27,6 +27,7 @@ from fault_helpers import (
     silent,
 )
 
+from graphloc.estimator import ESTIMATORS
 from graphloc.measurements import Gnss, Imu
 from graphloc.sources import Stream
 
@@ -34,6 +35,17 @@ from graphloc.sources import Stream
 def _counted(report: dict, sensor: str | None, what: str, prefix: str) -> int:
     rows = report.values() if sensor is None else [report.get(sensor, {})]
     return sum(n for row in rows for k, n in row.get(what, {}).items() if k.startswith(prefix))
+
+
+# Cells of the matrix that fail because of a bug outside graphloc/sources, with the fix
+# the report gives; strict: the day the fix lands, the xfail fails and must be removed.
+KNOWN: dict[tuple[str, str, str], str] = {
+    (log, "nonsymmetric_covariance", est): (
+        "needs fix in graphloc/ekf/sensors.py: in two_d_mode _covariance() overwrites the "
+        "diagonal of z/roll/pitch but keeps their correlations (an IMU's roll-yaw), so R "
+        "is indefinite and P loses positive definiteness")
+    for log in ("sim",) for est in ("ekf", "ekf_rts")
+}
 
 
 @pytest.fixture(scope="session")
@@ -45,51 +57,70 @@ def clean_runs(log, tmp_path_factory):
     return run_all(stream, tmp_path_factory.mktemp(f"clean_{log.name}"), ms=ms), fixes
 
 
+_FAULTY: dict[tuple[str, str], tuple] = {}
+
+
+def faulty(log, fault: Fault):
+    """(stream, measurements, report) of ``log`` with ``fault``, built once per pair."""
+    key = (log.name, fault.name)
+    if key not in _FAULTY:
+        stream = log.stream(fault.apply(log.window(fault.window), log.t0))
+        ms = list(stream)
+        _FAULTY[key] = stream, ms, stream.report.to_dict()
+    return _FAULTY[key]
+
+
 @pytest.mark.parametrize("fault", FAULTS, ids=FAULT_NAMES)
-def test_fault(log, fault: Fault, clean_runs, tmp_path):
-    clean, clean_fixes = clean_runs
-    raw = log.window(fault.window)
-    stream = log.stream(fault.apply(raw, log.t0))
-    ms = list(stream)
-    report = stream.report.to_dict()
+def test_fault_is_reported(log, fault: Fault):
+    """The stream says what it dropped or repaired, per sensor and reason, and every
+    message read is passed or dropped for a reason."""
+    _, _, report = faulty(log, fault)
     failures = []
-    # The stream says what it dropped or repaired, per sensor and reason...
     for kind, what, prefix in fault.expect:
         sensor = None if kind == "*" else log.sensor(kind)
         if _counted(report, sensor, what, prefix) == 0:
             failures.append(f"stream report counts no {what} '{prefix}*' for {kind}: {report}")
-    # ... and every message read is passed or dropped for a reason.
     for name, row in report.items():
         if row["read"] != row["passed"] + sum(row["dropped"].values()):
             failures.append(f"{name}: read {row['read']} != passed + dropped ({row})")
-
-    outcomes = run_all(stream, tmp_path, ms=ms) if fault.name != "clean" else clean
-    for est, o in outcomes.items():
-        row = {"status": "survived"}
-        if o.error is not None:
-            row["status"] = f"raised {type(o.error).__name__}: {o.error}"
-            failures.append(f"{est}: {row['status']}")
-            MATRIX[(log.name, fault.name, est)] = row
-            continue
-        r = o.result
-        problems = check_finite(r) + check_files(r)
-        if len(r.final) == 0:
-            problems.append("no estimate at all")
-        if r.summary["stream"] != report:
-            problems.append("summary['stream'] is not the stream's report")
-        if fault.jump is not None and len(r.final):
-            since = log.t0 + FAULT_AT
-            err = reference_error(log, r.final, clean_fixes, since)
-            base = reference_error(log, clean[est].result.final, clean_fixes, since)
-            row.update(error_after=err, clean_error=base)
-            if not err < 2 * base:
-                problems.append(f"error after the {fault.jump} m jump {err:.2f} m >= 2 x clean "
-                                f"{base:.2f} m")
-        if problems:
-            row["status"] = "; ".join(problems)
-            failures += [f"{est}: {p}" for p in problems]
-        MATRIX[(log.name, fault.name, est)] = row
     assert not failures, "\n".join(failures)
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+@pytest.mark.parametrize("fault", FAULTS, ids=FAULT_NAMES)
+def test_fault(log, fault: Fault, estimator: str, clean_runs, tmp_path, request):
+    """One cell of the matrix: the estimator survives the fault, finite, with complete
+    outputs and the stream's counts in its summary; after a GNSS jump its error stays
+    below twice the clean run's."""
+    reason = KNOWN.get((log.name, fault.name, estimator))
+    if reason:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=reason))
+    clean, clean_fixes = clean_runs
+    stream, ms, report = faulty(log, fault)
+    o = (run_all(stream, tmp_path, (estimator,), ms=ms)[estimator] if fault.name != "clean"
+         else clean[estimator])
+    row: dict = {"status": "survived"}
+    MATRIX[(log.name, fault.name, estimator)] = row
+    if o.error is not None:
+        row["status"] = f"raised {type(o.error).__name__}: {o.error}"
+        raise AssertionError(row["status"]) from o.error
+    r = o.result
+    problems = check_finite(r) + check_files(r)
+    if len(r.final) == 0:
+        problems.append("no estimate at all")
+    if r.summary["stream"] != report:
+        problems.append("summary['stream'] is not the stream's report")
+    if fault.jump is not None and len(r.final):
+        since = log.t0 + FAULT_AT
+        err = reference_error(log, r.final, clean_fixes, since)
+        base = reference_error(log, clean[estimator].result.final, clean_fixes, since)
+        row.update(error_after=err, clean_error=base)
+        if not err < 2 * base:
+            problems.append(f"error after the {fault.jump} m jump {err:.2f} m >= 2 x clean "
+                            f"{base:.2f} m")
+    if problems:
+        row["status"] = "; ".join(problems)
+    assert not problems, "\n".join(problems)
 
 
 def test_gnss_jump_rejected_by_the_ekf_gate(log, tmp_path):

@@ -1,0 +1,121 @@
+"""Solver faults: the smoother's recovery path triggered on purpose, on every backend.
+
+``GraphSmoother.inject_fault()`` (the smoother's test hook) puts a degenerate factor into
+the next update, which makes GTSAM raise "Indeterminate linear system". The incremental
+backends (isam2, fixed_lag, batch_fixed_lag) rebuild from the smoother's window and carry
+on; batch meets the fault only in finish(). tests/graph/test_graph_recovery.py checks
+isam2 and fixed_lag on KITTI; here every backend on the husky bag (batch_fixed_lag too),
+through the pipeline:
+the recoveries are counted in the run summary, the run reaches the end of the log, the
+outputs are complete, and the estimate is as good as the clean run's (within 2x).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from fault_helpers import FAULT_AT, WINDOW, check_files, check_finite, reference_error
+
+from graphloc.estimator import make_estimator
+from graphloc.graph import GraphSmoother
+from graphloc.measurements import Gnss
+from graphloc.pipeline import run_estimator
+
+BACKENDS = ("isam2", "fixed_lag", "batch_fixed_lag", "batch")
+FAULTY_FIXES = {15, 28}  # GNSS fix numbers (2.5 Hz: 6 s and 11 s in) that carry a fault
+
+
+class Faulty:
+    """The smoother, with a degenerate factor injected at the given GNSS fixes."""
+
+    def __init__(self, smoother: GraphSmoother, at_fixes: set[int]):
+        self.smoother, self.at, self.n = smoother, at_fixes, 0
+        self.name = smoother.name
+
+    def process(self, m):
+        if isinstance(m, Gnss):
+            self.n += 1
+            if self.n in self.at:
+                self.smoother.inject_fault()
+        return self.smoother.process(m)
+
+    def __getattr__(self, name):
+        return getattr(self.smoother, name)
+
+
+@pytest.fixture(scope="module")
+def husky_window(husky_log):
+    stream = husky_log.stream(husky_log.window(WINDOW))
+    ms = list(stream)
+    return stream, ms, [m for m in ms if isinstance(m, Gnss)]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_recovery_is_counted_and_the_run_goes_on(husky_log, husky_window, backend, tmp_path):
+    stream, ms, fixes = husky_window
+    clean = run_estimator(ms, make_estimator(backend, stream.config, stream.frames))
+    assert clean.summary["estimator_summary"]["recoveries"] == 0
+
+    smoother = make_estimator(backend, stream.config, stream.frames)
+    r = run_estimator(ms, Faulty(smoother, FAULTY_FIXES), tmp_path,
+                      stream_report=stream.report.to_dict)
+    s = r.summary["estimator_summary"]
+    if backend == "batch":
+        # Batch meets the faults only in finish(), in one Levenberg-Marquardt run, whose
+        # damping makes the unconstrained variable harmless: nothing to recover from.
+        assert s["recoveries"] == 0, s["recovery_log"]
+    else:
+        assert s["recoveries"] == len(FAULTY_FIXES), s["recovery_log"]
+        assert any("Indeterminate" in line for line in s["recovery_log"]), s["recovery_log"]
+    assert not check_finite(r) and not check_files(r)
+    assert r.online.t[-1] > ms[-1].t - 0.5  # it went on to the end of the log
+    assert np.all(np.diff(r.final.t) > 0)
+    since = husky_log.t0 + FAULT_AT
+    err = reference_error(husky_log, r.final, fixes, since)
+    base = reference_error(husky_log, clean.final, fixes, since)
+    print(f"{backend}: {s['recoveries']} recoveries; error after the faults {err:.2f} m, "
+          f"clean {base:.2f} m")
+    assert err < 2 * base
+
+
+@pytest.fixture(scope="module")
+def sim_5hz(tmp_path_factory):
+    """20 s of the simulated drive with GNSS at 5 Hz and the IMU at 50 Hz: keyframes every
+    0.2 s (one per fix)."""
+    from fault_helpers import SIM_SCENARIO, Stream, fault_config, sim_truth
+
+    from graphloc.config import load_config
+    from graphloc.sim import simulate
+    from graphloc.sim.scenarios import Scenario
+
+    spec = {**SIM_SCENARIO, "duration": 20.0,
+            "imus": [{**SIM_SCENARIO["imus"][0], "rate": 50.0}],
+            "gnss": {**SIM_SCENARIO["gnss"], "rate": 5.0}}
+    res = simulate(Scenario.model_validate(spec), tmp_path_factory.mktemp("sim5") / "s.mcap",
+                   seed=8)
+    from graphloc.sources import open_source
+
+    config = fault_config(load_config(res.config))
+    stream = Stream(open_source(res.log, config), config)
+    return stream, list(stream), sim_truth(res)
+
+
+# Known bug, outside graphloc/sources: see the report.
+BFL_5HZ = ("needs fix in graphloc/graph/backends.py: BatchFixedLagSmoother's Levenberg-"
+           "Marquardt uses the default (multifrontal Cholesky) linear solver, which finds the "
+           "window 'Indeterminate' near the oldest bias at every update; MULTIFRONTAL_QR "
+           "(and marginals that do not use Cholesky) fix it")
+
+
+@pytest.mark.parametrize("backend", [
+    "isam2", "fixed_lag", "batch",
+    pytest.param("batch_fixed_lag", marks=pytest.mark.xfail(strict=True, reason=BFL_5HZ))])
+def test_no_recovery_needed_on_a_clean_drive(sim_5hz, backend):
+    """A clean drive never needs the recovery path, and the smoother follows the truth."""
+    stream, ms, truth = sim_5hz
+    r = run_estimator(ms, make_estimator(backend, stream.config, stream.frames))
+    s = r.summary["estimator_summary"]
+    err = np.sqrt(np.mean(np.sum((r.final.position[:, :2] - truth(r.final.t)[:, :2]) ** 2, 1)))
+    print(f"{backend}: {s['recoveries']} recoveries, error to the truth {err:.2f} m")
+    assert s["recoveries"] == 0, s["recovery_log"][:2]
+    assert err < 1.5
