@@ -125,6 +125,17 @@ class Ekf:
             self._seq += 1
         return out
 
+    def advance(self, t: float) -> State | None:
+        """Run the timer ticks due by ``t`` (a live node's clock) without waiting for the
+        next message, as ekf_node's timer fires on wall or sim time. The newest published
+        state, if a tick published one. Offline streams never need it."""
+        if self._t0 is None:
+            return None
+        out = None
+        while self._tick_time() <= t:
+            out = self._tick() or out
+        return out
+
     def estimate(self) -> State | None:
         return self._state() if self.filter.initialized else None
 

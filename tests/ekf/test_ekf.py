@@ -300,3 +300,16 @@ def test_nan_fields_are_dropped_from_the_update():
     st = ekf.summary()["sensors"]["twist0"]
     assert st["nan_fields_dropped"] == 1 and st["fused"] == 1  # vyaw dropped, vx fused
     assert ekf.filter.x[VX] == 1.5 and ekf.filter.x[VYAW] == 0.0
+
+
+def test_advance_runs_the_ticks_due_without_a_new_message():
+    s = Sensor(name="twist0", kind="twist", topic="/t", fuse=["vx"])
+    ekf = Ekf(*make(s, frequency=10.0, sensor_timeout=10.0))
+    assert ekf.advance(5.0) is None  # nothing heard yet: no clock to tick on
+    ekf.process(twist(0.0, vx=1.0))
+    ekf.process(twist(0.05, vx=1.0))
+    # Offline, 0.05 waits for a later message; live, the tick at 0.1 s fuses it now.
+    state = ekf.advance(0.12)
+    assert state is not None and state.t == pytest.approx(0.05)
+    assert state.position[0] == pytest.approx(0.05, abs=1e-9)  # 0.05 s at 1 m/s
+    assert ekf.advance(0.15) is None  # no new data, no timeout: nothing new to publish
