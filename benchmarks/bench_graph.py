@@ -1,11 +1,11 @@
 """Factor-graph smoother speed on the KITTI drive: real-time factor and update latency.
 
-Per backend: the whole drive (IMU 100 Hz, GPS 1 Hz, keyframes every 0.1 s) is read into
+Per backend: the whole drive (IMU 100 Hz, GPS 1 Hz, config/kitti.yaml's keyframes) is read into
 memory first, then fed one measurement at a time; only the estimator is timed (process()
 for every measurement, then finish()). Latencies: one keyframe update (solver update,
 reading the newest state and its marginals) and one process() call.
 
-    .venv/bin/python benchmarks/bench_graph.py [--backends isam2,fixed_lag] [--noise spec]
+    .venv/bin/python benchmarks/bench_graph.py [--backends isam2,fixed_lag] [--noise config]
 
 Targets: isam2 and fixed_lag >= 100x real time with p99 update <= 10 ms; batch over the
 whole log < 10 s. Prints a table and writes benchmarks/results/graph.json.
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -27,10 +28,10 @@ from graphloc.sources import open_stream
 
 ROOT = Path(__file__).resolve().parents[1]
 BACKENDS = ("isam2", "fixed_lag", "batch", "batch_fixed_lag")
-# The tuning the KITTI tests use (tests/graph/graph_helpers.py): the metadata's IMU sigmas
-# disagree with this drive's GPS, which also makes iSAM2 relinearize far more.
-TUNED = ImuNoise(accel_noise_density=0.5, gyro_noise_density=0.005,
-                 accel_bias_random_walk=0.01, gyro_bias_random_walk=1e-4)
+# config/kitti.yaml's IMU noise is what the KITTI tests use; "metadata" is the drive's
+# metadata file's (far stiffer, see the YAML comment).
+METADATA = ImuNoise(accel_noise_density=0.01, gyro_noise_density=0.000175,
+                    accel_bias_random_walk=0.000167, gyro_bias_random_walk=2.91e-6)
 
 
 def bench(backend: str, config, frames, measurements) -> dict:
@@ -71,8 +72,9 @@ def bench(backend: str, config, frames, measurements) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backends", default=",".join(BACKENDS))
-    parser.add_argument("--noise", choices=("tuned", "spec"), default="tuned")
-    parser.add_argument("--keyframe-period", type=float, default=0.1)
+    parser.add_argument("--noise", choices=("config", "metadata"), default="config")
+    parser.add_argument("--keyframe-period", type=float, default=None,
+                        help="override config/kitti.yaml's graph.keyframe_period")
     parser.add_argument("--no-covariances", action="store_true",
                         help="skip the marginal covariances (pose covariance of each State)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" /
@@ -80,19 +82,25 @@ def main() -> None:
     args = parser.parse_args()
 
     config = load_config(ROOT / "config" / "kitti.yaml")
-    if args.noise == "tuned":
+    if args.noise == "metadata":
         config = config.model_copy(update={"sensors": tuple(
-            s.model_copy(update={"imu_noise": TUNED}) if s.kind == "imu" else s
+            s.model_copy(update={"imu_noise": METADATA}) if s.kind == "imu" else s
             for s in config.sensors)})
+    if args.keyframe_period is None:
+        args.keyframe_period = config.graph.keyframe_period
     config = config.model_copy(update={"graph": config.graph.model_copy(
         update={"keyframe_period": args.keyframe_period,
                 "covariances": not args.no_covariances})})
+    load_before = os.getloadavg()
     stream = open_stream("kitti", config)
     measurements = list(stream)
 
     rows = [bench(b, config, stream.frames, measurements) for b in args.backends.split(",")]
     header = (f"{'backend':16} {'RTF':>7} {'online RTF':>10} {'total s':>8} {'upd p50 ms':>10} "
               f"{'upd p99 ms':>10} {'proc p99 ms':>11} {'keyframes':>9} {'recov':>5}")
+    load_after = os.getloadavg()
+    print(f"machine: {os.cpu_count()} cores, load average (1 min) {load_before[0]:.2f} before, "
+          f"{load_after[0]:.2f} after")
     print(f"KITTI drive, {len(measurements)} measurements, keyframes every "
           f"{args.keyframe_period} s, IMU noise: {args.noise}, covariances: "
           f"{not args.no_covariances}")
@@ -116,7 +124,9 @@ def main() -> None:
         "benchmark": "graph", "data": "kitti", "keyframe_period": args.keyframe_period,
         "imu_noise": args.noise, "covariances": not args.no_covariances,
         "machine": platform.processor() or platform.machine(),
-        "python": platform.python_version(), "results": rows, "targets": targets,
+        "python": platform.python_version(), "cores": os.cpu_count(),
+        "load_average_1min": [round(load_before[0], 2), round(load_after[0], 2)],
+        "results": rows, "targets": targets,
     }, indent=2) + "\n")
     print(f"wrote {args.out}")
 

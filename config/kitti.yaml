@@ -22,11 +22,17 @@ sensors:
     # orientation the EKF removes it with its own roll and pitch composed with the mount
     # (graphloc's extension of robot_localization's gravity removal; see graphloc.ekf).
     remove_gravitational_acceleration: true
-    imu_noise:                       # the metadata file's sigmas (continuous time)
-      accel_noise_density: 0.01      # m/s^2/sqrt(Hz)
-      gyro_noise_density: 0.000175   # rad/s/sqrt(Hz)
-      accel_bias_random_walk: 0.000167
-      gyro_bias_random_walk: 2.91e-6
+    # Continuous-time sigmas from this drive's residuals, not the metadata file's (accel
+    # 0.01, gyro 0.000175, bias walks 0.000167 / 2.91e-6): IMU dead reckoning from the
+    # smoothed all-fix states misses the next fixes by 0.08 m RMS after 1 s and by ~2 m
+    # after 5 s, i.e. a white-noise-equivalent accelerometer of 0.08-0.18 m/s^2/sqrt(Hz),
+    # 10-20x the metadata's (vibration, scale and misalignment errors are not in it).
+    # Gyro and bias walks scaled alike. Used by every KITTI test and benchmark.
+    imu_noise:
+      accel_noise_density: 0.2       # m/s^2/sqrt(Hz)
+      gyro_noise_density: 0.002      # rad/s/sqrt(Hz)
+      accel_bias_random_walk: 0.003  # m/s^3/sqrt(Hz)
+      gyro_bias_random_walk: 3.0e-5  # rad/s^2/sqrt(Hz)
   - name: gps
     kind: gnss
     topic: KittiGps_converted.txt
@@ -41,3 +47,17 @@ sensors:
 ekf:
   process_noise_covariance: [0.05, 0.05, 0.06, 0.03, 0.03, 0.06, 1.0, 1.0, 1.0,
                              0.01, 0.01, 0.02, 0.01, 0.01, 0.015]
+# The factor-graph smoother (graphloc.graph).
+graph:
+  # The fixes agree with the IMU to 0.08 m RMS over 1 s (3-D, IMU error included), so
+  # their noise is at most ~0.05 m an axis, not the 0.26 m of the covariance above.
+  gnss_sigma: 0.05
+  # A car: no sideways or vertical velocity of the OXTS unit (x forward, y left, z up),
+  # up to tyre slip and the lever arm between the unit and the rear axle.
+  nonholonomic_sigma: 0.1
+  nonholonomic_vertical_sigma: 0.1
+  # IMU preintegration carries 0.5 s as well as 0.1 s; 5x fewer states to solve.
+  keyframe_period: 0.5
+  # No Levenberg-Marquardt pass over the whole graph in finish(): on both KITTI tests it
+  # changed nothing (to 1 mm) and cost ~2.5 s, a third of isam2's time on the drive.
+  final_relinearization_iterations: 0

@@ -150,6 +150,13 @@ def run(
             stream_report=lambda: stream.report.to_dict(),
         )
     _print_run(result)
+    _warn_damage(stream)
+
+
+def _warn_damage(stream) -> None:
+    """What the stream could not read of a damaged log (it went on with the rest)."""
+    for error in stream.errors:
+        console.print(f"[yellow]warning:[/] {error}", highlight=False)
 
 
 @app.command()
@@ -234,6 +241,7 @@ def _compare(log: str, cfg, drops, names: list[str], reference: str | None, outp
             stream_report=lambda: stream.report.to_dict(),
         )
     _print_comparison(result, output)
+    _warn_damage(stream)
 
 
 def _print_comparison(result, output: Path) -> None:

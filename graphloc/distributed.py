@@ -528,7 +528,7 @@ def run_batch(
         for i, task in enumerate(tasks):
             finished(i, run_task(task))
     else:
-        with _client(scheduler, workers) as client:
+        with _Client(scheduler, workers) as client:
             address = client.scheduler.address
             dashboard = client.dashboard_link
             _run_on(client, tasks, finished)
@@ -539,7 +539,7 @@ def run_batch(
     return result
 
 
-class _client:  # noqa: N801 - used as a context manager, reads like one
+class _Client:
     """A Client on the given scheduler (left running) or on a local cluster (closed after)."""
 
     def __init__(self, scheduler: Any, workers: int | None):

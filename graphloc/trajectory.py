@@ -174,9 +174,18 @@ def write_csv(path: str | Path, trajectory: Trajectory | Sequence[State]) -> Non
             w.write(s)
 
 
+def _has_rows(path: Path, header: str) -> bool:
+    """Does the file hold a data row (not only its header or comments)? An empty run
+    writes such a file, and numpy warns on it."""
+    with open(path, encoding="utf-8") as f:
+        return any(line.strip() and not line.startswith(header) for line in f)
+
+
 def read_tum(path: str | Path) -> Trajectory:
     """Read a TUM file (comments with #). Velocities are unknown and set to zero."""
     path = Path(path)
+    if path.is_file() and not _has_rows(path, "#"):
+        return Trajectory.empty()
     try:
         data = np.loadtxt(path, comments="#", ndmin=2)
     except (OSError, ValueError) as exc:
@@ -192,6 +201,8 @@ def read_tum(path: str | Path) -> Trajectory:
 def read_csv(path: str | Path) -> Trajectory:
     """Read a trajectory CSV written by graphloc (pose covariance: diagonal only)."""
     path = Path(path)
+    if path.is_file() and not _has_rows(path, "t,"):
+        return Trajectory.empty()
     try:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except (OSError, ValueError) as exc:

@@ -37,6 +37,9 @@ class GraphConfig(Model):
     # from the prediction (odometry's when there is odometry) instead of an IMU factor.
     imu_max_hold_samples: float = 3.0
     imu_outage_velocity_sigma: float = 1.0
+    # GNSS position sigma (m, isotropic) replacing the fixes' covariance (None: the
+    # sensor's or the message's), for logs whose covariance is a placeholder.
+    gnss_sigma: float | None = None
     # Start-up: GNSS heading needs this much antenna motion between two fixes.
     heading_baseline: float = 5.0  # m
     gravity_window: float = 1.0  # s of IMU averaged for roll/pitch at start-up

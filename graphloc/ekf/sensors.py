@@ -268,7 +268,12 @@ class SensorModels:
             c15 = np.zeros((N, N))
             c15[start:start + n, start:start + n] = c
             if self.two_d:
+                # The pseudo-measurements are independent of the measured fields: clear the
+                # rows and columns too, or a measured correlation (an IMU's roll-yaw) leaves
+                # R indefinite. ekf_node overwrites the diagonal only; this is the safe reading.
                 for f in TWO_D_FIELDS:
+                    c15[f, :] = 0.0
+                    c15[:, f] = 0.0
                     c15[f, f] = TWO_D_VARIANCE
             r = c15.take(lay.idx, 0).take(lay.idx, 1)
             if cache:

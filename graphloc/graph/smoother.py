@@ -18,6 +18,13 @@ configured, and the heading: the IMU's orientation when it is fused, else two GN
 measurements are buffered; the first keyframe is made at the fix (or measurement) that
 completes them, with priors from what was buffered.
 
+IMU. Samples are moved into base_link by the preintegrator (lever arm with the angular
+acceleration term, which GTSAM's body_P_sensor leaves out). A sample is held at most
+``imu_max_hold_samples`` periods: an IMU that falls silent gets, per keyframe, a bias
+random walk and a loose velocity prior instead of an IMU factor, and the first sample after
+the outage starts a keyframe. ``nonholonomic_sigma``: a factor per keyframe on base_link's
+body-frame lateral and vertical velocity (a car does not slide sideways or jump).
+
 Recovery. GTSAM raises RuntimeError ("Indeterminate linear system") and the solver is
 useless afterwards. The smoother keeps its own copy of the last ``lag`` seconds of
 keyframes (factors and last good estimates and marginals), builds a new solver from them
@@ -267,8 +274,12 @@ class GraphSmoother:
         return True
 
     def _gnss_cov(self, m: Gnss, sensor: Sensor) -> np.ndarray:
-        cov = np.diag(sensor.covariance) if sensor.covariance is not None else \
-            np.array(m.covariance, dtype=float)
+        if self.cfg.gnss_sigma is not None:
+            cov = np.eye(3) * self.cfg.gnss_sigma**2
+        elif sensor.covariance is not None:
+            cov = np.diag(sensor.covariance).astype(float)
+        else:
+            cov = np.array(m.covariance, dtype=float)
         if self.config.two_d_mode:
             # robot_localization's two_d_mode: the vehicle lives on z = 0; a fix's height
             # (the least accurate GNSS axis) would only fight the planar prior.

@@ -8,7 +8,9 @@ in order is dropped and counted, never silently reordered:
 - ``duplicate``: the same stamp as the sensor's previous message;
 - ``backwards``: the sensor's stamps jumped back by more than the window (a clock reset);
 - ``late``: older than a measurement already released (arrived more than a window late);
-- ``nan_stamp``: a non-finite stamp.
+- ``nan_stamp``: a non-finite stamp;
+- ``future_stamp``: a stamp more than 60 s after every stamp before it that the next
+  messages do not confirm (a corrupt stamp, not a log that jumped).
 
 Each released measurement is then validated field group by field group (IMU orientation,
 angular velocity, linear acceleration; pose and twist; ...). A group with a non-finite value
@@ -58,6 +60,10 @@ from graphloc.measurements import (
     Twist,
 )
 
+# A stamp this far (s) after every stamp before it is held back until confirmed (see
+# Stream._confirmed): longer than any sensor silence the stream should pass as is.
+FORWARD_JUMP = 60.0
+CONFIRM = 10  # messages in a row after such a jump that confirm it
 COVARIANCE_FLOOR = 1e-9  # robot_localization's floor for a covariance diagonal
 # A variance above this (m^2, rad^2, ...) says "do not trust me": it passes (it weighs
 # nothing) but is counted, since it usually marks a driver's placeholder or a corrupt field.
@@ -367,6 +373,33 @@ class Stream:
             pass  # reported by the iteration proper
         return first if math.isfinite(first) else math.nan
 
+    def _confirmed(self) -> Iterator[Measurement]:
+        """The source's messages; those stamped more than FORWARD_JUMP after every stamp
+        before them are held back until the log says whether it jumped (CONFIRM of them in
+        a row: all go on) or the stamps are corrupt (a message stamped as before arrives:
+        the held ones are dropped, ``future_stamp``). Without this a single corrupt stamp
+        would make every later message 'late', or an estimator's timer tick through years."""
+        newest = -math.inf
+        held: list[Measurement] = []
+        for m in self._messages():
+            t = m.t
+            if math.isfinite(t) and newest > -math.inf and t > newest + FORWARD_JUMP:
+                held.append(m)
+                if len(held) < CONFIRM:
+                    continue
+                yield from held  # confirmed: the log jumped
+                newest = max(x.t for x in held)
+                held = []
+                continue
+            for h in held:
+                self.report[h.sensor].read += 1
+                self.report.drop(h.sensor, "future_stamp")
+            held = []
+            if math.isfinite(t):
+                newest = max(newest, t)
+            yield m
+        yield from held  # the log ends after a jump: nothing contradicts it
+
     def _messages(self) -> Iterator[Measurement]:
         """The source's messages; a LogError mid-log ends them (what was read stands)."""
         self.errors = []
@@ -411,7 +444,7 @@ class Stream:
             self.report[out.sensor].passed += 1
             return out
 
-        for m in self._messages():
+        for m in self._confirmed():
             counts = self.report[m.sensor]
             counts.read += 1
             t = m.t

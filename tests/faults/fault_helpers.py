@@ -36,8 +36,9 @@ HUSKY_BAG = ROOT / ".." / "shared" / "data" / "robot_localization" / "husky_bag1
 HUSKY_YAML = ROOT / "config" / "husky.yaml"
 
 WINDOW = 15.0  # s of each log for the short faults
+JUMP_WINDOW = 20.0  # s for the GNSS jumps: the error is compared over the 12 s after one
 LONG_WINDOW = 130.0  # s, for the 120 s silence
-FAULT_AT = 6.0  # s after the first stamp: where faults start
+FAULT_AT = 8.0  # s after the first stamp: where faults start
 # 3-dof chi-square at 99.99 %: a GNSS fix this many Mahalanobis sigmas off is an outlier.
 GNSS_GATE = math.sqrt(chi2.ppf(0.9999, 3))
 
@@ -276,6 +277,22 @@ def jump_back_10s(ms, t0):
             for m in ms]
 
 
+def far_future_stamp(ms, t0):
+    """One message of each sensor (the i-th sensor i s after the fault starts) stamped 1e6 s
+    (11 days) late, and a burst of three in a row: corrupt stamps."""
+    order = sorted({m.sensor for m in ms})
+    seen: set[str] = set()
+    out = []
+    for m in ms:
+        due = t0 + FAULT_AT + order.index(m.sensor)
+        if m.sensor not in seen and m.t >= due:
+            seen.add(m.sensor)
+            m = _replace(m, t=m.t + 1e6)
+        out.append(m)
+    k = next(i for i, m in enumerate(out) if m.t > t0 + FAULT_AT + 4)
+    return out[:k] + [_replace(m, t=m.t + 1e6) for m in out[k:k + 3]] + out[k + 3:]
+
+
 def out_of_order(ms, t0):
     """Arrival order shuffled within blocks of 0.4 s (stamps unchanged)."""
     rng = np.random.default_rng(2)
@@ -367,14 +384,15 @@ FAULTS: tuple[Fault, ...] = (
     Fault("duplicate_stamps", duplicates, (("*", "dropped", "duplicate"),)),
     Fault("stamp_jitter", jitter),
     Fault("stamps_back_10s", jump_back_10s, (("*", "dropped", "backwards"),)),
+    Fault("stamp_far_future", far_future_stamp, (("*", "dropped", "future_stamp"),)),
     Fault("out_of_order", out_of_order),
     Fault("imu_dt0", imu_dt0, (("imu", "dropped", "duplicate"),)),
     Fault("imu_gap_2s", imu_gap_2s),
     Fault("gnss_no_fix", gnss_no_fix, (("gnss", "dropped", "no_fix"),)),
-    Fault("gnss_jump_10m", gnss_jump(10.0), jump=10.0),
-    Fault("gnss_jump_100m", gnss_jump(100.0), jump=100.0),
-    Fault("gnss_jump_500m", gnss_jump(500.0), jump=500.0),
-    Fault("gnss_altitude_spike", gnss_jump(0.0, up=100.0), jump=100.0),
+    Fault("gnss_jump_10m", gnss_jump(10.0), jump=10.0, window=JUMP_WINDOW),
+    Fault("gnss_jump_100m", gnss_jump(100.0), jump=100.0, window=JUMP_WINDOW),
+    Fault("gnss_jump_500m", gnss_jump(500.0), jump=500.0, window=JUMP_WINDOW),
+    Fault("gnss_altitude_spike", gnss_jump(0.0, up=100.0), jump=100.0, window=JUMP_WINDOW),
     Fault("all_silent_30s", silent(None, FAULT_AT, 30.0), window=FAULT_AT + 36.0),
 )
 FAULT_NAMES = [f.name for f in FAULTS]

@@ -15,6 +15,7 @@ from fault_helpers import (
     FAULT_AT,
     FAULT_NAMES,
     FAULTS,
+    JUMP_WINDOW,
     LONG_WINDOW,
     MATRIX,
     WINDOW,
@@ -39,19 +40,14 @@ def _counted(report: dict, sensor: str | None, what: str, prefix: str) -> int:
 
 # Cells of the matrix that fail because of a bug outside graphloc/sources, with the fix
 # the report gives; strict: the day the fix lands, the xfail fails and must be removed.
-KNOWN: dict[tuple[str, str, str], str] = {
-    (log, "nonsymmetric_covariance", est): (
-        "needs fix in graphloc/ekf/sensors.py: in two_d_mode _covariance() overwrites the "
-        "diagonal of z/roll/pitch but keeps their correlations (an IMU's roll-yaw), so R "
-        "is indefinite and P loses positive definiteness")
-    for log in ("sim",) for est in ("ekf", "ekf_rts")
-}
+KNOWN: dict[tuple[str, str, str], str] = {}
 
 
 @pytest.fixture(scope="session")
 def clean_runs(log, tmp_path_factory):
-    """The clean window of each log through every estimator (the baseline)."""
-    stream = log.stream(log.window(WINDOW))
+    """The clean window of each log through every estimator (the baseline); as long as the
+    longest fault window, the cells cut it to theirs."""
+    stream = log.stream(log.window(JUMP_WINDOW))
     ms = list(stream)
     fixes = [m for m in ms if isinstance(m, Gnss)]
     return run_all(stream, tmp_path_factory.mktemp(f"clean_{log.name}"), ms=ms), fixes
@@ -97,8 +93,9 @@ def test_fault(log, fault: Fault, estimator: str, clean_runs, tmp_path, request)
         request.applymarker(pytest.mark.xfail(strict=True, reason=reason))
     clean, clean_fixes = clean_runs
     stream, ms, report = faulty(log, fault)
-    o = (run_all(stream, tmp_path, (estimator,), ms=ms)[estimator] if fault.name != "clean"
-         else clean[estimator])
+    if fault.name == "clean":  # the baseline itself, cut to the window every fault has
+        ms = [m for m in ms if m.t < log.t0 + WINDOW]
+    o = run_all(stream, tmp_path, (estimator,), ms=ms)[estimator]
     row: dict = {"status": "survived"}
     MATRIX[(log.name, fault.name, estimator)] = row
     if o.error is not None:

@@ -16,16 +16,6 @@ from graphloc.trajectory import State, Trajectory
 DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 RL = DATA / "robot_localization"
 
-# KITTI's metadata sigmas make the IMU far stiffer than this drive's GPS/INS positions
-# agree with (1 s predictions miss the next fix by metres). LOOSE, found on this drive,
-# follows the fixes best (alternate-fix test); the metadata's own sigmas bridge a 60 s
-# outage best (gap test). MID is in between (see the report).
-KITTI_LOOSE = ImuNoise(accel_noise_density=0.5, gyro_noise_density=0.005,
-                       accel_bias_random_walk=0.01, gyro_bias_random_walk=1e-4)
-KITTI_MID = ImuNoise(accel_noise_density=0.2, gyro_noise_density=0.002,
-                     accel_bias_random_walk=0.003, gyro_bias_random_walk=3e-5)
-
-
 def with_imu_noise(config: Config, noise: ImuNoise, **graph) -> Config:
     sensors = tuple(s.model_copy(update={"imu_noise": noise}) if s.kind == "imu" else s
                     for s in config.sensors)

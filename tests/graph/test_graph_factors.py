@@ -207,3 +207,37 @@ def test_pose_covariance_to_ros_turns_the_position_block_into_the_world():
     # Facing north: body forward is world y, body left is world -x.
     np.testing.assert_allclose(np.diag(out)[:3], [4.0, 1.0, 9.0], atol=1e-12)
     np.testing.assert_allclose(np.diag(out)[3:], [0.01, 0.02, 0.03], atol=1e-12)
+
+
+def test_imu_lever_arm_includes_angular_acceleration():
+    # base_link at rest, spinning up about z (w = alpha t); the IMU 1.2 m ahead and 0.5 m up,
+    # turned 90 deg. It feels g up plus the lever arm's tangential (dw/dt x r) and
+    # centripetal (w x (w x r)) accelerations; moved into base_link, only g is left.
+    alpha, r = 0.8, np.array([1.2, 0.0, 0.5])
+    r_bi = gtsam.Rot3.Rz(math.pi / 2).matrix()  # base_link <- imu
+    noise = ImuNoise(accel_noise_density=0.01, gyro_noise_density=1e-4,
+                     accel_bias_random_walk=1e-4, gyro_bias_random_walk=1e-5)
+    pre = ImuPreintegrator(imu_params(noise, 9.81, None), r_bi, r, max_hold=0.05)
+    for k in range(1, 101):
+        t = k * 0.01
+        w = np.array([0.0, 0.0, alpha * t])
+        f_b = np.cross([0, 0, alpha], r) + np.cross(w, np.cross(w, r)) + [0, 0, 9.81]
+        pre.hold(t, r_bi.T @ f_b, r_bi.T @ w)
+        np.testing.assert_allclose(pre.gyro, w, atol=1e-12)
+        if k > 1:  # dw/dt needs two samples
+            np.testing.assert_allclose(pre.acc, [0, 0, 9.81], atol=1e-9)
+    # At rest, spinning: after a second the preintegrated position has not moved.
+    nav = pre.pim.predict(gtsam.NavState(), gtsam.imuBias.ConstantBias())
+    assert np.linalg.norm(nav.pose().translation()) < 0.02
+
+
+def test_imu_sample_is_not_held_through_an_outage():
+    noise = ImuNoise(accel_noise_density=0.01, gyro_noise_density=1e-4,
+                     accel_bias_random_walk=1e-4, gyro_bias_random_walk=1e-5)
+    pre = ImuPreintegrator(imu_params(noise, 9.81, None), max_hold=0.03)
+    pre.hold(0.0, np.array([1.0, 0.0, 9.81]), np.array([0.0, 0.0, 0.5]))
+    pre.integrate_to(2.0)  # the IMU fell silent at 0 s
+    assert pre.dt == pytest.approx(0.03)
+    assert pre.silent
+    pre.hold(2.0, np.array([0.0, 0.0, 9.81]), np.zeros(3))
+    assert not pre.silent

@@ -5,14 +5,16 @@ Two experiments, as the project asks:
   estimate, 1 s from the last fix, and the smoothed one, against the withheld fixes;
 - all fixes withheld 200-260 s after the first one (a stream ``Drop``): the smoothed
   trajectory (isam2, batch) over the gap, and fixed-lag's online error against isam2's.
-Estimates are interpolated at the fix stamps.
+Estimates are interpolated at the fix stamps. Both use config/kitti.yaml as it is (one
+configuration: IMU noise from this drive's residuals, GNSS sigma from the data, the
+nonholonomic factor, 0.5 s keyframes; see the YAML's comments).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from graph_helpers import KITTI_LOOSE, rmse_against, run, with_graph, with_imu_noise
+from graph_helpers import rmse_against, run, with_graph
 
 from graphloc.config import load_config
 from graphloc.config.models import Drop
@@ -37,7 +39,7 @@ def kitti():
 @pytest.fixture(scope="module")
 def alternate(kitti):
     config, stream, measurements = kitti
-    config = with_imu_noise(config, KITTI_LOOSE, covariances=False)
+    config = with_graph(config, covariances=False)
     fixes = [m for m in measurements if isinstance(m, Gnss)]
     held = {id(f) for f in fixes[1::2]}
     return run(GraphSmoother(config, stream.frames, "isam2"), measurements,
@@ -47,7 +49,6 @@ def alternate(kitti):
 @pytest.fixture(scope="module")
 def gap(kitti):
     config, stream, measurements = kitti
-    # The configuration's own (metadata) IMU noise: the stiffest IMU bridges the outage best.
     config = with_graph(config, covariances=False)
     first_fix = next(m.t for m in measurements if isinstance(m, Gnss))
     start = first_fix - stream.start_time
@@ -71,17 +72,39 @@ def test_first_keyframe_waits_for_gnss_heading(alternate):
     assert alternate.smoother.summary()["recoveries"] == 0
 
 
-def test_alternate_fixes_online_and_smoothed(alternate):
+def _alternate_rmse(alternate) -> tuple[float, float, int]:
     online, n = rmse_against(alternate.online, alternate.withheld)
     smoothed, _ = rmse_against(alternate.smoothed, alternate.withheld)
     print(f"\nKITTI every other fix withheld ({n} fixes): online RMSE {online:.3f} m, "
           f"smoothed {smoothed:.3f} m")
+    return online, smoothed, n
+
+
+def test_alternate_fixes_smoothing_beats_filtering(alternate):
+    online, smoothed, n = _alternate_rmse(alternate)
     assert n > 200
-    # Project targets: < 0.25 m online, < 0.10 m smoothed (prototype: 0.32 m, 0.14 m).
-    # Reached here: about 0.33 m online, 0.10 m smoothed (see the report).
-    assert online < 0.36
-    assert smoothed < 0.11
     assert smoothed < online / 2  # smoothing must clearly beat filtering
+
+
+@pytest.mark.xfail(strict=True, reason="measured 0.314 m online (median 0.14 m; "
+                   "isam2, config/kitti.yaml); target 0.25 m")
+def test_alternate_fixes_online_target(alternate):
+    online, _, _ = _alternate_rmse(alternate)
+    assert online < 0.25  # project target
+
+
+@pytest.mark.xfail(strict=True, reason="measured 0.114 m smoothed (median 0.04 m, "
+                   "a few fixes off by 0.5-0.7 m dominate); target 0.10 m")
+def test_alternate_fixes_smoothed_target(alternate):
+    _, smoothed, _ = _alternate_rmse(alternate)
+    assert smoothed < 0.10  # project target
+
+
+def _gap_rmse(gap, name: str) -> tuple[float, float]:
+    runs, withheld = gap
+    online, _ = rmse_against(runs[name].online, withheld)
+    smoothed, _ = rmse_against(runs[name].smoothed, withheld)
+    return online, smoothed
 
 
 def test_gap_smoothed_beats_online(gap):
@@ -90,16 +113,22 @@ def test_gap_smoothed_beats_online(gap):
     for name, r in runs.items():
         online, n = rmse_against(r.online, withheld)
         smoothed, _ = rmse_against(r.smoothed, withheld)
-        lines.append(f"{name}: online {online:.2f} m, smoothed {smoothed:.2f} m ({n} fixes)")
+        lines.append(f"{name}: online {online:.2f} m, smoothed {smoothed:.2f} m ({n} fixes), "
+                     f"recoveries {r.smoother.summary()['recoveries']}")
     print("\nKITTI GPS withheld 200-260 s:\n  " + "\n  ".join(lines))
     for name in ("isam2", "batch"):
-        online, _ = rmse_against(runs[name].online, withheld)
-        smoothed, _ = rmse_against(runs[name].smoothed, withheld)
-        # Project target: < 3 m (prototype: 6.2 m); reached about 11 m (see the report).
-        assert smoothed < 12.5, name
+        online, smoothed = _gap_rmse(gap, name)
         assert smoothed < online / 3, name
     fl, _ = rmse_against(runs["fixed_lag"].online, withheld)
     isam, _ = rmse_against(runs["isam2"].online, withheld)
     assert fl <= isam * 1.02 + 0.05  # same online information, same prediction
-    for r in runs.values():
-        print(f"  {r.smoother.name}: recoveries {r.smoother.summary()['recoveries']}")
+
+
+@pytest.mark.xfail(strict=True, reason="measured 6.89 m smoothed (isam2 and batch): "
+                   "the IMU-integrated speed is ~1 m/s low after a turn and acceleration at "
+                   "201-208 s; target 3 m")
+@pytest.mark.parametrize("name", ["isam2", "batch"])
+def test_gap_smoothed_target(gap, name):
+    _, smoothed = _gap_rmse(gap, name)
+    print(f"\n{name}: smoothed RMSE over the gap {smoothed:.2f} m")
+    assert smoothed < 3.0  # project target

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from graph_helpers import KITTI_LOOSE, rmse_against, run, with_imu_noise
+from graph_helpers import rmse_against, run
 
 from graphloc.config import load_config
 from graphloc.graph import GraphSmoother
@@ -19,7 +19,6 @@ SPAN = 80.0  # s of the KITTI drive
 @pytest.fixture(scope="module")
 def kitti_start():
     config = load_config(Path(__file__).resolve().parents[2] / "config" / "kitti.yaml")
-    config = with_imu_noise(config, KITTI_LOOSE)
     stream = open_stream("kitti", config)
     ms = []
     for m in stream:

@@ -80,10 +80,14 @@ def test_gps_fields(kitti, kitti_config):
 
 def test_kitti_config_and_frames(kitti, kitti_config):
     stream, _ = kitti
-    imu = kitti_config.sensor("imu")
-    assert (imu.imu_noise.accel_noise_density, imu.imu_noise.gyro_noise_density,
-            imu.imu_noise.accel_bias_random_walk, imu.imu_noise.gyro_bias_random_walk) == (
-        0.01, 0.000175, 0.000167, 2.91e-6)
+    # config/kitti.yaml sets the IMU noise from the drive's residuals, above the metadata
+    # file's sigmas (which leave out vibration, scale and misalignment): never below them.
+    noise = kitti_config.sensor("imu").imu_noise
+    md = stream.source.metadata
+    assert noise.accel_noise_density >= md.accel_sigma
+    assert noise.gyro_noise_density >= md.gyro_sigma
+    assert noise.accel_bias_random_walk >= md.accel_bias_sigma
+    assert noise.gyro_bias_random_walk >= md.gyro_bias_sigma
     assert stream.frames.lookup("base_link", "imu_link").is_identity
     assert stream.datum is None  # positions are already local metric
 

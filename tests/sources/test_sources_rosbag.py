@@ -129,9 +129,12 @@ def test_truncated_bag(husky_bag, husky_config, tmp_path):
     cut = tmp_path / "half.bag"
     data = husky_bag.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
-    with pytest.raises(LogError) as exc:
-        list(open_stream(cut, husky_config))
-    assert str(cut) in str(exc.value) and "truncated" in str(exc.value)
+    # What was recorded before the cut is salvaged, and the damage is reported.
+    stream = open_stream(cut, husky_config)
+    got = list(stream)
+    full = sum(1 for _ in open_stream(husky_bag, husky_config))
+    assert 0.3 * full < len(got) < 0.6 * full
+    assert any("index is lost" in e for e in stream.errors), stream.errors
 
 
 def test_garbage_file(husky_config, tmp_path):

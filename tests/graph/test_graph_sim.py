@@ -1,0 +1,57 @@
+"""The smoother against the simulator's ground truth, and against the EKF on the same log.
+
+Two short scenarios with GNSS (5 Hz, white 0.3 m plus a 0.5 m Gauss-Markov bias an axis):
+- 03_imu_dropout: chassis odometry, GNSS and an IMU 1.2 m ahead of base_link (lever arm
+  with angular acceleration), silent 20-30 s in a curve;
+- 04_gnss_odometry_long: GNSS and chassis odometry only.
+The smoothed trajectory must lie closer to the truth than the fixes themselves do (the
+receiver's stationary horizontal error, sqrt(2 (0.3^2 + 0.5^2)) = 0.82 m: the bias cannot
+be averaged away in a minute), and closer than the EKF's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from graphloc.config import load_config
+from graphloc.estimator import make_estimator
+from graphloc.evaluation import evaluate, reference_from_topic
+from graphloc.sim import simulate
+from graphloc.sources import open_stream
+from graphloc.trajectory import Trajectory
+
+DURATION = 60.0  # s simulated
+
+
+@pytest.fixture(scope="module", params=["03_imu_dropout", "04_gnss_odometry_long"])
+def scenario(request, tmp_path_factory):
+    name = request.param
+    sim = simulate(name, tmp_path_factory.mktemp(name) / name, seed=1, duration=DURATION)
+    config = load_config(sim.config)
+    stream = open_stream(sim.log, config)
+    measurements = list(stream)
+    truth = reference_from_topic(sim.log, "/ground_truth")
+    spec = sim.scenario.gnss
+    gnss_error = math.sqrt(2 * (spec.horizontal_stddev**2 + spec.bias_horizontal_stddev**2))
+    ate = {}
+    for name_ in ("ekf", "isam2"):
+        est = make_estimator(name_, config, stream.frames)
+        online = [s for m in measurements if (s := est.process(m)) is not None]
+        smoothed = est.finish()
+        ate[name_] = evaluate(smoothed, truth).ate["rmse"]
+        if name_ == "isam2":
+            ate["isam2 online"] = evaluate(Trajectory.from_states(online), truth).ate["rmse"]
+            ate["recoveries"] = est.summary()["recoveries"]
+    return name, ate, gnss_error
+
+
+def test_smoother_beats_gnss_noise_and_ekf(scenario):
+    name, ate, gnss_error = scenario
+    print(f"\n{name} ({DURATION:.0f} s): ATE RMSE ekf {ate['ekf']:.3f} m, isam2 online "
+          f"{ate['isam2 online']:.3f} m, isam2 smoothed {ate['isam2']:.3f} m "
+          f"(GNSS error {gnss_error:.2f} m)")
+    assert ate["recoveries"] == 0
+    assert ate["isam2"] < gnss_error
+    assert ate["isam2"] < ate["ekf"]
