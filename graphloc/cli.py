@@ -328,6 +328,90 @@ def node(
              reorder_window=reorder_window, argv=[sys.argv[0], *ctx.args])
 
 
+@app.command()
+@_cli_errors
+def batch(
+    logs: Annotated[list[str], typer.Argument(help="logs: ROS 1 .bag, ROS 2 bag folders, .mcap")],
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", "-c",
+                     help="one configuration for every log (default: <log stem>.yaml beside "
+                          "each log, as `graphloc simulate` writes it)"),
+    ] = None,
+    estimators: Annotated[str, typer.Option(help="comma-separated names")] = "ekf",
+    grid: Annotated[
+        list[str] | None,
+        typer.Option("--grid", help="KEY=V1,V2,...: each combination of the grid's values is "
+                                    "one parameter set (ekf.frequency=30,50; "
+                                    "sensors.gnss.covariance=[1,1,4],[4,4,16])"),
+    ] = None,
+    reference: Annotated[
+        str | None,
+        typer.Option(help="as for compare; {stem} and {dir} stand for each log's "
+                          "(e.g. '{dir}/{stem}.truth.tum' or /ground_truth)"),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(help="tcp://HOST:PORT of a running Dask scheduler "
+                          "(default: a local cluster on 127.0.0.1)"),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(help="local cluster workers (default: one per core; 0: no Dask, serial)"),
+    ] = None,
+    drop: DropOpt = None,
+    output: OutOpt = Path("batch"),
+) -> None:
+    """Many logs x estimators x parameter sets as Dask tasks: one table and one report."""
+    from graphloc.distributed import expand_grid, parse_grid_option, run_batch
+
+    names = [n.strip() for n in estimators.split(",") if n.strip()]
+    grid_map = dict(parse_grid_option(g) for g in grid or [])
+    total = len(logs) * len(expand_grid(grid_map)) * len(names)
+    failed = 0
+    with _progress() as bar:
+        task = bar.add_task(f"{total} runs", total=total)
+
+        def done(t, r) -> None:
+            nonlocal failed
+            if not r.ok:
+                failed += 1
+                console.print(f"[red]failed[/] {t.label}: {r.error}", highlight=False)
+            bar.update(task, advance=1,
+                       description=f"{total} runs" + (f", {failed} failed" if failed else ""))
+
+        result = run_batch(logs, config, names, grid_map or None, output, scheduler=scheduler,
+                           workers=workers, reference=reference, drops=drop or (),
+                           progress=done)
+    _print_batch(result)
+    if result.failures:
+        raise typer.Exit(1)
+
+
+def _print_batch(result) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"{len(result.results)} runs in {result.seconds:.1f} s "
+                        f"on {result.scheduler}")
+    for col in ("log", "params", "estimate", "ATE RMSE (m)", "final (m)", "RTF"):
+        table.add_column(col, justify="left" if col in ("log", "params", "estimate")
+                         else "right")
+    for row in result.rows:
+        if row["status"] != "ok":
+            continue
+        label = row["estimator"] + (" (smoothed)" if row["trajectory"] == "smoothed" else "")
+        ate, drift = row.get("ate_rmse_m"), row.get("final_drift_m")
+        table.add_row(Path(row["log"]).name, row["params_id"], label,
+                      "-" if ate is None else f"{ate:.3f}",
+                      "-" if drift is None else f"{drift:.3f}",
+                      f"{row['real_time_factor']:.0f}x")
+    out.print(table)
+    if result.failures:
+        out.print(f"[red]{len(result.failures)} failed[/] (listed in the report)")
+    for key, path in result.files.items():
+        out.print(f"  {key:8s} {path}")
+
+
 def _print_run(result) -> None:
     from rich.table import Table
 

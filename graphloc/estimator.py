@@ -40,14 +40,19 @@ class Estimator(Protocol):
         ...
 
 
-def make_estimator(name: str, config: Config, frames: FrameTree) -> Estimator:
-    """Build an estimator by name. GTSAM is imported only when a smoother is asked for."""
+def make_estimator(name: str, config: Config, frames: FrameTree,
+                   keep_history: bool = True) -> Estimator:
+    """Build an estimator by name. GTSAM is imported only when a smoother is asked for.
+
+    ``keep_history=False`` (a long log, with ``run_estimator(keep_states=False)``): the
+    estimator keeps no online history of its own, only what its final answer needs; its
+    ``trajectory()`` is then empty, and so is the plain EKF's ``finish()``."""
     if name in ("ekf", "ekf_rts"):
         from graphloc.ekf import Ekf
 
-        return Ekf(config, frames, rts=(name == "ekf_rts"))
+        return Ekf(config, frames, rts=(name == "ekf_rts"), keep_history=keep_history)
     if name in ("isam2", "fixed_lag", "batch", "batch_fixed_lag"):
         from graphloc.graph import GraphSmoother
 
-        return GraphSmoother(config, frames, backend=name)
+        return GraphSmoother(config, frames, backend=name, keep_history=keep_history)
     raise ValueError(f"unknown estimator '{name}'; choose from {', '.join(ESTIMATORS)}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import time
+from array import array
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +24,7 @@ import numpy as np
 from graphloc.bagwriter import ODOMETRY, BagWriter
 from graphloc.estimator import OFFLINE, Estimator
 from graphloc.measurements import Measurement
-from graphloc.trajectory import State, Trajectory, TrajectoryWriter
+from graphloc.trajectory import State, Trajectory, TrajectoryFile, TrajectoryWriter
 
 ODOMETRY_TOPIC = "/odometry/filtered"
 
@@ -102,16 +103,22 @@ def run_estimator(
     progress: Callable[[float], None] | None = None,
     frames: tuple[str, str] = ("odom", "base_link"),
     stream_report: Callable[[], dict[str, Any]] | None = None,
+    keep_states: bool = True,
 ) -> RunResult:
     """Feed every measurement to ``estimator``; collect (and write) what it produces.
 
     ``progress`` is called with the stamp of each measurement; ``frames`` are the
     (world, base_link) frame names of the output odometry; ``stream_report`` returns the
     stream's counts (read, passed, dropped and why), asked for once the stream is spent.
+    ``keep_states=False`` keeps no online state in memory (a long log: they come at IMU
+    rate); the result's ``online`` is then the online CSV, read back when first used.
     """
+    if not keep_states and out_dir is None:
+        raise ValueError("keep_states=False needs out_dir: the states are read back from it")
     outputs = _Outputs(out_dir, estimator.name, frames) if out_dir is not None else None
     states: list[State] = []
-    latencies: list[float] = []
+    produced = 0
+    latencies = array("d")  # 8 bytes per update (a list holds a 24-byte float object each)
     t_first = t_last = None
     busy = 0.0
     try:
@@ -125,7 +132,9 @@ def run_estimator(
             busy += elapsed
             if state is not None:
                 latencies.append(elapsed)
-                states.append(state)
+                produced += 1
+                if keep_states:
+                    states.append(state)
                 if outputs:
                     outputs.write(state)
             if progress is not None:
@@ -140,11 +149,11 @@ def run_estimator(
         raise
     smoothed = final if estimator.name in OFFLINE else None
     duration = 0.0 if t_first is None else float(t_last - t_first)
-    lat = np.array(latencies)
+    lat = np.array(latencies, dtype=float)
     summary: dict[str, Any] = {
         "estimator": estimator.name,
         "log_duration_s": duration,
-        "online_states": len(states),
+        "online_states": produced,
         "smoothed_states": None if smoothed is None else len(smoothed),
         "timing": {
             "wall_time_s": busy,
@@ -158,7 +167,8 @@ def run_estimator(
     }
     result = RunResult(
         name=estimator.name,
-        online=Trajectory.from_states(states),
+        online=(Trajectory.from_states(states) if keep_states
+                else TrajectoryFile(outputs.files["online_csv"])),  # type: ignore[union-attr]
         smoothed=smoothed,
         summary=summary,
         latencies=lat,

@@ -100,6 +100,25 @@ class Trajectory:
         )
 
 
+class TrajectoryFile(Trajectory):
+    """A trajectory CSV written by graphloc, read when first used: a long run's online
+    states, which ``run_estimator(keep_states=False)`` does not keep in memory."""
+
+    __slots__ = ("path",)
+
+    def __init__(self, path: str | Path):  # the fields stay unset until first asked for
+        self.path = Path(path)
+
+    def __getattr__(self, name: str) -> object:
+        # Called only for an unset slot: read the file once, then answer.
+        if name not in Trajectory.__slots__:
+            raise AttributeError(name)
+        loaded = read_csv(self.path)
+        for f in Trajectory.__slots__:
+            object.__setattr__(self, f, getattr(loaded, f))
+        return getattr(self, name)
+
+
 def tum_line(state: State) -> str:
     """One TUM row: ``t x y z qx qy qz qw``."""
     values = [state.t, *state.position, *state.orientation]

@@ -19,8 +19,8 @@ NOTEBOOKS = {
             "The withheld fixes measure what each estimator made of the outage."
         ),
         new_code_cell(
-            "from pathlib import Path\n"
-            "from IPython.display import Image, Markdown, display\n\n"
+            "from pathlib import Path\n\n"
+            "from IPython.display import Image, display\n\n"
             "from graphloc.config import load_config\n"
             "from graphloc.estimator import make_estimator\n"
             "from graphloc.evaluation import compare, dropout_windows, load_reference\n"
@@ -83,7 +83,8 @@ NOTEBOOKS = {
             "    measurements = list(stream)\n"
             "    result = compare(\n"
             "        measurements,\n"
-            "        {n: (lambda n=n: make_estimator(n, config, stream.frames)) for n in names},\n"
+            "        {n: (lambda n=n, c=config, f=stream.frames: make_estimator(n, c, f))\n"
+            "         for n in names},\n"
             "        reference=reference_from_topic(sim.log, '/ground_truth'),\n"
             "    )\n"
             "    rows[scenario] = {ev.label: ev.metrics.ate['rmse'] for ev in result.evaluated}"
@@ -122,8 +123,9 @@ NOTEBOOKS = {
             "    run = run_estimator(measurements, make_estimator(name, config, stream.frames))\n"
             "    final = run.final.position[-1]\n"
             "    d = np.linalg.norm(final - expected['final_position'])\n"
-            "    print(f'{name:10s} final {np.round(final, 3)}  {d:.3f} m from robot_localization'\n"
-            "          f\" (tolerance {expected['tolerance']} m), {run.real_time_factor:.0f}x real time\")"
+            "    print(f'{name:10s} final {np.round(final, 3)}  {d:.3f} m from '\n"
+            "          f\"robot_localization (tolerance {expected['tolerance']} m), \"\n"
+            "          f'{run.real_time_factor:.0f}x real time')"
         ),
     ],
 }

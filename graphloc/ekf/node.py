@@ -66,8 +66,12 @@ class SensorStats:
 class Ekf:
     """The robot_localization-style 15-state EKF (``rts=True``: plus an RTS smoother)."""
 
-    def __init__(self, config: Config, frames: FrameTree, rts: bool = False):
+    def __init__(self, config: Config, frames: FrameTree, rts: bool = False,
+                 keep_history: bool = True):
         self.name = "ekf_rts" if rts else "ekf"
+        # The published states, for trajectory() and finish(): ~2 kB each at the timer rate
+        # (views of x and P). ekf_rts needs them (its backward pass); a plain one need not.
+        self.keep_history = keep_history or rts
         self.config = config
         ekf = config.ekf
         initial = ekf.initial_state
@@ -84,6 +88,7 @@ class Ekf:
         self._k = 0  # next tick: t0 + k * period
         self._last_published = -math.inf
         self._states: list[State] = []
+        self._published = 0
         self._history = RtsHistory(ekf.Q, compact=True) if rts else None
         self._nodes: list[int] = []  # RTS node of each published state
         self._finished: Trajectory | None = None
@@ -178,7 +183,7 @@ class Ekf:
         return {
             "estimator": self.name,
             "ticks": self.ticks,
-            "published": len(self._states),
+            "published": self._published,
             "timeout_predictions": self.timeout_predictions,
             "smoother_nodes": 0 if self._history is None else len(self._history),
             "sensors": sensors,
@@ -228,7 +233,9 @@ class Ekf:
         if f.initialized and f.time > self._last_published:
             state = self._state()
             self._last_published = f.time
-            self._states.append(state)
+            self._published += 1
+            if self.keep_history:
+                self._states.append(state)
             if self._history is not None:
                 self._nodes.append(self._history.current)
             return state

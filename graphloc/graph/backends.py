@@ -148,18 +148,33 @@ class BatchFixedLag(_FixedLag):
         super().__init__(cfg)
         p = gtsam.LevenbergMarquardtParams()
         p.setMaxIterations(cfg.batch_max_iterations)
+        # QR, as isam2_params: multifrontal Cholesky finds IMU windows indeterminate.
+        p.setLinearSolverType("MULTIFRONTAL_QR")
         self.solver = gtsam.BatchFixedLagSmoother(cfg.lag, p)
-        self._marginals: gtsam.Marginals | None = None
+        self._marginals: dict[int, np.ndarray] | None = None
 
     def update(self, graph, values, stamps):
         super().update(graph, values, stamps)
         self._marginals = None
 
     def covariance(self, key):
+        # gtsam.Marginals factors the window by Cholesky, which fails where QR does not:
+        # the marginal from the window's dense Jacobian instead (a few hundred columns).
         if self._marginals is None:
-            self._marginals = gtsam.Marginals(self.solver.getFactors(),
-                                              self.solver.calculateEstimate())
-        return self._marginals.marginalCovariance(key)
+            values = self.solver.calculateEstimate()
+            ordering = gtsam.Ordering()
+            dims = []
+            for k in values.keys():
+                ordering.push_back(k)
+                # Pose3 X and bias B: 6 columns; velocity V: 3.
+                dims.append((k, 3 if gtsam.Symbol(k).chr() == ord("v") else 6))
+            a, _ = self.solver.getFactors().linearize(values).jacobian(ordering)
+            cov = np.linalg.pinv(a.T @ a)
+            self._marginals, start = {}, 0
+            for k, n in dims:
+                self._marginals[k] = cov[start:start + n, start:start + n]
+                start += n
+        return self._marginals[key]
 
 
 class Batch(Backend):

@@ -38,7 +38,9 @@ from __future__ import annotations
 import math
 import statistics
 import time
+from array import array
 from collections import Counter, deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -93,8 +95,11 @@ class _Batch:
 class GraphSmoother:
     """GNSS, IMU, odometry, Ackermann, pose: one factor graph, four backends."""
 
-    def __init__(self, config: Config, frames: FrameTree, backend: str = "isam2"):
+    def __init__(self, config: Config, frames: FrameTree, backend: str = "isam2",
+                 keep_history: bool = True):
         self.config = config
+        # The online estimate of every keyframe, for trajectory(); a long run can do without.
+        self.keep_history = keep_history
         self.cfg = config.graph
         self.frames = frames
         self.name = backend
@@ -122,9 +127,9 @@ class GraphSmoother:
         self._last_imu: Imu | None = None
         # Keyframes.
         self.kf: Keyframe | None = None
-        self.keyframes: list[Keyframe] = []
+        self.keyframes: list[Keyframe | None] = []  # None: retired, its estimate smoothed
         self.window: deque[Keyframe] = deque()
-        self._smoothed: dict[int, State] = {}
+        self._smoothed = SmoothedHistory()  # fixed-lag: each state as it left the window
         self._z0 = 0.0
         self._last_reset: tuple[float, np.ndarray] | None = None  # batch dead reckoning
         self._fault = 0
@@ -189,10 +194,9 @@ class GraphSmoother:
                 values = self.backend.estimate()
             except RuntimeError as exc:
                 self._recovered(f"final estimate failed: {exc}")
-        states = []
-        for kf in self.keyframes:
-            if kf.index in self._smoothed:
-                states.append(self._smoothed[kf.index])
+        history = self._smoothed  # the window's final estimates join it: the run is over
+        for index, kf in enumerate(self.keyframes):
+            if kf is None or index in history:
                 continue
             pose, vel = kf.pose, kf.velocity
             if values is not None and values.exists(X(kf.index)):
@@ -200,16 +204,14 @@ class GraphSmoother:
                 if values.exists(V(kf.index)):
                     vel = np.asarray(values.atVector(V(kf.index)))
             cov = kf.covariances.get("x")
-            states.append(make_state(kf.t, pose, vel, kf.omega,
-                                     None if cov is None else pose_covariance_to_ros(pose, cov)))
-        if any(s.pose_covariance is None for s in states):
-            states = [_without_cov(s) for s in states]
-        self._finished = Trajectory.from_states(states)
+            history[index] = make_state(kf.t, pose, vel, kf.omega,
+                                        None if cov is None else pose_covariance_to_ros(pose, cov))
+        self._finished = history.trajectory(range(len(self.keyframes)))
         return self._finished
 
     def trajectory(self) -> Trajectory:
         """The online history: each keyframe's estimate as it was returned."""
-        states = [kf.state for kf in self.keyframes if kf.state is not None]
+        states = [kf.state for kf in self.keyframes if kf is not None and kf.state is not None]
         if any(s.pose_covariance is None for s in states):
             states = [_without_cov(s) for s in states]
         return Trajectory.from_states(states)
@@ -748,7 +750,7 @@ class GraphSmoother:
             # positions and a linear one on velocities. After a long outage Levenberg-
             # Marquardt then starts near the answer, not hundreds of metres off.
             for old in reversed(self.keyframes):
-                if old.t <= t_last:
+                if old is None or old.t <= t_last:
                     break
                 if old is kf:
                     continue
@@ -838,12 +840,23 @@ class GraphSmoother:
             self.keyframes.append(kf)
             self.window.append(kf)
             while self.window and self.window[0].t < kf.t - self.cfg.lag:
-                self.window.popleft()
+                self._retire(self.window.popleft())
         self.kf = kf
         cov = kf.covariances.get("x")
         kf.state = make_state(kf.t, kf.pose, kf.velocity, kf.omega,
                               None if cov is None else pose_covariance_to_ros(kf.pose, cov),
                               kf.covariances.get("v"))
+
+    def _retire(self, kf: Keyframe) -> None:
+        """``kf`` has left the window: drop what only the window needed, its factors
+        (recovery rebuilds from the window; the solver holds its own copy). Fixed-lag has
+        recorded its final estimate: the keyframe goes altogether (a None slot)."""
+        kf.factors = []
+        if kf.index in self._smoothed:
+            # Fixed-lag: its final estimate is recorded, nothing else needs the keyframe.
+            self.keyframes[kf.index] = None
+        elif not self.keep_history:
+            kf.state = None
 
     def _recovered(self, message: str) -> None:
         self.recoveries += 1
@@ -931,6 +944,60 @@ class GraphSmoother:
             for _kind, f in kf.factors:
                 graph.add(f)
         return graph, values, stamps
+
+
+class SmoothedHistory:
+    """Keyframe index -> State, kept as rows of two float64 arrays (t, position, quaternion,
+    velocity, angular velocity | the 6x6 pose covariance): ~410 bytes a keyframe, where a
+    State of six arrays with its keyframe kept for it is ~2 kB. A fixed-lag run's one part
+    that grows with the log."""
+
+    _N = 1 + 3 + 4 + 3 + 3
+
+    def __init__(self) -> None:
+        self._rows = array("d")
+        self._covs = array("d")  # NaN: no covariance
+        self._where = array("q")  # keyframe index -> row, -1: none
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __contains__(self, index: int) -> bool:
+        return 0 <= index < len(self._where) and self._where[index] >= 0
+
+    def __setitem__(self, index: int, s: State) -> None:
+        if index in self:
+            raise KeyError(f"keyframe {index} is recorded already")
+        if index >= len(self._where):
+            self._where.extend([-1] * (index + 1 - len(self._where)))
+        self._where[index] = self._count
+        self._count += 1
+        self._rows.extend([s.t, *s.position, *s.orientation, *s.linear_velocity,
+                           *s.angular_velocity])
+        cov = s.pose_covariance
+        self._covs.extend(np.ravel(cov) if cov is not None else [math.nan] * 36)
+
+    def __getitem__(self, index: int) -> State:
+        if index not in self:
+            raise KeyError(index)
+        k = self._where[index]
+        r = np.array(self._rows[k * self._N:(k + 1) * self._N])
+        cov = np.array(self._covs[k * 36:(k + 1) * 36]).reshape(6, 6)
+        return State(float(r[0]), r[1:4], r[4:8], r[8:11], r[11:14],
+                     None if np.isnan(cov[0, 0]) else cov)
+
+    def trajectory(self, order: Sequence[int]) -> Trajectory:
+        """The states of the keyframes ``order`` names, in that order, as one Trajectory
+        (pose covariances only if every one has them). Recorded in that order (the usual
+        case), its arrays are views of the history's: call this last, after every state."""
+        rows = np.frombuffer(self._rows, dtype=float).reshape(-1, self._N)
+        covs = np.frombuffer(self._covs, dtype=float).reshape(-1, 6, 6)
+        where = np.frombuffer(self._where, dtype=np.int64)[np.asarray(order, dtype=np.int64)]
+        if not np.array_equal(where, np.arange(self._count)):
+            rows, covs = rows[where], covs[where]
+        return Trajectory(rows[:, 0], rows[:, 1:4], rows[:, 4:8], rows[:, 8:11], rows[:, 11:14],
+                          None if np.isnan(covs[:, 0, 0]).any() else covs)
 
 
 _IMU_MOTION = ("vroll", "vpitch", "vyaw", "ax", "ay", "az")

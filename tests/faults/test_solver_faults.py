@@ -100,16 +100,7 @@ def sim_5hz(tmp_path_factory):
     return stream, list(stream), sim_truth(res)
 
 
-# Known bug, outside graphloc/sources: see the report.
-BFL_5HZ = ("needs fix in graphloc/graph/backends.py: BatchFixedLagSmoother's Levenberg-"
-           "Marquardt uses the default (multifrontal Cholesky) linear solver, which finds the "
-           "window 'Indeterminate' near the oldest bias at every update; MULTIFRONTAL_QR "
-           "(and marginals that do not use Cholesky) fix it")
-
-
-@pytest.mark.parametrize("backend", [
-    "isam2", "fixed_lag", "batch",
-    pytest.param("batch_fixed_lag", marks=pytest.mark.xfail(strict=True, reason=BFL_5HZ))])
+@pytest.mark.parametrize("backend", ["isam2", "fixed_lag", "batch", "batch_fixed_lag"])
 def test_no_recovery_needed_on_a_clean_drive(sim_5hz, backend):
     """A clean drive never needs the recovery path, and the smoother follows the truth."""
     stream, ms, truth = sim_5hz
