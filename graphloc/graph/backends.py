@@ -139,6 +139,9 @@ class FixedLag(_FixedLag):
         return self.solver.marginalCovariance(key)
 
 
+INFORMATION_FLOOR = 1e-9  # smallest eigenvalue of a window's information matrix
+
+
 class BatchFixedLag(_FixedLag):
     """BatchFixedLagSmoother has no marginalCovariance in this wheel: Marginals of its window."""
 
@@ -169,7 +172,11 @@ class BatchFixedLag(_FixedLag):
                 # Pose3 X and bias B: 6 columns; velocity V: 3.
                 dims.append((k, 3 if gtsam.Symbol(k).chr() == ord("v") else 6))
             a, _ = self.solver.getFactors().linearize(values).jacobian(ordering)
-            cov = np.linalg.pinv(a.T @ a)
+            # Inverse information by eigen-decomposition: symmetric positive definite by
+            # construction; a direction the window does not observe gets a huge variance
+            # (1 / floor), not the zero a pseudo-inverse would claim.
+            w, v = np.linalg.eigh(a.T @ a)
+            cov = (v / np.maximum(w, INFORMATION_FLOOR)) @ v.T
             self._marginals, start = {}, 0
             for k, n in dims:
                 self._marginals[k] = cov[start:start + n, start:start + n]
