@@ -39,14 +39,16 @@ class Backend:
                stamps: dict[int, float]) -> None:
         raise NotImplementedError
 
+    # The incremental solvers (ISAM2 and both fixed-lag smoothers) answer these for one
+    # key without computing every value; Batch overrides them.
     def pose(self, key: int) -> gtsam.Pose3:
-        raise NotImplementedError
+        return self.solver.calculateEstimatePose3(key)
 
     def velocity(self, key: int) -> np.ndarray:
-        raise NotImplementedError
+        return np.asarray(self.solver.calculateEstimateVector(key))
 
     def bias(self, key: int) -> gtsam.imuBias.ConstantBias:
-        raise NotImplementedError
+        return self.solver.calculateEstimateConstantBias(key)
 
     def covariance(self, key: int) -> np.ndarray | None:
         return None
@@ -69,15 +71,6 @@ class Isam2(Backend):
 
     def update(self, graph, values, stamps):
         self.solver.update(graph, values)
-
-    def pose(self, key):
-        return self.solver.calculateEstimatePose3(key)
-
-    def velocity(self, key):
-        return np.asarray(self.solver.calculateEstimateVector(key))
-
-    def bias(self, key):
-        return self.solver.calculateEstimateConstantBias(key)
 
     def covariance(self, key):
         return self.solver.marginalCovariance(key)
@@ -114,15 +107,6 @@ class _FixedLag(Backend):
     def leaving(self, t_new):
         horizon = t_new - self.lag
         return [k for k, t in self._stamps.items() if t < horizon]
-
-    def pose(self, key):
-        return self.solver.calculateEstimatePose3(key)
-
-    def velocity(self, key):
-        return np.asarray(self.solver.calculateEstimateVector(key))
-
-    def bias(self, key):
-        return self.solver.calculateEstimateConstantBias(key)
 
     def estimate(self):
         return self.solver.calculateEstimate()
