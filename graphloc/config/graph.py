@@ -40,6 +40,9 @@ class GraphConfig(Model):
     # GNSS position sigma (m, isotropic) replacing the fixes' covariance (None: the
     # sensor's or the message's), for logs whose covariance is a placeholder.
     gnss_sigma: float | None = None
+    # The GNSS gate (the sensor's pose_rejection_threshold, as the EKF's) lets fixes in again
+    # after rejecting every one for this long (s): a gate must not lock a drifted estimate out.
+    gnss_gate_reacquire: float = 10.0
     # Start-up: GNSS heading needs this much antenna motion between two fixes.
     heading_baseline: float = 5.0  # m
     gravity_window: float = 1.0  # s of IMU averaged for roll/pitch at start-up

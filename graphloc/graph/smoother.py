@@ -109,6 +109,7 @@ class GraphSmoother:
         imus = [s for s in config.sensors if s.kind == "imu" and _fuses_any(s, _IMU_MOTION)]
         self.imu_sensor: Sensor | None = imus[0] if imus else None
         self.gnss_configured = any(s.kind == "gnss" for s in config.sensors)
+        self._gate_rejecting_since: dict[str, float] = {}  # sensor -> first rejected stamp
         self.position_configured = self.gnss_configured or any(
             s.kind in ("pose", "odometry") and _fuses_any(s, ("x", "y")) for s in config.sensors)
         self.heading_sensor = next((s for s in config.sensors if s.kind in
@@ -539,6 +540,9 @@ class GraphSmoother:
         arm = self._transform(self._frame(sensor, m.frame_id)).translation
         cov = self._gnss_cov(m, sensor)
         pos = np.asarray(m.position, float)
+        if not self._gnss_gate(m.t, pos, arm, cov, sensor):
+            self._count(sensor.name, "rejected by gate")
+            return self._predicted(m.t)
         self._count(sensor.name, "fused")
 
         def build(key: int, shift: np.ndarray) -> tuple[str, gtsam.NonlinearFactor]:
@@ -546,6 +550,31 @@ class GraphSmoother:
                                          sensor.robust_kernel_width)
 
         return self._absolute(m.t, [build], antenna=(pos, arm))
+
+    def _gnss_gate(self, t: float, pos: np.ndarray, arm: np.ndarray, cov: np.ndarray,
+                   sensor: Sensor) -> bool:
+        """The EKF's Mahalanobis gate: the fix against the antenna position predicted at its
+        stamp, with the last keyframe's position covariance plus the fix's. After rejecting
+        everything for ``gnss_gate_reacquire`` s it lets fixes in again."""
+        threshold = sensor.pose_rejection_threshold
+        state = self.kf.state
+        if not math.isfinite(threshold) or state is None or state.pose_covariance is None:
+            return True
+        self._advance(t)
+        pred = self._predict_pose(t)
+        innovation = pos - (pred.translation() + pred.rotation().matrix() @ arm)
+        s = state.pose_covariance[:3, :3] + cov
+        passed = float(innovation @ np.linalg.solve(s, innovation)) <= threshold**2
+        since = self._gate_rejecting_since.get(sensor.name)
+        if passed:
+            self._gate_rejecting_since.pop(sensor.name, None)
+        elif since is None:
+            self._gate_rejecting_since[sensor.name] = t
+        elif t - since >= self.cfg.gnss_gate_reacquire:
+            self._count(sensor.name, "let in after the gate rejected all for too long")
+            self._gate_rejecting_since.pop(sensor.name, None)
+            return True
+        return passed
 
     def _pose(self, m: Pose, sensor: Sensor) -> State | None:
         extra = self._pose_factors(sensor, m.position, m.orientation, m.covariance)
