@@ -876,6 +876,15 @@ class GraphSmoother:
                               None if cov is None else pose_covariance_to_ros(kf.pose, cov),
                               kf.covariances.get("v"))
 
+    def _insert_state(self, kf: Keyframe, values: gtsam.Values, stamps: dict) -> None:
+        """A keyframe's last estimate as the values (and fixed-lag stamps) of a rebuild."""
+        values.insert(X(kf.index), kf.pose)
+        stamps[X(kf.index)] = kf.t
+        if self.imu is not None:
+            values.insert(V(kf.index), kf.velocity)
+            values.insert(B(kf.index), kf.bias)
+            stamps.update({V(kf.index): kf.t, B(kf.index): kf.t})
+
     def _retire(self, kf: Keyframe) -> None:
         """``kf`` has left the window: drop what only the window needed, its factors
         (recovery rebuilds from the window; the solver holds its own copy). Fixed-lag has
@@ -930,12 +939,7 @@ class GraphSmoother:
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
         for f in self._priors(kf, loose=False):
             graph.add(f)
-        values.insert(X(kf.index), kf.pose)
-        stamps[X(kf.index)] = kf.t
-        if self.imu is not None:
-            values.insert(V(kf.index), kf.velocity)
-            values.insert(B(kf.index), kf.bias)
-            stamps.update({V(kf.index): kf.t, B(kf.index): kf.t})
+        self._insert_state(kf, values, stamps)
         self.backend.update(graph, values, stamps)
         self.window.clear()
         self._accept(_Batch(batch.t, batch.keyframe, [], gtsam.Values(), {}), kf)
@@ -963,12 +967,7 @@ class GraphSmoother:
         for f in self._priors(first, loose=False):
             graph.add(f)
         for kf in window:
-            values.insert(X(kf.index), kf.pose)
-            stamps[X(kf.index)] = kf.t
-            if self.imu is not None:
-                values.insert(V(kf.index), kf.velocity)
-                values.insert(B(kf.index), kf.bias)
-                stamps.update({V(kf.index): kf.t, B(kf.index): kf.t})
+            self._insert_state(kf, values, stamps)
         for kf in window[1:]:
             for _kind, f in kf.factors:
                 graph.add(f)
