@@ -49,6 +49,17 @@ def gnss_factor(
                               model)
 
 
+def _unfused_free(cov: np.ndarray, fused: tuple[bool, ...]) -> np.ndarray:
+    """A copy of ``cov`` whose unfused axes are uncorrelated and get a huge variance."""
+    c = np.array(cov, dtype=float)
+    for i, on in enumerate(fused):
+        if not on:
+            c[i, :] = 0.0
+            c[:, i] = 0.0
+            c[i, i] = BIG_VARIANCE
+    return c
+
+
 def rotation_prior(
     key: int, rot: gtsam.Rot3, cov_rpy: np.ndarray, fused: tuple[bool, bool, bool],
     guess: gtsam.Rot3 | None = None,
@@ -64,12 +75,7 @@ def rotation_prior(
         g = [guess.roll(), guess.pitch(), guess.yaw()]
         r, p, y = (m[i] if fused[i] else g[i] for i in range(3))
         rot = gtsam.Rot3.Ypr(y, p, r)
-    c = np.array(cov_rpy, dtype=float)
-    for i, on in enumerate(fused):
-        if not on:
-            c[i, :] = 0.0
-            c[:, i] = 0.0
-            c[i, i] = BIG_VARIANCE
+    c = _unfused_free(cov_rpy, fused)
     return gtsam.PoseRotationPrior3D(key, rot, gaussian(rpy_covariance_to_body(rot, c)))
 
 
@@ -77,12 +83,7 @@ def translation_prior(
     key: int, position: np.ndarray, cov: np.ndarray, fused: tuple[bool, bool, bool]
 ) -> gtsam.NonlinearFactor:
     """Prior on a pose's world position; unfused axes get a huge variance."""
-    c = np.array(cov, dtype=float)
-    for i, on in enumerate(fused):
-        if not on:
-            c[i, :] = 0.0
-            c[:, i] = 0.0
-            c[i, i] = BIG_VARIANCE
+    c = _unfused_free(cov, fused)
     return gtsam.PoseTranslationPrior3D(key, np.asarray(position, float), gaussian(c))
 
 
