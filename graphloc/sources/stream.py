@@ -162,6 +162,19 @@ def check_drops(drops: Iterable[Drop], config: Config) -> tuple[Drop, ...]:
     return out
 
 
+def _repair_variances(v: np.ndarray, findings: list[str]) -> np.ndarray:
+    """Variances the robot_localization way: negative ones by their absolute value, tiny
+    ones floored at COVARIANCE_FLOOR (a new array; counts what it changed)."""
+    v = np.array(v, dtype=float)
+    if (v < 0).any():
+        findings.append("covariance_negative")
+        v = np.abs(v)
+    if (v < COVARIANCE_FLOOR).any():
+        findings.append("covariance_floored")
+        v = np.maximum(v, COVARIANCE_FLOOR)
+    return v
+
+
 def _repair_covariance(cov: np.ndarray, findings: list[str]) -> np.ndarray | None:
     """A finite covariance repaired the robot_localization way, or None if it is unusable."""
     d = cov.diagonal()
@@ -174,13 +187,7 @@ def _repair_covariance(cov: np.ndarray, findings: list[str]) -> np.ndarray | Non
     if np.abs(cov - cov.T).max() > 1e-9 * scale:
         findings.append("covariance_symmetrized")
     cov = 0.5 * (cov + cov.T)  # exact symmetry, also for rounding-level asymmetry
-    diag = np.diag(cov).copy()
-    if (diag < 0).any():
-        findings.append("covariance_negative")
-        diag = np.abs(diag)
-    if (diag < COVARIANCE_FLOOR).any():
-        findings.append("covariance_floored")
-        diag = np.maximum(diag, COVARIANCE_FLOOR)
+    diag = _repair_variances(np.diag(cov), findings)
     np.fill_diagonal(cov, diag)
     off = cov - np.diag(diag)
     # A diagonal matrix with a positive diagonal is positive definite; only check the rest.
@@ -231,12 +238,7 @@ def validate(m: Measurement, findings: list[str]) -> Measurement | None:
         v = np.array([m.speed_variance, m.steering_variance])
         if np.abs(v).max() > COVARIANCE_ABSURD:
             findings.append("covariance_absurd")
-        if (v < 0).any():
-            findings.append("covariance_negative")
-            v = np.abs(v)
-        if (v < COVARIANCE_FLOOR).any():
-            findings.append("covariance_floored")
-            v = np.maximum(v, COVARIANCE_FLOOR)
+        v = _repair_variances(v, findings)
         return dataclasses.replace(m, speed_variance=float(v[0]), steering_variance=float(v[1]))
 
     changes: dict[str, Any] = {}
