@@ -30,8 +30,6 @@ app = typer.Typer(
 console = Console(stderr=True)
 out = Console(width=max(shutil.get_terminal_size().columns, 110))
 
-PROJECT_CONFIG = Path(__file__).resolve().parents[1] / "config"
-
 LogArg = Annotated[str, typer.Argument(help="ROS 1 .bag, ROS 2 bag folder, .mcap, or 'kitti'")]
 ConfigOpt = Annotated[
     Path | None,
@@ -88,7 +86,9 @@ def _load(log: str, config: Path | None, transforms: Path | None, node: str | No
     if config is None:
         if log != "kitti":
             raise GraphlocError("a configuration is needed: --config FILE", key="--config")
-        config = PROJECT_CONFIG / "kitti.yaml"
+        from graphloc.sources.kitti import kitti_config_path
+
+        config = kitti_config_path()
     return load_config(config, static_transforms=transforms, node=node)
 
 
