@@ -1,14 +1,17 @@
 """Factor-graph smoother speed on the KITTI drive: real-time factor and update latency.
 
-Per backend: the whole drive (IMU 100 Hz, GPS 1 Hz, config/kitti.yaml's keyframes) is read into
-memory first, then fed one measurement at a time; only the estimator is timed (process()
-for every measurement, then finish()). Latencies: one keyframe update (solver update,
-reading the newest state and its marginals) and one process() call.
+Per backend: the whole drive (IMU 100 Hz, GPS 1 Hz, keyframes every 0.1 s: the targets'
+setting, not config/kitti.yaml's 0.5 s) is read into memory first, then fed one measurement
+at a time; only the estimator is timed (process() for every measurement, then finish()).
+Latencies: one keyframe update (solver update, reading the newest state and its marginals)
+and one process() call.
 
     .venv/bin/python benchmarks/bench_graph.py [--backends isam2,fixed_lag] [--noise config]
 
 Targets: isam2 and fixed_lag >= 100x real time with p99 update <= 10 ms; batch over the
-whole log < 10 s. Prints a table and writes benchmarks/results/graph.json.
+whole log < 10 s. batch_fixed_lag (no target; Levenberg-Marquardt over the window at every
+update) takes minutes at 0.1 s keyframes: ask for it with --backends.
+Prints a table and writes benchmarks/results/graph.json.
 """
 
 from __future__ import annotations
@@ -27,7 +30,6 @@ from graphloc.graph import GraphSmoother
 from graphloc.sources import open_stream
 
 ROOT = Path(__file__).resolve().parents[1]
-BACKENDS = ("isam2", "fixed_lag", "batch", "batch_fixed_lag")
 # config/kitti.yaml's IMU noise is what the KITTI tests use; "metadata" is the drive's
 # metadata file's (far stiffer, see the YAML comment).
 METADATA = ImuNoise(accel_noise_density=0.01, gyro_noise_density=0.000175,
@@ -71,10 +73,10 @@ def bench(backend: str, config, frames, measurements) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--backends", default=",".join(BACKENDS))
+    parser.add_argument("--backends", default="isam2,fixed_lag,batch")
     parser.add_argument("--noise", choices=("config", "metadata"), default="config")
-    parser.add_argument("--keyframe-period", type=float, default=None,
-                        help="override config/kitti.yaml's graph.keyframe_period")
+    parser.add_argument("--keyframe-period", type=float, default=0.1,
+                        help="the project's 0.1 s by default; 0: config/kitti.yaml's")
     parser.add_argument("--no-covariances", action="store_true",
                         help="skip the marginal covariances (pose covariance of each State)")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" /
@@ -86,7 +88,7 @@ def main() -> None:
         config = config.model_copy(update={"sensors": tuple(
             s.model_copy(update={"imu_noise": METADATA}) if s.kind == "imu" else s
             for s in config.sensors)})
-    if args.keyframe_period is None:
+    if not args.keyframe_period:
         args.keyframe_period = config.graph.keyframe_period
     config = config.model_copy(update={"graph": config.graph.model_copy(
         update={"keyframe_period": args.keyframe_period,

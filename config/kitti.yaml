@@ -52,8 +52,10 @@ graph:
   # The fixes agree with the IMU to 0.08 m RMS over 1 s (3-D, IMU error included), so
   # their noise is at most ~0.05 m an axis, not the 0.26 m of the covariance above.
   gnss_sigma: 0.05
-  # A car: no sideways or vertical velocity of the OXTS unit (x forward, y left, z up),
-  # up to tyre slip and the lever arm between the unit and the rear axle.
+  # A car: the OXTS unit (x forward, y left, z up) moves along the chord of its path, up
+  # to tyre slip and the lever arm between the unit and the rear axle (m/s per sqrt(Hz)).
+  # Tighter (0.05) helps the 60 s GPS gap (6.3 m smoothed) and hurts the alternate-fix
+  # test (0.128 m); looser (0.3) the reverse (10.2 m, 0.101 m).
   nonholonomic_sigma: 0.1
   nonholonomic_vertical_sigma: 0.1
   # IMU preintegration carries 0.5 s as well as 0.1 s; 5x fewer states to solve.

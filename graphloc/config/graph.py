@@ -23,7 +23,9 @@ class GraphConfig(Model):
     relinearize_skip: int = 10
     # Only look for relinearization along the path the new factors touch (cheaper updates).
     partial_relinearization_check: bool = True
-    wildfire_threshold: float = 0.001  # back-substitution stops below this change
+    # Back-substitution stops below this change. KITTI, 0.1 s keyframes: 0.01 instead of
+    # 0.001 took isam2's p99 update from 7.0 to 1.4 ms, smoothed RMSE unchanged (1 mm).
+    wildfire_threshold: float = 0.01
     batch_max_iterations: int = 100
     # isam2's finish(): full relinearization passes over the whole graph (0: none).
     final_relinearization_iterations: int = 5
@@ -59,8 +61,10 @@ class GraphConfig(Model):
     unfused_twist_sigma: float = 10.0  # m/s or rad/s
     ackermann_out_of_plane_sigma: float = 0.2  # m/s or rad/s
     twist_min_sigma: float = 1e-3  # floor on twist standard deviations
-    # Wheeled vehicles: no sideways (nonholonomic_sigma) or vertical velocity of base_link
-    # (m/s), a factor on each keyframe's pose and velocity (IMU only); None: off.
+    # Wheeled vehicles: base_link moves along the chord of its path, neither sideways
+    # (nonholonomic_sigma) nor vertically: a factor between consecutive keyframes (IMU
+    # only). Densities of white side-slip and vertical velocity, m/s per sqrt(Hz): the
+    # constraint weighs the same at any keyframe period. None: off.
     nonholonomic_sigma: float | None = None
     nonholonomic_vertical_sigma: float = 0.1
     # two_d_mode: a loose prior on z, roll and pitch at every keyframe.
@@ -71,3 +75,7 @@ class GraphConfig(Model):
     # tighter priors when the solver is rebuilt) cost two more calls per keyframe.
     covariances: bool = True
     velocity_bias_covariances: bool = False
+    # Fixed-lag smoothed states: each one's marginal as it leaves the window (~1 ms a state,
+    # 5 s lag, 0.1 s keyframes: more than the update itself); off: its online covariance,
+    # as for isam2's and batch's smoothed states.
+    smoothed_covariances: bool = False

@@ -6,6 +6,8 @@ IMU bias.
 
 from __future__ import annotations
 
+import math
+
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, V, X
@@ -109,28 +111,33 @@ def between_factor(
     return gtsam.BetweenFactorPose3(key_from, key_to, increment, gaussian(cov))
 
 
-def nonholonomic_factor(pose_key: int, velocity_key: int, sigma_lateral: float,
-                        sigma_vertical: float) -> gtsam.NonlinearFactor:
-    """A wheeled vehicle neither slides sideways nor leaves the road: base_link's velocity in
-    its own frame, R^T v, has (almost) no y and z component.
+def nonholonomic_factor(key_from: int, key_to: int, rotation: gtsam.Rot3, distance: float,
+                        dt: float, sigma_lateral: float, sigma_vertical: float,
+                        ) -> gtsam.NonlinearFactor:
+    """A wheeled vehicle neither slides sideways nor leaves the road: from one keyframe to
+    the next, base_link moves along the chord of its path and not across it.
 
-    Error e = [R^T v]_(y, z). With GTSAM's right perturbation R Exp(theta),
-    R^T v -> R^T v + [R^T v]x theta, so d e / d theta = rows y, z of skew(R^T v), and
-    d e / d v = rows y, z of R^T (the pose's translation does not enter). A Python
-    CustomFactor (no native one does this); one per keyframe.
+    On an arc about a fixed axis that turns the body by ``rotation`` (the preintegrated
+    gyro increment), the chord lies along the body's x axis turned by half the rotation,
+    Exp(phi / 2) e_x. A BetweenFactorPose3 measuring (rotation, distance along the chord)
+    whose information acts only across the chord: the along-chord distance and the rotation
+    are left to the other factors (both get a huge variance). The error's translation is in
+    the end keyframe's frame, where the chord frame's axes are the columns of Exp(-phi / 2).
+
+    ``sigma_*`` are densities (m/s per sqrt(Hz)) of a white side-slip and vertical velocity,
+    so the constraint is worth the same whatever the keyframe period: sigma * sqrt(dt) m.
+    Native (~2 us a linearization, relinearized by the solver); a Python CustomFactor on
+    R^T v made ISAM2 updates and batch optimization of KITTI at 0.1 s keyframes 10-70x slower.
     """
-    model = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_lateral, sigma_vertical]))
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
-        r = values.atPose3(pose_key).rotation().matrix()
-        v = values.atVector(velocity_key)
-        vb = r.T @ v
-        if jacobians is not None:
-            skew = np.array([[0.0, -vb[2], vb[1]], [vb[2], 0.0, -vb[0]], [-vb[1], vb[0], 0.0]])
-            jp = np.zeros((2, 6))
-            jp[:, :3] = skew[1:]
-            jacobians[0] = jp
-            jacobians[1] = r.T[1:]
-        return vb[1:]
-
-    return gtsam.CustomFactor(model, [pose_key, velocity_key], error)
+    phi = gtsam.Rot3.Logmap(rotation)
+    half = gtsam.Rot3.Expmap(phi / 2).matrix()
+    axes = gtsam.Rot3.Expmap(-phi / 2).matrix()  # chord, lateral, vertical in the end frame
+    span = math.sqrt(max(dt, 1e-3))
+    inverse_variances = [1.0 / BIG_VARIANCE, 1.0 / (sigma_lateral * span) ** 2,
+                         1.0 / (sigma_vertical * span) ** 2]
+    info = np.zeros((6, 6))
+    info[:3, :3] = np.eye(3) / BIG_VARIANCE
+    info[3:, 3:] = (axes * inverse_variances) @ axes.T
+    measured = gtsam.Pose3(rotation, distance * half[:, 0])
+    return gtsam.BetweenFactorPose3(key_from, key_to, measured,
+                                    gtsam.noiseModel.Gaussian.Information(info))

@@ -698,6 +698,13 @@ class GraphSmoother:
                     X(prev.index), V(prev.index), X(i), V(i), B(prev.index), B(i),
                     self.imu.pim), i))
                 motion = True
+                if self.cfg.nonholonomic_sigma is not None:
+                    # The gyro's rotation over the interval, bias-corrected at its start.
+                    moved = prev.pose.transformTo(pose.translation())
+                    batch.factors.append(("nonholonomic", F.nonholonomic_factor(
+                        X(prev.index), X(i), self.imu.pim.deltaRij(), float(moved[0]),
+                        t - prev.t, self.cfg.nonholonomic_sigma,
+                        self.cfg.nonholonomic_vertical_sigma), i))
             else:
                 batch.factors.extend((k, f, i) for k, f in self._imu_outage(prev, i, vel, t))
         for integ in self.twists.values():
@@ -713,10 +720,6 @@ class GraphSmoother:
                 batch.factors.append(("ackermann", F.between_factor(X(prev.index), X(i), inc, cov),
                                       i))
                 motion = True
-        if self.cfg.nonholonomic_sigma is not None and self.imu is not None:
-            batch.factors.append(("nonholonomic", F.nonholonomic_factor(
-                X(i), V(i), self.cfg.nonholonomic_sigma, self.cfg.nonholonomic_vertical_sigma),
-                i))
         if not motion:
             # Nothing moved us since the last keyframe: a loose "stay" link keeps the graph
             # connected (never an unconstrained variable in the solver).
@@ -837,7 +840,8 @@ class GraphSmoother:
         try:
             pose = self.backend.pose(X(index))
             vel = self.backend.velocity(V(index)) if self.imu is not None else kf.velocity
-            cov = self.backend.covariance(X(index)) if self.cfg.covariances else None
+            cov = (self.backend.covariance(X(index)) if self.cfg.smoothed_covariances
+                   else kf.covariances.get("x")) if self.cfg.covariances else None
         except (RuntimeError, IndexError):
             pose, vel, cov = kf.pose, kf.velocity, kf.covariances.get("x")
         self._smoothed[index] = make_state(kf.t, pose, vel, kf.omega,

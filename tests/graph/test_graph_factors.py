@@ -198,6 +198,39 @@ def test_planar_prior_holds_z_roll_pitch_only():
     np.testing.assert_allclose([p.x(), p.y(), p.rotation().yaw()], [4.0, 7.0, 0.9], atol=0.02)
 
 
+def test_nonholonomic_factor_puts_the_next_pose_on_the_chord_of_the_arc():
+    # A car turning 0.4 rad on a circle of radius 10 m: the chord from the start is
+    # 2 r sin(0.2) long, 0.2 rad (half the turn) left of the start heading.
+    turn, radius = 0.4, 10.0
+    chord = 2 * radius * math.sin(turn / 2)
+    end = np.array([chord * math.cos(turn / 2), chord * math.sin(turn / 2), 0.0])
+    graph = gtsam.NonlinearFactorGraph()
+    tight = gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), tight))
+    # Elsewhere: the end heading (the gyro) and how far along x the car got; y and z free.
+    graph.add(gtsam.PoseRotationPrior3D(X(1), gtsam.Rot3.Rz(turn),
+                                        gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)))
+    graph.add(gtsam.PoseTranslationPrior3D(X(1), np.array([end[0], 0.0, 0.0]),
+                                           gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e3, 1e3])))
+    graph.add(F.nonholonomic_factor(X(0), X(1), gtsam.Rot3.Rz(turn), distance=3.0, dt=0.5,
+                                    sigma_lateral=0.05, sigma_vertical=0.05))
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3())
+    values.insert(X(1), gtsam.Pose3(gtsam.Rot3.Rz(0.3), np.array([3.0, 2.0, 1.0])))
+    p = _solve(graph, values).atPose3(X(1))
+    np.testing.assert_allclose(p.translation(), end, atol=1e-3)  # y = 0.7947 m, z = 0
+
+
+def test_nonholonomic_factor_is_a_density_and_leaves_the_along_track_free():
+    f = F.nonholonomic_factor(X(0), X(1), gtsam.Rot3(), distance=1.0, dt=0.25,
+                              sigma_lateral=0.2, sigma_vertical=0.4)
+    cov = np.linalg.inv(f.noiseModel().information())
+    # Straight motion: the end frame's axes are the chord frame's; sigma * sqrt(dt).
+    np.testing.assert_allclose(cov[4, 4], (0.2 * 0.5) ** 2, rtol=1e-9)
+    np.testing.assert_allclose(cov[5, 5], (0.4 * 0.5) ** 2, rtol=1e-9)
+    assert cov[3, 3] >= 1e5 and min(np.diag(cov)[:3]) >= 1e5  # along-track and rotation free
+
+
 def test_pose_covariance_to_ros_turns_the_position_block_into_the_world():
     pose = gtsam.Pose3(gtsam.Rot3.Rz(math.pi / 2), np.zeros(3))
     cov = np.zeros((6, 6))

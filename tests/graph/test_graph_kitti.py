@@ -86,15 +86,16 @@ def test_alternate_fixes_smoothing_beats_filtering(alternate):
     assert smoothed < online / 2  # smoothing must clearly beat filtering
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.314 m online (median 0.14 m; "
+@pytest.mark.xfail(strict=True, reason="measured 0.303 m online (median 0.12 m; "
                    "isam2, config/kitti.yaml); target 0.25 m")
 def test_alternate_fixes_online_target(alternate):
     online, _, _ = _alternate_rmse(alternate)
     assert online < 0.25  # project target
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.114 m smoothed (median 0.04 m, "
-                   "a few fixes off by 0.5-0.7 m dominate); target 0.10 m")
+@pytest.mark.xfail(strict=True, reason="measured 0.110 m smoothed (median 0.04 m, "
+                   "0.07 m without the 5 worst: fixes in turns, off by 0.5-0.6 m); "
+                   "target 0.10 m")
 def test_alternate_fixes_smoothed_target(alternate):
     _, smoothed, _ = _alternate_rmse(alternate)
     assert smoothed < 0.10  # project target
@@ -124,9 +125,9 @@ def test_gap_smoothed_beats_online(gap):
     assert fl <= isam * 1.02 + 0.05  # same online information, same prediction
 
 
-@pytest.mark.xfail(strict=True, reason="measured 6.89 m smoothed (isam2 and batch): "
-                   "the IMU-integrated speed is ~1 m/s low after a turn and acceleration at "
-                   "201-208 s; target 3 m")
+@pytest.mark.xfail(strict=True, reason="measured 7.20 m (isam2), 6.98 m (batch) "
+                   "smoothed: the IMU-integrated speed is ~1 m/s low after the turn and "
+                   "acceleration at 201-208 s; target 3 m")
 @pytest.mark.parametrize("name", ["isam2", "batch"])
 def test_gap_smoothed_target(gap, name):
     _, smoothed = _gap_rmse(gap, name)
