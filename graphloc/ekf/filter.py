@@ -23,6 +23,9 @@ from __future__ import annotations
 
 import math
 import warnings
+from math import cos as _cos  # (module globals: a cheaper lookup in transition())
+from math import sin as _sin
+from math import tan as _tan
 
 import numpy as np
 
@@ -135,9 +138,9 @@ def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
     px, py, pz, r, p, y, vx, vy, vz, wr, wp, wy, ax, ay, az = x.tolist()
     # rotation_and_derivatives and _mv written out: this runs once per message. Products
     # are formed left to right as there, so the numbers are the same to the last bit.
-    cr, sr = math.cos(r), math.sin(r)
-    cp, sp = math.cos(p), math.sin(p)
-    cy, sy = math.cos(y), math.sin(y)
+    cr, sr = _cos(r), _sin(r)
+    cp, sp = _cos(p), _sin(p)
+    cy, sy = _cos(y), _sin(y)
     cysp, sysp, cycp, sycp = cy * sp, sy * sp, cy * cp, sy * cp
     r00, r01, r02 = cycp, cysp * sr - sy * cr, cysp * cr + sy * sr
     r10, r11, r12 = sycp, sysp * sr + cy * cr, sysp * cr - cy * sr
@@ -146,7 +149,7 @@ def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
     d0, d1, d2 = vx * dt + ax * h, vy * dt + ay * h, vz * dt + az * h  # body displacement
     m0 = r00 * d0 + r01 * d1 + r02 * d2  # R d
     m1 = r10 * d0 + r11 * d1 + r12 * d2
-    tp = math.tan(p)
+    tp = _tan(p)
     cpi = 1.0 / cp
     srtp, crtp = sr * tp, cr * tp
     srwp_crwy = sr * wp + cr * wy
@@ -198,6 +201,10 @@ class Filter:
         self.initialized = False
         self.dynamic_process_noise = dynamic_process_noise
         self._F = _EYE.copy()  # the Jacobian, refilled in place by every prediction
+        self._Ft = self._F.T  # a view: follows the refills
+        # The last R that correct() found floored already (sensors hand out the same cached
+        # R for a repeated covariance, and nothing writes into an R): saves re-checking it.
+        self._rm_ok: np.ndarray | None = None
 
     def process_noise(self) -> tuple[np.ndarray, float]:
         """Q, and the factor its pose block was scaled by (dynamic_process_noise_covariance:
@@ -217,7 +224,9 @@ class Filter:
             q, scale = self.process_noise()
         else:
             q, scale = self.Q, 1.0
-        self.P = f.dot(self.P).dot(f.T) + dt * q
+        p = f.dot(self.P).dot(self._Ft)
+        p += dt * q  # in place: p is new (the P it replaces may be held by a published state)
+        self.P = p
         return f, scale
 
     def innovation(self, idx: np.ndarray, z: np.ndarray, angle_pos: tuple[int, ...] | None,
@@ -253,9 +262,12 @@ class Filter:
                 lever: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2. Returns whether it was fused."""
-        if min(rm.diagonal().tolist()) < FLOOR:  # negative variances flip, tiny ones floor
-            rm = rm.copy()
-            np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
+        if rm is not self._rm_ok:
+            if min(rm.diagonal().tolist()) < FLOOR:  # negative variances flip, tiny ones floor
+                rm = rm.copy()
+                np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
+            else:
+                self._rm_ok = rm
         if lever is None:  # innovation() inlined for the common case: H selects fields
             y = z - self.x.take(idx)
             if angle_pos is not None:
@@ -273,7 +285,12 @@ class Filter:
         else:
             pht = p.dot(h.T)
             s = h.dot(pht) + rm
-        s_inv = inverse(s)
+        if len(s) <= 3 or _lapack_inv is None:
+            s_inv = inverse(s)
+        else:  # inverse()'s LAPACK branch, inlined
+            s_inv = _lapack_inv(s, signature="d->d")
+            if s_inv.item(0) != s_inv.item(0):  # NaN: singular, let numpy raise
+                s_inv = np.linalg.inv(s)
         # (an infinite threshold passes everything, NaN distances included: no need to ask)
         if threshold != math.inf and float(y.dot(s_inv.dot(y))) >= threshold * threshold:
             return False

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import heapq
 import math
-import operator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,17 +38,24 @@ from graphloc.trajectory import State, Trajectory
 _MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
 
 
+# One update: (parts, fields idx, z, R, threshold, angle positions, lever) for Filter.correct.
+_Update = tuple[list[Part], np.ndarray, np.ndarray, np.ndarray, float, tuple[int, ...] | None,
+                tuple[np.ndarray, np.ndarray] | None]
+
+
 def rpy_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll), as tf2's setRPY."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                  cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
-    return -q if q[3] < 0 else q
+    q = [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+         cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy]
+    if q[3] < 0:  # (the sign on floats: one array, not two)
+        q = [-q[0], -q[1], -q[2], -q[3]]
+    return np.array(q)
 
 
-@dataclass
+@dataclass(slots=True)
 class SensorStats:
     timeout: float
     messages: int = 0
@@ -80,7 +86,7 @@ class Ekf:
         self.models = SensorModels(config, frames)
         self.period = 1.0 / ekf.frequency
         self.sensor_timeout = ekf.timeout
-        self._queue: list[tuple[float, int, list[Part]]] = []  # (stamp, seq, parts)
+        self._queue: list[tuple[float, int, list[_Update]]] = []  # (stamp, seq, updates)
         self._seq = 0
         self._messages = 0
         self._joint_cache: dict[tuple[int, ...], tuple[list[np.ndarray], tuple]] = {}
@@ -126,7 +132,7 @@ class Ekf:
         self._messages += 1
         parts = self.models.parts(m, self.filter.x)
         if parts:  # all parts of a message carry its stamp: one queue entry for them all
-            heapq.heappush(self._queue, (t, self._seq, parts))
+            heapq.heappush(self._queue, (t, self._seq, self._updates(parts)))
             self._seq += 1
         return out
 
@@ -152,18 +158,18 @@ class Ekf:
         while self._queue:
             self._tick()
         if self._history is None or not self._states:
-            self._finished = Trajectory.from_states(self._states)
+            self._finished = _trajectory(self._states)
             return self._finished
         self._history.close(self.filter.x, self.filter.P)
         xs, ps = self._history.smooth()
-        self._finished = Trajectory.from_states(
-            self._make_state(s.t, xs[k], ps[k]) for s, k in zip(self._states, self._nodes,
-                                                                 strict=True))
+        self._finished = _trajectory(
+            [self._make_state(s.t, xs[k], ps[k]) for s, k in zip(self._states, self._nodes,
+                                                                  strict=True)])
         return self._finished
 
     def trajectory(self) -> Trajectory:
         """The filtered (published) history so far."""
-        return Trajectory.from_states(self._states)
+        return _trajectory(self._states)
 
     def summary(self) -> dict[str, Any]:
         sensors = {}
@@ -200,26 +206,10 @@ class Ekf:
         f = self.filter
         q = self._queue
         if q:
+            process = self._process
             while q and q[0][0] <= now:
-                parts = heapq.heappop(q)[2]
-                if len(parts) == 1:
-                    self._process(parts)
-                    continue
-                # The consecutive parts of one message that no gate can reject are fused in
-                # one update: with a linear H and independent noise that equals fusing them
-                # one after another (the gates are what makes the order matter), at a third
-                # of the cost. A gated part (or one with a lever arm) goes alone.
-                group: list[Part] = []
-                for part in parts:
-                    if part.threshold == math.inf and part.lever is None:
-                        group.append(part)
-                        continue
-                    if group:
-                        self._process(group)
-                        group = []
-                    self._process([part])
-                if group:
-                    self._process(group)
+                for update in heapq.heappop(q)[2]:
+                    process(update)
         elif f.initialized and now - f.time >= self.sensor_timeout:
             self._predict(now - f.time)
             f.time = now
@@ -242,65 +232,108 @@ class Ekf:
         return None
 
     # -- filter_base::processMeasurement -----------------------------------------------------
-    def _process(self, parts: list[Part]) -> None:
-        """Parts of one message, same stamp: predict to it if it is ahead, then correct."""
+    def _updates(self, parts: list[Part]) -> list[_Update]:
+        """The updates a message's parts make, in order. The consecutive parts that no gate
+        can reject are fused in one update: with a linear H and independent noise that equals
+        fusing them one after another (the gates are what makes the order matter), at a third
+        of the cost. A gated part (or one with a lever arm) goes alone. Formed when the
+        message is queued: the parts do not change while they wait."""
+        if len(parts) == 1:
+            p = parts[0]
+            return [(parts, p.idx, p.z, p.R, p.threshold, p.angle_pos, p.lever)]
+        out: list[_Update] = []
+        group: list[Part] = []
+        for part in parts:
+            if part.threshold == math.inf and part.lever is None:
+                group.append(part)
+                continue
+            if group:
+                out.append(self._stacked(group))
+                group = []
+            out.append(([part], part.idx, part.z, part.R, part.threshold, part.angle_pos,
+                        part.lever))
+        if group:
+            out.append(self._stacked(group))
+        return out
+
+    def _stacked(self, parts: list[Part]) -> _Update:
+        """One ungated, lever-free update of parts stacked (z, fields, block-diagonal R)."""
+        if len(parts) == 1:
+            p = parts[0]
+            return (parts, p.idx, p.z, p.R, p.threshold, p.angle_pos, p.lever)
+        hit = self._joint_cache.get(tuple([id(p.R) for p in parts]))  # _joint's hit, inlined
+        idx, r, angle_pos = self._joint(parts) if hit is None else hit[1]
+        return (parts, idx, np.concatenate([p.z for p in parts]), r, math.inf, angle_pos, None)
+
+    def _process(self, update: _Update, clean: bool = False) -> None:
+        """One update (parts of one message, same stamp): predict to its stamp if it is
+        ahead, then correct. ``clean``: the filter is initialized and z is finite (known)."""
+        parts, idx, z, r, threshold, angle_pos, lever = update
         f = self.filter
-        z = parts[0].z if len(parts) == 1 else np.concatenate([p.z for p in parts])
-        clean = parts
-        if not (f.initialized and math.isfinite(z.sum())):
-            clean = []
-            for part in parts:
-                if not math.isfinite(part.z.sum()):  # NaN or Inf somewhere: drop those fields
-                    finite = np.isfinite(part.z)
-                    self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
-                    part = _subset(part, finite)
-                if part is not None:
-                    clean.append(part)
-            if not clean:
-                return
-            if not f.initialized:
-                first = clean.pop(0)
-                f.initialize(first.idx, first.z, first.R, first.lever)
-                f.time = first.t
-                if self._history is not None:
-                    self._history.open()
-                self._count(first)
-                if not clean:
-                    return
-            z = clean[0].z if len(clean) == 1 else np.concatenate([p.z for p in clean])
-        first = clean[0]
-        t = first.t
+        if not (clean or f.initialized and math.isfinite(sum(z.tolist()))):
+            self._process_unclean(parts)
+            return
+        t = parts[0].t
         dt = t - f.time
         if dt > 0:
-            self._predict(dt)
+            if self._history is None and dt <= _MAX_DELTA:  # _predict's common case, inlined
+                f.predict(dt)
+            else:
+                self._predict(dt)
         elif dt < 0:
-            for part in clean:
+            for part in parts:
                 self.stats[part.sensor].older_than_filter += 1
-        if len(clean) == 1:
-            fused = f.correct(first.idx, z, first.R, first.threshold, first.angle_pos,
-                              first.lever)
-        else:
-            idx, r, angle_pos = self._joint(clean)
-            fused = f.correct(idx, z, r, math.inf, angle_pos)
-        if fused:
-            stats = self.stats
-            for part in clean:  # _count, inlined
+        stats = self.stats
+        if f.correct(idx, z, r, threshold, angle_pos, lever):
+            for part in parts:  # _count, inlined
                 st = stats[part.sensor]
                 st.fused += 1
                 by = st.by_part
                 by[part.group] = by.get(part.group, 0) + 1
         else:
-            for part in clean:
-                self.stats[part.sensor].rejected += 1
+            for part in parts:
+                stats[part.sensor].rejected += 1
         if dt >= 0:
             f.time = t
 
+    def _process_unclean(self, parts: list[Part]) -> None:
+        """_process before the filter is initialized or with NaN/Inf fields in z: those
+        fields are dropped, and the first part left initializes the filter."""
+        f = self.filter
+        clean = []
+        for part in parts:
+            if not math.isfinite(part.z.sum()):  # NaN or Inf somewhere: drop those fields
+                finite = np.isfinite(part.z)
+                self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
+                part = _subset(part, finite)
+            if part is not None:
+                clean.append(part)
+        if not clean:
+            return
+        if not f.initialized:
+            first = clean.pop(0)
+            f.initialize(first.idx, first.z, first.R, first.lever)
+            f.time = first.t
+            if self._history is not None:
+                self._history.open()
+            self._count(first)
+            if not clean:
+                return
+        if len(clean) == 1:
+            p = clean[0]
+            update = (clean, p.idx, p.z, p.R, p.threshold, p.angle_pos, p.lever)
+        else:
+            update = self._stacked(clean)
+        self._process(update, clean=True)
+
     def _joint(self, parts: list[Part]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...] | None]:
         """Fields, block-diagonal R and angle positions of several parts stacked (cached by
-        the identity of their R, which the sensor models cache per layout)."""
-        key = tuple(map(id, parts_r := [p.R for p in parts]))
+        the identity of their R, which the sensor models cache per layout). An entry holds
+        its R arrays: while it exists no other array can take their ids."""
+        parts_r = [p.R for p in parts]
+        key = tuple([id(r) for r in parts_r])
         hit = self._joint_cache.get(key)
-        if hit is None or not all(map(operator.is_, hit[0], parts_r)):
+        if hit is None:
             idx = np.concatenate([p.idx for p in parts])
             r = np.zeros((len(idx), len(idx)))
             angle_pos: list[int] = []
@@ -346,6 +379,23 @@ class Ekf:
             pose_covariance=p[:6, :6],
             twist_covariance=p[VX:VX + 6, VX:VX + 6],
         )
+
+
+def _trajectory(states: list[State]) -> Trajectory:
+    """Trajectory.from_states(states) for the EKF's states, which all carry a pose covariance:
+    np.array over a list of equal-shape arrays copies them in one pass, ~3x faster than the
+    np.stack there (~1 us per state on the KITTI drive). The same arrays, bit for bit
+    (tests/ekf/test_ekf.py compares them)."""
+    if not states:
+        return Trajectory.empty()
+    return Trajectory(
+        t=np.array([s.t for s in states], dtype=float),
+        position=np.array([s.position for s in states], dtype=float),
+        orientation=np.array([s.orientation for s in states], dtype=float),
+        linear_velocity=np.array([s.linear_velocity for s in states], dtype=float),
+        angular_velocity=np.array([s.angular_velocity for s in states], dtype=float),
+        pose_covariance=np.array([s.pose_covariance for s in states], dtype=float),
+    )
 
 
 def _subset(part: Part, keep: np.ndarray) -> Part | None:

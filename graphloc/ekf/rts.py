@@ -82,14 +82,22 @@ class RtsHistory:
         ps: list[np.ndarray] = [np.empty(0)] * n
         xs[-1], ps[-1] = self.x_post[-1], self.p_post[-1]
         f_full = _EYE.copy()  # compact F filled in place: the identity elsewhere
+        f_full_t = f_full.T  # a view: follows the refills
+        pi = np.pi
+        # ndarray.dot rather than @ on these 15x15s: the same BLAS product (same bits), with
+        # less call overhead (~0.3 us a product, four per node)
         for k in range(n - 2, -1, -1):
             f = self.f[k + 1]
             if self.compact:
                 f_full.put(_F_FLAT, f)
-                f = f_full
+                f, f_t = f_full, f_full_t
+            else:
+                f_t = f.T
             pk = self.p_post[k]
-            fp = f @ pk
-            p_prior = fp @ f.T + self.dt[k + 1] * self._q(k + 1)
+            fp = f.dot(pk)
+            scale = self.q_scale[k + 1]
+            q = self.Q if scale == 1.0 else self._q(k + 1)
+            p_prior = fp.dot(f_t) + self.dt[k + 1] * q
             try:
                 c = _solve(p_prior, fp).T  # P_k F^T P_prior^-1 (P_prior symmetric)
             except np.linalg.LinAlgError:
@@ -97,13 +105,13 @@ class RtsHistory:
             d = xs[k + 1] - self.x_prior[k + 1]
             for a in ANGLES:
                 v = d.item(a)
-                if not -np.pi <= v <= np.pi:
+                if not -pi <= v <= pi:
                     d[a] = wrap(v)
-            x = self.x_post[k] + c @ d
+            x = self.x_post[k] + c.dot(d)
             for a in ANGLES:
                 v = x.item(a)
-                if not -np.pi <= v <= np.pi:
+                if not -pi <= v <= pi:
                     x[a] = wrap(v)
             xs[k] = x
-            ps[k] = pk + c @ (ps[k + 1] - p_prior) @ c.T
+            ps[k] = pk + c.dot(ps[k + 1] - p_prior).dot(c.T)
         return xs, ps

@@ -25,6 +25,8 @@ no orientation (KITTI's) uses the filter's own roll and pitch composed with the 
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -70,12 +72,19 @@ class _Layout:
     idx: np.ndarray
     angle_pos: tuple[int, ...] | None
     fields: tuple[int, ...] = ()  # idx as Python ints
+    # z15 (a list of the 15 fields) -> the tuple of the measured ones; itemgetter is the
+    # cheapest way there (once per part)
+    pick: Callable[[list[float]], tuple[float, ...]] = tuple
 
     @classmethod
     def of(cls, mask: tuple[bool, ...]) -> _Layout:
         idx = np.flatnonzero(np.array(mask, dtype=bool)).astype(np.intp)
-        pos = tuple(k for k, i in enumerate(idx.tolist()) if i in ANGLES)
-        return cls(idx, pos or None, tuple(idx.tolist()))
+        fields = tuple(idx.tolist())
+        pos = tuple(k for k, i in enumerate(fields) if i in ANGLES)
+        # (itemgetter of one field returns the value, not a 1-tuple)
+        pick = operator.itemgetter(*fields) if len(fields) > 1 else (
+            lambda z15: tuple(z15[i] for i in fields))
+        return cls(idx, pos or None, fields, pick)
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,11 +97,14 @@ class _Groups:
     twist: bool
     angular: bool
     accel: bool
+    # An IMU's 6-field pose and twist masks: it measures no position and no linear velocity
+    imu_orientation: tuple[bool, ...] = ()
+    imu_angular: tuple[bool, ...] = ()
 
     @classmethod
     def of(cls, f: tuple[bool, ...]) -> _Groups:
         return cls(any(f[0:3]), any(f[3:6]), any(f[0:6]), any(f[6:12]), any(f[9:12]),
-                   any(f[12:15]))
+                   any(f[12:15]), (False, False, False, *f[3:6]), (False, False, False, *f[9:12]))
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,7 +227,8 @@ class SensorModels:
         self.sensors = {s.name: s for s in config.sensors}
         self._mounts: dict[tuple[str, str], Mount] = {}
         self._layouts: dict[tuple, _Layout] = {}
-        self._plans: dict[tuple, tuple[Mount, _Layout]] = {}  # per sensor, part and frame
+        # per sensor, part and frame: the mount, the layout and the rejection threshold
+        self._plans: dict[tuple, tuple[Mount, _Layout, float]] = {}
         self._thresholds: dict[tuple[str, str], float] = {}
         self._cov_cache: dict[tuple, np.ndarray] = {}
         self._last_stamp: dict[tuple[str, str], float] = {}  # per sensor and part
@@ -282,20 +295,23 @@ class SensorModels:
                 self._cov_cache[key] = r
         return r
 
+    def _threshold(self, s: Sensor, group: str) -> float:
+        """The sensor's rejection threshold of a part group (pose, twist, ...)."""
+        key = (s.name, group)
+        thr = self._thresholds.get(key)
+        if thr is None:
+            thr = self._thresholds[key] = getattr(s, _GROUP_THRESHOLD[group])
+        return thr
+
     def _part(self, s: Sensor, t: float, group: str, lay: _Layout,
-              z15: np.ndarray | list[float], r: np.ndarray, threshold_group: str | None = None,
+              z15: np.ndarray | list[float], r: np.ndarray, threshold: float,
               lever: tuple[np.ndarray, np.ndarray] | None = None) -> Part:
         """z15: the 15 state fields (array or list), of which the layout's are measured."""
         if self.two_d:
             for f in TWO_D_FIELDS:
                 z15[f] = 0.0
-        key = (s.name, threshold_group or group)
-        thr = self._thresholds.get(key)
-        if thr is None:
-            thr = self._thresholds[key] = getattr(s, _GROUP_THRESHOLD[key[1]])
-        z = (z15.take(lay.idx) if type(z15) is np.ndarray
-             else np.array([z15[i] for i in lay.fields]))
-        return Part(t, s.name, group, lay.idx, z, r, thr, lay.angle_pos, lever)
+        z = z15.take(lay.idx) if type(z15) is np.ndarray else np.array(lay.pick(z15))
+        return Part(t, s.name, group, lay.idx, z, r, threshold, lay.angle_pos, lever)
 
     # -- dispatch ------------------------------------------------------------------------
     def parts(self, m: Measurement, x: np.ndarray) -> list[Part]:
@@ -308,7 +324,7 @@ class SensorModels:
         g = self._groups[s.name]
         out: list[Part] = []
         if isinstance(m, Imu):
-            self._imu(s, m, frame, x, out)
+            self._imu(s, g, m, frame, x, out)
         elif isinstance(m, Odometry):
             if g.pose:
                 if m.position is None or m.orientation is None or m.pose_covariance is None:
@@ -354,9 +370,8 @@ class SensorModels:
         return out
 
     # -- IMU ------------------------------------------------------------------------------
-    def _imu(self, s: Sensor, m: Imu, frame: str, x: np.ndarray, out: list[Part]) -> None:
-        fuse = s.fuse
-        g = self._groups[s.name]
+    def _imu(self, s: Sensor, g: _Groups, m: Imu, frame: str, x: np.ndarray,
+             out: list[Part]) -> None:
         frame = frame or self.base
         # sensor_msgs/Imu has no position and no linear velocity: those fields never fuse.
         if g.orientation:
@@ -364,14 +379,14 @@ class SensorModels:
                 self._skip(s.name, "orientation_missing")
             elif self._newer(s.name, "pose", m.t):
                 self._pose(s, m.t, frame, None, m.orientation, m.orientation_covariance,
-                           (False, False, False, *fuse[3:6]), True, x, out)
+                           g.imu_orientation, True, x, out)
         if g.angular:
             if m.angular_velocity is None or m.angular_velocity_covariance is None:
                 self._skip(s.name, "angular_velocity_missing")
             elif self._newer(s.name, "twist", m.t):
                 self._twist(s, m.t, frame, (0.0, 0.0, 0.0),
                             tuple(m.angular_velocity.tolist()), m.angular_velocity_covariance,
-                            (False, False, False, *fuse[9:12]), "angular_velocity", x, out)
+                            g.imu_angular, "angular_velocity", x, out)
         if g.accel:
             if m.linear_acceleration is None or m.linear_acceleration_covariance is None:
                 self._skip(s.name, "linear_acceleration_missing")
@@ -439,7 +454,7 @@ class SensorModels:
             z15[VX:AX] = [v / dt for v in (*dp, *dr)]
             both = cov + c0 if cov_rot is None else cov_rot.dot(cov + c0).dot(cov_rot.T)
             r = self._covariance(lay, VX + start, both * dt, cache=False)
-            out.append(self._part(s, t, "pose", lay, z15, r))
+            out.append(self._part(s, t, "pose", lay, z15, r, self._threshold(s, "pose")))
             return
 
         if relative:
@@ -453,8 +468,8 @@ class SensorModels:
             rot = _mul(mount.rows, rot)  # type: ignore[union-attr]
         z15 = np.zeros(N)
         z15[:6] = (*pos, *rows_rpy(rot))
-        out.append(self._part(s, t, "pose", lay, z15,
-                              self._covariance(lay, start, cov, cov_rot)))
+        out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
+                              self._threshold(s, "pose")))
 
     # -- twist (odometry twist, TwistWithCovariance, IMU angular velocity, Ackermann) ----------
     def _twist(self, s: Sensor, t: float, frame: str, lin: tuple[float, ...],
@@ -465,8 +480,9 @@ class SensorModels:
         if plan is None:
             mount = self.mount(self.base, frame)
             m6 = rotate_mask(mount.rotation, mask6[:3]) + rotate_mask(mount.rotation, mask6[3:])
-            plan = self._plans[key] = (mount, self.layout(key, (False,) * 6 + m6 + (False,) * 3))
-        mount, lay = plan
+            plan = self._plans[key] = (mount, self.layout(key, (False,) * 6 + m6 + (False,) * 3),
+                                       self._threshold(s, group))
+        mount, lay, threshold = plan
         # v_base = R v + t x w (w: the filter's rates in base_link), w_base = R w
         z15 = [0.0] * N
         if mount.identity:
@@ -482,7 +498,7 @@ class SensorModels:
             r = self._covariance(lay, VX, cov6, mount.rot6)
         else:
             r = self._covariance(lay, VX + 3, cov6, mount.rotation)
-        out.append(self._part(s, t, group, lay, z15, r))
+        out.append(self._part(s, t, group, lay, z15, r, threshold))
 
     def _ackermann(self, s: Sensor, m: Ackermann, x: np.ndarray, out: list[Part]) -> None:
         """The chassis report as a base_link twist (vx, vy = 0, vyaw): base_link is the rear
@@ -502,7 +518,8 @@ class SensorModels:
         cov6 = np.zeros((6, 6))
         cov6[np.ix_([0, 1, 5], [0, 1, 5])] = cov3
         out.append(self._part(s, m.t, "twist", lay, z15,
-                              self._covariance(lay, VX, cov6, cache=False)))
+                              self._covariance(lay, VX, cov6, cache=False),
+                              self._threshold(s, "twist")))
 
     # -- linear acceleration -----------------------------------------------------------------
     def _accel(self, s: Sensor, t: float, frame: str, acc: np.ndarray, cov3: np.ndarray,
@@ -512,8 +529,8 @@ class SensorModels:
         if plan is None:
             mount = self.mount(self.base, frame)
             lay = self.layout(key, (False,) * 12 + rotate_mask(mount.rotation, s.fuse[12:15]))
-            plan = self._plans[key] = (mount, lay)
-        mount, lay = plan
+            plan = self._plans[key] = (mount, lay, self._threshold(s, "linear_acceleration"))
+        mount, lay, threshold = plan
         a = tuple(acc.tolist())
         if s.remove_gravitational_acceleration:
             # Gravity is removed in the IMU frame, with the IMU's own orientation, BEFORE the
@@ -541,7 +558,7 @@ class SensorModels:
             cen = _cross(w, _cross(w, mount.t))
             z15[AX:] = (ab[0] - cen[0], ab[1] - cen[1], ab[2] - cen[2])
         out.append(self._part(s, t, "linear_acceleration", lay, z15,
-                              self._covariance(lay, AX, cov3, mount.rotation)))
+                              self._covariance(lay, AX, cov3, mount.rotation), threshold))
 
     @staticmethod
     def _up_from_state(mount: Mount, x: np.ndarray) -> tuple[float, float, float]:
@@ -581,5 +598,4 @@ class SensorModels:
         if len(rows) and np.any(mount.translation != 0.0):
             lever = (mount.translation, rows)
         out.append(self._part(s, m.t, "gnss", lay, z15, self._covariance(lay, X, m.covariance),
-                              threshold_group="pose",
-                              lever=lever))
+                              self._threshold(s, "pose"), lever))

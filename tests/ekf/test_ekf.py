@@ -313,3 +313,24 @@ def test_advance_runs_the_ticks_due_without_a_new_message():
     assert state is not None and state.t == pytest.approx(0.05)
     assert state.position[0] == pytest.approx(0.05, abs=1e-9)  # 0.05 s at 1 m/s
     assert ekf.advance(0.15) is None  # no new data, no timeout: nothing new to publish
+
+
+def test_trajectory_is_trajectory_from_states_bit_for_bit():
+    # Ekf.finish() builds its Trajectory with np.array over the states (faster than
+    # Trajectory.from_states' np.stack); the arrays must be the same.
+    from graphloc.ekf.node import _trajectory
+    from graphloc.trajectory import Trajectory
+
+    s = Sensor(name="twist0", kind="twist", topic="/t", fuse=["vx", "vyaw"])
+    ekf = Ekf(*make(s, frequency=10.0))
+    for k in range(30):
+        ekf.process(twist(0.05 * k, vx=1.0 + 0.01 * k, vyaw=0.2))
+    ekf.finish()
+    ours, theirs = _trajectory(ekf._states), Trajectory.from_states(ekf._states)
+    assert len(ours) > 10
+    for name in ("t", "position", "orientation", "linear_velocity", "angular_velocity",
+                 "pose_covariance"):
+        a, b = getattr(ours, name), getattr(theirs, name)
+        assert a.dtype == b.dtype and a.flags.c_contiguous
+        np.testing.assert_array_equal(a, b)
+    assert len(_trajectory([])) == 0
