@@ -10,8 +10,11 @@ worker makes on its first task.
 
     .venv/bin/python benchmarks/bench_batch.py            # target: speed-up >= 1.7 on 2 cores
 
-Other processes share the machine: the load average before and after is recorded, and a
-speed-up measured under load says little. Writes benchmarks/results/batch.json.
+Other processes share the machine: the load average before and after is recorded, and so is
+the CPU time everything else on the machine used during each timed run (``others_cpu_s``:
+the machine's busy time from /proc/stat less this benchmark's own processes). A speed-up
+measured while others used a good part of a core says little: two workers on two cores
+then share them with a third process. Writes benchmarks/results/batch.json.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import subprocess
 import sys
 import time
@@ -56,7 +60,25 @@ def make_logs(folder: Path, n: int, seconds: float) -> list[Path]:
     return logs
 
 
+def busy_cpu_seconds() -> float | None:
+    """CPU seconds the whole machine has spent busy (all but idle and I/O wait), or None
+    where there is no /proc/stat."""
+    try:
+        with open("/proc/stat") as f:
+            ticks = [int(x) for x in f.readline().split()[1:9]]
+    except OSError:
+        return None
+    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def children_cpu_seconds() -> float:
+    # The child and, once it has waited for them, its workers and their nannies.
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def timed(logs: list[Path], out: Path, estimator: str, workers: int) -> dict:
+    busy, own = busy_cpu_seconds(), children_cpu_seconds()
     start = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", CHILD, json.dumps([str(p) for p in logs]),
                            str(out), estimator, str(workers)], capture_output=True, text=True)
@@ -64,9 +86,21 @@ def timed(logs: list[Path], out: Path, estimator: str, workers: int) -> dict:
         raise RuntimeError(proc.stderr[-3000:])
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     result["process_seconds"] = time.perf_counter() - start  # interpreter start-up too
+    result["cpu_seconds"] = children_cpu_seconds() - own
+    after = busy_cpu_seconds()
+    result["others_cpu_s"] = (None if busy is None or after is None
+                              else after - busy - result["cpu_seconds"])
     if result["failures"]:
         raise RuntimeError(f"failures: {result['failures']}")
     return result
+
+
+def others(run: dict) -> str:
+    """How much of the machine other processes took during a run, as text."""
+    if run["others_cpu_s"] is None:
+        return ""
+    share = run["others_cpu_s"] / run["process_seconds"]
+    return f"; others used {run['others_cpu_s']:.1f} CPU s ({share:.2f} of a core)"
 
 
 def main() -> None:
@@ -83,11 +117,12 @@ def main() -> None:
     load_before = os.getloadavg()
     serial = timed(logs, args.folder / "out-serial", args.estimator, workers=0)
     print(f"serial loop  {serial['seconds']:7.1f} s  ({args.logs} x {args.seconds:.0f} s logs, "
-          f"{args.estimator})", flush=True)
+          f"{args.estimator}){others(serial)}", flush=True)
     cluster = timed(logs, args.folder / "out-cluster", args.estimator, workers=cores)
     load_after = os.getloadavg()
     speedup = serial["seconds"] / cluster["seconds"]
-    print(f"local cluster {cluster['seconds']:6.1f} s  ({cores} workers, start-up included)")
+    print(f"local cluster {cluster['seconds']:6.1f} s  ({cores} workers, start-up included)"
+          f"{others(cluster)}")
     print(f"speed-up {speedup:.2f}x (target >= {TARGET}); load average "
           f"{load_before[0]:.2f} before, {load_after[0]:.2f} after")
     same = serial["ate_rmse_m"] == cluster["ate_rmse_m"]

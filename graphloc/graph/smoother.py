@@ -239,7 +239,10 @@ class GraphSmoother:
     # ------------------------------------------------------------------ helpers
 
     def _count(self, sensor: str, what: str) -> None:
-        self.counts.setdefault(sensor, Counter())[what] += 1
+        counts = self.counts.get(sensor)  # (setdefault would build a Counter every call)
+        if counts is None:
+            counts = self.counts[sensor] = Counter()
+        counts[what] += 1
 
     def _transform(self, frame: str) -> Transform:
         """base_link <- frame; a frame nobody defined is taken as base_link itself."""
