@@ -135,7 +135,9 @@ def run(
                             key="--estimator")
     cfg = _load(log, config, static_transforms, node)
     stream = open_stream(log, cfg, drops=_drops(drop))
-    est = make_estimator(estimator, cfg, stream.frames)
+    # Streaming: no state is kept in memory, the files are written as states come (an
+    # hour-long log runs in flat memory with ekf and fixed_lag).
+    est = make_estimator(estimator, cfg, stream.frames, keep_history=False)
     with _progress() as bar:
         span = max(stream.end_time - stream.start_time, 1e-9) if stream.end_time else None
         task = bar.add_task(f"{estimator} on {Path(log).name}", total=span)
@@ -147,7 +149,7 @@ def run(
         result = run_estimator(
             stream, est, output, progress=tick,
             frames=(cfg.frames.world_frame, cfg.frames.base_link_frame),
-            stream_report=lambda: stream.report.to_dict(),
+            stream_report=lambda: stream.report.to_dict(), keep_states=False,
         )
     _print_run(result)
     _warn_damage(stream)
@@ -420,11 +422,10 @@ def _print_run(result) -> None:
     table.add_column("what")
     table.add_column("value", justify="right")
     table.add_row("online states", str(result.summary["online_states"]))
-    if result.smoothed is not None:
-        table.add_row("smoothed states", str(len(result.smoothed)))
-    final = result.final
-    if len(final):
-        p = final.position[-1]
+    if result.summary["smoothed_states"] is not None:
+        table.add_row("smoothed states", str(result.summary["smoothed_states"]))
+    p = result.summary["final_position"]  # (the trajectories stay on disk, unread)
+    if p is not None:
         table.add_row("final position (m)", f"{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}")
     rtf = t["real_time_factor"]
     table.add_row("real-time factor", "n/a" if rtf is None else f"{rtf:.0f}x")

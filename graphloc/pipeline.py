@@ -67,6 +67,16 @@ class _Outputs:
         if Path(self.files["bag"]).exists():
             Path(self.files["bag"]).unlink()  # a re-run replaces its own outputs
         self.bag = BagWriter(self.files["bag"], "mcap")
+        self.smoothed: TrajectoryWriter | None = None  # opened by the first streamed state
+
+    def write_smoothed(self, state: State) -> None:
+        """A smoothed state as the estimator produces it (fixed-lag, streaming)."""
+        if self.smoothed is None:
+            self.files.update(smoothed_tum=str(self.dir / f"{self.name}.smoothed.tum"),
+                              smoothed_csv=str(self.dir / f"{self.name}.smoothed.csv"))
+            self.smoothed = TrajectoryWriter(Path(self.files["smoothed_tum"]),
+                                             Path(self.files["smoothed_csv"]))
+        self.smoothed.write(state)
 
     def write(self, state: State) -> None:
         self.online.write(state)
@@ -76,7 +86,9 @@ class _Outputs:
     def close(self, smoothed: Trajectory | None, summary: dict[str, Any]) -> None:
         self.online.close()
         self.bag.close()
-        if smoothed is not None:
+        if self.smoothed is not None:
+            self.smoothed.close()
+        elif smoothed is not None:
             tum = self.dir / f"{self.name}.smoothed.tum"
             csv = self.dir / f"{self.name}.smoothed.csv"
             with TrajectoryWriter(tum, csv) as w:
@@ -86,6 +98,16 @@ class _Outputs:
         path = self.dir / f"{self.name}.summary.json"
         self.files["summary"] = str(path)
         path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+
+
+def _final_position(smoothed: Trajectory | State | None, online: State | None
+                    ) -> list[float] | None:
+    """The last position of the best trajectory (smoothed if any), without reading a file."""
+    if isinstance(smoothed, State):
+        return [float(v) for v in smoothed.position]
+    if smoothed is not None and not isinstance(smoothed, TrajectoryFile) and len(smoothed):
+        return [float(v) for v in smoothed.position[-1]]
+    return None if online is None else [float(v) for v in online.position]
 
 
 def _json_default(o: object) -> object:
@@ -111,7 +133,9 @@ def run_estimator(
     (world, base_link) frame names of the output odometry; ``stream_report`` returns the
     stream's counts (read, passed, dropped and why), asked for once the stream is spent.
     ``keep_states=False`` keeps no online state in memory (a long log: they come at IMU
-    rate); the result's ``online`` is then the online CSV, read back when first used.
+    rate); the result's ``online`` is then the online CSV, read back when first used, and
+    a fixed-lag smoother's smoothed states are written as they leave its window (the
+    result's ``smoothed`` is then the smoothed CSV).
     """
     if not keep_states and out_dir is None:
         raise ValueError("keep_states=False needs out_dir: the states are read back from it")
@@ -119,6 +143,9 @@ def run_estimator(
     states: list[State] = []
     produced = 0
     latencies = array("d")  # 8 bytes per update (a list holds a 24-byte float object each)
+    streamed = (not keep_states and outputs is not None
+                and hasattr(estimator, "stream_smoothed")
+                and estimator.stream_smoothed(outputs.write_smoothed))
     t_first = t_last = None
     busy = 0.0
     try:
@@ -148,13 +175,17 @@ def run_estimator(
             outputs.close(None, {"estimator": estimator.name, "error": "run interrupted"})
         raise
     smoothed = final if estimator.name in OFFLINE else None
+    written = outputs.smoothed if streamed else None  # type: ignore[union-attr]
+    if written is not None:  # on disk already; read back when first used
+        smoothed = TrajectoryFile(outputs.files["smoothed_csv"])  # type: ignore[union-attr]
     duration = 0.0 if t_first is None else float(t_last - t_first)
     lat = np.array(latencies, dtype=float)
     summary: dict[str, Any] = {
         "estimator": estimator.name,
         "log_duration_s": duration,
         "online_states": produced,
-        "smoothed_states": None if smoothed is None else len(smoothed),
+        "smoothed_states": (written.count if written is not None
+                            else None if smoothed is None else len(smoothed)),
         "timing": {
             "wall_time_s": busy,
             "finish_s": finish_time,
@@ -162,6 +193,9 @@ def run_estimator(
             "update_latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if len(lat) else None,
             "update_latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if len(lat) else None,
         },
+        "final_position": _final_position(smoothed if written is None else written.last,
+                                          states[-1] if states else outputs.online.last
+                                          if outputs else None),
         "stream": stream_report() if stream_report else {},
         "estimator_summary": estimator.summary(),
     }

@@ -153,8 +153,10 @@ class TrajectoryWriter:
         if self._csv:
             self._csv.write(",".join(CSV_COLUMNS) + "\n")
         self.count = 0
+        self.last: State | None = None  # the newest state written
 
     def write(self, state: State) -> None:
+        self.last = state
         if self._tum:
             self._tum.write(tum_line(state))
             self._tum.flush()

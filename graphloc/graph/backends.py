@@ -117,7 +117,11 @@ class FixedLag(_FixedLag):
 
     def __init__(self, cfg: GraphConfig):
         super().__init__(cfg)
-        self.solver = gtsam.IncrementalFixedLagSmoother(cfg.lag, isam2_params(cfg))
+        params = isam2_params(cfg)
+        # Marginalizing removes factors every update: reuse their slots, or the solver's
+        # factor lists grow with the log (an hour at 0.1 s keyframes: ~10 MB of empty slots).
+        params.findUnusedFactorSlots = True
+        self.solver = gtsam.IncrementalFixedLagSmoother(cfg.lag, params)
 
     def covariance(self, key):
         return self.solver.marginalCovariance(key)

@@ -40,7 +40,7 @@ import statistics
 import time
 from array import array
 from collections import Counter, deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -209,6 +209,16 @@ class GraphSmoother:
                                         None if cov is None else pose_covariance_to_ros(pose, cov))
         self._finished = history.trajectory(range(len(self.keyframes)))
         return self._finished
+
+    def stream_smoothed(self, sink: Callable[[State], None]) -> bool:
+        """Fixed-lag: hand each smoothed state to ``sink`` as it leaves the window (and the
+        window's at finish()), in keyframe order, instead of keeping them; finish() then
+        returns an empty Trajectory. False, and nothing changes, for isam2 and batch, whose
+        smoothed states all come at the end. Call before the first measurement."""
+        if self.name not in ("fixed_lag", "batch_fixed_lag") or self.keyframes:
+            return False
+        self._smoothed = SmoothedHistory(sink)
+        return True
 
     def trajectory(self) -> Trajectory:
         """The online history: each keyframe's estimate as it was returned."""
@@ -989,21 +999,35 @@ class SmoothedHistory:
 
     _N = 1 + 3 + 4 + 3 + 3
 
-    def __init__(self) -> None:
+    def __init__(self, sink: Callable[[State], None] | None = None) -> None:
         self._rows = array("d")
         self._covs = array("d")  # NaN: no covariance
         self._where = array("q")  # keyframe index -> row, -1: none
         self._count = 0
+        # With a sink, states are handed to it in keyframe order instead of kept: memory
+        # stays flat however long the log (graphloc run with keep_states=False).
+        self._sink = sink
+        self._next = 0  # the next keyframe index the sink is owed
+        self._pending: dict[int, State] = {}
 
     def __len__(self) -> int:
         return self._count
 
     def __contains__(self, index: int) -> bool:
+        if self._sink is not None:
+            return 0 <= index < self._next or index in self._pending
         return 0 <= index < len(self._where) and self._where[index] >= 0
 
     def __setitem__(self, index: int, s: State) -> None:
         if index in self:
             raise KeyError(f"keyframe {index} is recorded already")
+        if self._sink is not None:
+            self._count += 1
+            self._pending[index] = s
+            while self._next in self._pending:
+                self._sink(self._pending.pop(self._next))
+                self._next += 1
+            return
         if index >= len(self._where):
             self._where.extend([-1] * (index + 1 - len(self._where)))
         self._where[index] = self._count
@@ -1025,7 +1049,10 @@ class SmoothedHistory:
     def trajectory(self, order: Sequence[int]) -> Trajectory:
         """The states of the keyframes ``order`` names, in that order, as one Trajectory
         (pose covariances only if every one has them). Recorded in that order (the usual
-        case), its arrays are views of the history's: call this last, after every state."""
+        case), its arrays are views of the history's: call this last, after every state.
+        With a sink: empty (the states went to the sink)."""
+        if self._sink is not None:
+            return Trajectory.empty()
         rows = np.frombuffer(self._rows, dtype=float).reshape(-1, self._N)
         covs = np.frombuffer(self._covs, dtype=float).reshape(-1, 6, 6)
         where = np.frombuffer(self._where, dtype=np.int64)[np.asarray(order, dtype=np.int64)]
