@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from graphloc.measurements import Gnss
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT / ".." / "shared" / "data"
 RL_DATA = SHARED_DATA / "robot_localization"
@@ -88,3 +90,27 @@ def husky_streams(husky_bags: dict[str, Path], husky_config, husky_stream):
         stream = open_stream(husky_bags[fmt], husky_config)
         out[fmt] = (stream, list(stream))
     return out
+
+
+class FaultyAtFixes:
+    """A GraphSmoother that injects a degenerate factor (its ``inject_fault`` test hook)
+    at the given GNSS fix numbers (1 = the first fix); otherwise the smoother itself."""
+
+    def __init__(self, smoother, at_fixes: set[int]):
+        self.smoother, self.at, self.n = smoother, at_fixes, 0
+
+    def process(self, m):
+        if isinstance(m, Gnss):
+            self.n += 1
+            if self.n in self.at:
+                self.smoother.inject_fault()
+        return self.smoother.process(m)
+
+    def __getattr__(self, name):
+        return getattr(self.smoother, name)
+
+
+@pytest.fixture(scope="session")
+def faulty_at_fixes():
+    """``faulty_at_fixes(smoother, {15, 28})``: the smoother, faulted at those fixes."""
+    return FaultyAtFixes

@@ -17,30 +17,11 @@ import pytest
 from fault_helpers import FAULT_AT, WINDOW, check_files, check_finite, reference_error
 
 from graphloc.estimator import make_estimator
-from graphloc.graph import GraphSmoother
 from graphloc.measurements import Gnss
 from graphloc.pipeline import run_estimator
 
 BACKENDS = ("isam2", "fixed_lag", "batch_fixed_lag", "batch")
 FAULTY_FIXES = {15, 28}  # GNSS fix numbers (2.5 Hz: 6 s and 11 s in) that carry a fault
-
-
-class Faulty:
-    """The smoother, with a degenerate factor injected at the given GNSS fixes."""
-
-    def __init__(self, smoother: GraphSmoother, at_fixes: set[int]):
-        self.smoother, self.at, self.n = smoother, at_fixes, 0
-        self.name = smoother.name
-
-    def process(self, m):
-        if isinstance(m, Gnss):
-            self.n += 1
-            if self.n in self.at:
-                self.smoother.inject_fault()
-        return self.smoother.process(m)
-
-    def __getattr__(self, name):
-        return getattr(self.smoother, name)
 
 
 @pytest.fixture(scope="module")
@@ -51,13 +32,14 @@ def husky_window(husky_log):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_recovery_is_counted_and_the_run_goes_on(husky_log, husky_window, backend, tmp_path):
+def test_recovery_is_counted_and_the_run_goes_on(husky_log, husky_window, backend, tmp_path,
+                                                  faulty_at_fixes):
     stream, ms, fixes = husky_window
     clean = run_estimator(ms, make_estimator(backend, stream.config, stream.frames))
     assert clean.summary["estimator_summary"]["recoveries"] == 0
 
     smoother = make_estimator(backend, stream.config, stream.frames)
-    r = run_estimator(ms, Faulty(smoother, FAULTY_FIXES), tmp_path,
+    r = run_estimator(ms, faulty_at_fixes(smoother, FAULTY_FIXES), tmp_path,
                       stream_report=stream.report.to_dict)
     s = r.summary["estimator_summary"]
     if backend == "batch":

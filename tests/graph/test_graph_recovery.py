@@ -10,7 +10,6 @@ from graph_helpers import rmse_against, run
 
 from graphloc.config import load_config
 from graphloc.graph import GraphSmoother
-from graphloc.measurements import Gnss
 from graphloc.sources import open_stream
 
 SPAN = 80.0  # s of the KITTI drive
@@ -28,29 +27,12 @@ def kitti_start():
     return config, stream.frames, ms
 
 
-class Faulty:
-    """Feeds measurements and injects a degenerate factor at the given fix numbers."""
-
-    def __init__(self, smoother: GraphSmoother, at_fixes: set[int]):
-        self.smoother, self.at, self.n = smoother, at_fixes, 0
-
-    def process(self, m):
-        if isinstance(m, Gnss):
-            self.n += 1
-            if self.n in self.at:
-                self.smoother.inject_fault()
-        return self.smoother.process(m)
-
-    def __getattr__(self, name):
-        return getattr(self.smoother, name)
-
-
 @pytest.mark.parametrize("backend", ["isam2", "fixed_lag"])
-def test_injected_fault_is_recovered(kitti_start, backend):
+def test_injected_fault_is_recovered(kitti_start, backend, faulty_at_fixes):
     config, frames, ms = kitti_start
     # Fix 5 is at start-up time (buffered); faults at fixes 20 and 40, mid-run.
     smoother = GraphSmoother(config, frames, backend)
-    r = run(Faulty(smoother, {20, 40}), ms)
+    r = run(faulty_at_fixes(smoother, {20, 40}), ms)
     s = smoother.summary()
     assert s["recoveries"] == 2
     assert all("Indeterminate" in line or "retry" in line for line in s["recovery_log"])
