@@ -268,16 +268,7 @@ class Filter:
                 np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
             else:
                 self._rm_ok = rm
-        if lever is None:  # innovation() inlined for the common case: H selects fields
-            y = z - self.x.take(idx)
-            if angle_pos is not None:
-                for k in angle_pos:
-                    v = y.item(k)
-                    if not -_PI <= v <= _PI:
-                        y[k] = wrap(v)
-            h = None
-        else:
-            y, h = self.innovation(idx, z, angle_pos, lever)
+        y, h = self.innovation(idx, z, angle_pos, lever)
         p = self.P
         if h is None:  # H selects fields: P H^T and H P are columns and rows of P
             pht = p.take(idx, 1)
