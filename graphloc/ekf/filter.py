@@ -276,12 +276,7 @@ class Filter:
         else:
             pht = p.dot(h.T)
             s = h.dot(pht) + rm
-        if len(s) <= 3 or _lapack_inv is None:
-            s_inv = inverse(s)
-        else:  # inverse()'s LAPACK branch, inlined
-            s_inv = _lapack_inv(s, signature="d->d")
-            if s_inv.item(0) != s_inv.item(0):  # NaN: singular, let numpy raise
-                s_inv = np.linalg.inv(s)
+        s_inv = inverse(s)
         # (an infinite threshold passes everything, NaN distances included: no need to ask)
         if threshold != math.inf and float(y.dot(s_inv.dot(y))) >= threshold * threshold:
             return False

@@ -239,8 +239,7 @@ class Ekf:
         of the cost. A gated part (or one with a lever arm) goes alone. Formed when the
         message is queued: the parts do not change while they wait."""
         if len(parts) == 1:
-            p = parts[0]
-            return [(parts, p.idx, p.z, p.R, p.threshold, p.angle_pos, p.lever)]
+            return [_single(parts[0])]
         out: list[_Update] = []
         group: list[Part] = []
         for part in parts:
@@ -250,8 +249,7 @@ class Ekf:
             if group:
                 out.append(self._stacked(group))
                 group = []
-            out.append(([part], part.idx, part.z, part.R, part.threshold, part.angle_pos,
-                        part.lever))
+            out.append(_single(part))
         if group:
             out.append(self._stacked(group))
         return out
@@ -259,10 +257,8 @@ class Ekf:
     def _stacked(self, parts: list[Part]) -> _Update:
         """One ungated, lever-free update of parts stacked (z, fields, block-diagonal R)."""
         if len(parts) == 1:
-            p = parts[0]
-            return (parts, p.idx, p.z, p.R, p.threshold, p.angle_pos, p.lever)
-        hit = self._joint_cache.get(tuple([id(p.R) for p in parts]))  # _joint's hit, inlined
-        idx, r, angle_pos = self._joint(parts) if hit is None else hit[1]
+            return _single(parts[0])
+        idx, r, angle_pos = self._joint(parts)
         return (parts, idx, np.concatenate([p.z for p in parts]), r, math.inf, angle_pos, None)
 
     def _process(self, update: _Update, clean: bool = False) -> None:
@@ -276,23 +272,16 @@ class Ekf:
         t = parts[0].t
         dt = t - f.time
         if dt > 0:
-            if self._history is None and dt <= _MAX_DELTA:  # _predict's common case, inlined
-                f.predict(dt)
-            else:
-                self._predict(dt)
+            self._predict(dt)
         elif dt < 0:
             for part in parts:
                 self.stats[part.sensor].older_than_filter += 1
-        stats = self.stats
         if f.correct(idx, z, r, threshold, angle_pos, lever):
-            for part in parts:  # _count, inlined
-                st = stats[part.sensor]
-                st.fused += 1
-                by = st.by_part
-                by[part.group] = by.get(part.group, 0) + 1
+            for part in parts:
+                self._count(part)
         else:
             for part in parts:
-                stats[part.sensor].rejected += 1
+                self.stats[part.sensor].rejected += 1
         if dt >= 0:
             f.time = t
 
@@ -396,6 +385,11 @@ def _trajectory(states: list[State]) -> Trajectory:
         angular_velocity=np.array([s.angular_velocity for s in states], dtype=float),
         pose_covariance=np.array([s.pose_covariance for s in states], dtype=float),
     )
+
+
+def _single(part: Part) -> _Update:
+    """The update of one part alone."""
+    return ([part], part.idx, part.z, part.R, part.threshold, part.angle_pos, part.lever)
 
 
 def _subset(part: Part, keep: np.ndarray) -> Part | None:
