@@ -69,14 +69,17 @@ class _Outputs:
         self.bag = BagWriter(self.files["bag"], "mcap")
         self.smoothed: TrajectoryWriter | None = None  # opened by the first streamed state
 
+    def _open_smoothed(self) -> TrajectoryWriter:
+        if self.smoothed is None:
+            tum = self.dir / f"{self.name}.smoothed.tum"
+            csv = self.dir / f"{self.name}.smoothed.csv"
+            self.files.update(smoothed_tum=str(tum), smoothed_csv=str(csv))
+            self.smoothed = TrajectoryWriter(tum, csv)
+        return self.smoothed
+
     def write_smoothed(self, state: State) -> None:
         """A smoothed state as the estimator produces it (fixed-lag, streaming)."""
-        if self.smoothed is None:
-            self.files.update(smoothed_tum=str(self.dir / f"{self.name}.smoothed.tum"),
-                              smoothed_csv=str(self.dir / f"{self.name}.smoothed.csv"))
-            self.smoothed = TrajectoryWriter(Path(self.files["smoothed_tum"]),
-                                             Path(self.files["smoothed_csv"]))
-        self.smoothed.write(state)
+        self._open_smoothed().write(state)
 
     def write(self, state: State) -> None:
         self.online.write(state)
@@ -86,28 +89,15 @@ class _Outputs:
     def close(self, smoothed: Trajectory | None, summary: dict[str, Any]) -> None:
         self.online.close()
         self.bag.close()
+        if self.smoothed is None and smoothed is not None:  # not streamed: written now
+            w = self._open_smoothed()
+            for i in range(len(smoothed)):
+                w.write(smoothed.state(i))
         if self.smoothed is not None:
             self.smoothed.close()
-        elif smoothed is not None:
-            tum = self.dir / f"{self.name}.smoothed.tum"
-            csv = self.dir / f"{self.name}.smoothed.csv"
-            with TrajectoryWriter(tum, csv) as w:
-                for i in range(len(smoothed)):
-                    w.write(smoothed.state(i))
-            self.files.update(smoothed_tum=str(tum), smoothed_csv=str(csv))
         path = self.dir / f"{self.name}.summary.json"
         self.files["summary"] = str(path)
         path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-
-
-def _final_position(smoothed: Trajectory | State | None, online: State | None
-                    ) -> list[float] | None:
-    """The last position of the best trajectory (smoothed if any), without reading a file."""
-    if isinstance(smoothed, State):
-        return [float(v) for v in smoothed.position]
-    if smoothed is not None and not isinstance(smoothed, TrajectoryFile) and len(smoothed):
-        return [float(v) for v in smoothed.position[-1]]
-    return None if online is None else [float(v) for v in online.position]
 
 
 def _json_default(o: object) -> object:
@@ -147,6 +137,7 @@ def run_estimator(
                 and hasattr(estimator, "stream_smoothed")
                 and estimator.stream_smoothed(outputs.write_smoothed))
     t_first = t_last = None
+    last: State | None = None  # the newest online state
     busy = 0.0
     try:
         for m in measurements:
@@ -158,6 +149,7 @@ def run_estimator(
             elapsed = time.perf_counter() - start
             busy += elapsed
             if state is not None:
+                last = state
                 latencies.append(elapsed)
                 produced += 1
                 if keep_states:
@@ -178,6 +170,12 @@ def run_estimator(
     written = outputs.smoothed if streamed else None  # type: ignore[union-attr]
     if written is not None:  # on disk already; read back when first used
         smoothed = TrajectoryFile(outputs.files["smoothed_csv"])  # type: ignore[union-attr]
+    # The best trajectory's last position (smoothed if any), without reading a file back.
+    final_position = last.position if last is not None else None
+    if written is not None:
+        final_position = written.last.position  # type: ignore[union-attr]
+    elif smoothed is not None and len(smoothed):
+        final_position = smoothed.position[-1]
     duration = 0.0 if t_first is None else float(t_last - t_first)
     lat = np.array(latencies, dtype=float)
     summary: dict[str, Any] = {
@@ -193,9 +191,7 @@ def run_estimator(
             "update_latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if len(lat) else None,
             "update_latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if len(lat) else None,
         },
-        "final_position": _final_position(smoothed if written is None else written.last,
-                                          states[-1] if states else outputs.online.last
-                                          if outputs else None),
+        "final_position": None if final_position is None else final_position.tolist(),
         "stream": stream_report() if stream_report else {},
         "estimator_summary": estimator.summary(),
     }

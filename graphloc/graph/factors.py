@@ -131,7 +131,7 @@ def nonholonomic_factor(key_from: int, key_to: int, rotation: gtsam.Rot3, distan
     """
     phi = gtsam.Rot3.Logmap(rotation)
     half = gtsam.Rot3.Expmap(phi / 2).matrix()
-    axes = gtsam.Rot3.Expmap(-phi / 2).matrix()  # chord, lateral, vertical in the end frame
+    axes = half.T  # Exp(-phi / 2): chord, lateral, vertical in the end frame
     span = math.sqrt(max(dt, 1e-3))
     inverse_variances = [1.0 / BIG_VARIANCE, 1.0 / (sigma_lateral * span) ** 2,
                          1.0 / (sigma_vertical * span) ** 2]

@@ -853,8 +853,10 @@ class GraphSmoother:
         try:
             pose = self.backend.pose(X(index))
             vel = self.backend.velocity(V(index)) if self.imu is not None else kf.velocity
-            cov = (self.backend.covariance(X(index)) if self.cfg.smoothed_covariances
-                   else kf.covariances.get("x")) if self.cfg.covariances else None
+            cov = None
+            if self.cfg.covariances:
+                cov = (self.backend.covariance(X(index)) if self.cfg.smoothed_covariances
+                       else kf.covariances.get("x"))
         except (RuntimeError, IndexError):
             pose, vel, cov = kf.pose, kf.velocity, kf.covariances.get("x")
         self._smoothed[index] = make_state(kf.t, pose, vel, kf.omega,
