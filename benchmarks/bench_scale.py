@@ -72,10 +72,8 @@ def child(log: Path, config_path: Path, estimator: str, out_dir: Path,
     rss_start = _status_kib("VmRSS")
     config = load_config(config_path)
     stream = open_stream(log, config)
-    streaming = "keep_states" in inspect.signature(run_estimator).parameters
-    # keep_states=False / keep_history=False: the proposed streaming mode (see the report).
-    est = (make_estimator(estimator, config, stream.frames, keep_history=False) if streaming
-           else make_estimator(estimator, config, stream.frames))
+    # keep_states=False / keep_history=False: graphloc run's streaming mode.
+    est = make_estimator(estimator, config, stream.frames, keep_history=False)
     t0 = stream.start_time
     span = max(stream.end_time - t0, 1e-9)
     samples: list[tuple[float, float]] = []  # (fraction of the log, RSS MiB)
@@ -94,11 +92,10 @@ def child(log: Path, config_path: Path, estimator: str, out_dir: Path,
             traces.append(_snapshot(t - t0))
             pending.pop(0)
 
-    kwargs = {"keep_states": False} if streaming else {}
     wall = time.perf_counter()
     result = run_estimator(stream, est, out_dir, progress=tick,
                            frames=(config.frames.world_frame, config.frames.base_link_frame),
-                           stream_report=lambda: stream.report.to_dict(), **kwargs)
+                           stream_report=lambda: stream.report.to_dict(), keep_states=False)
     wall = time.perf_counter() - wall
     samples.append((1.0, _status_kib("VmRSS") / 1024))
     if trace_at:
@@ -119,7 +116,7 @@ def child(log: Path, config_path: Path, estimator: str, out_dir: Path,
         "rtf_estimator": result.real_time_factor,
         "online_states": summary["online_states"],
         "smoothed_states": summary["smoothed_states"],
-        "streaming": streaming,
+        "streaming": True,
         "graphloc": str(Path(inspect.getfile(run_estimator)).parent),
         "tracemalloc": traces,
     }

@@ -28,7 +28,6 @@ dotted path into the configuration (see ``apply_overrides``).
 from __future__ import annotations
 
 import csv
-import inspect
 import itertools
 import json
 import math
@@ -294,15 +293,12 @@ def _run(task: Task) -> list[dict[str, Any]]:
                 fixes.append(m)
             yield m
 
-    # A worker's memory should not grow with its log: where the pipeline can stream (the
-    # online states written, not kept; read back from the CSV to be measured), it does.
-    streaming = "keep_states" in inspect.signature(run_estimator).parameters
-    est = (make_estimator(task.estimator, config, stream.frames, keep_history=False)
-           if streaming else make_estimator(task.estimator, config, stream.frames))
+    # A worker's memory should not grow with its log: the states are written, not kept
+    # (read back from the CSVs to be measured).
+    est = make_estimator(task.estimator, config, stream.frames, keep_history=False)
     run = run_estimator(measurements(), est, out,
                         frames=(config.frames.world_frame, config.frames.base_link_frame),
-                        stream_report=lambda: stream.report.to_dict(),
-                        **({"keep_states": False} if streaming else {}))
+                        stream_report=lambda: stream.report.to_dict(), keep_states=False)
     body = None
     if gnss_reference:
         reference = load_reference(task.reference, task.log, stream.withheld, fixes)
