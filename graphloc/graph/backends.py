@@ -5,13 +5,16 @@ and answers for ONE key at a time: reading every value after each update grows w
 whole history (notes: 138 s vs 17 s on KITTI).
 
 - isam2: incremental smoothing of the whole history (ISAM2, QR).
-- fixed_lag: IncrementalFixedLagSmoother, keys older than ``lag`` s are marginalized.
-- batch: collects everything; Levenberg-Marquardt once, in ``optimize()``; until then it
-  answers with the initial values it was given.
+- fixed_lag: ISAM2 with keys older than ``lag`` s marginalized (GTSAM's
+  IncrementalFixedLagSmoother redone here, eliminating the window in time order).
+- batch: collects everything; Levenberg-Marquardt once, in ``optimize()``, started from an
+  iSAM2 run online over the same factors (which gives the online answers).
 - batch_fixed_lag: BatchFixedLagSmoother (LM over the window at every update).
 """
 
 from __future__ import annotations
+
+import copy
 
 import gtsam
 import numpy as np
@@ -34,6 +37,13 @@ def isam2_params(cfg: GraphConfig) -> gtsam.ISAM2Params:
 class Backend:
     name = "base"
     has_marginals = True
+
+    def __init__(self, cfg: GraphConfig):
+        self.cfg = cfg
+
+    def restart(self) -> Backend:
+        """An empty solver to rebuild into: after a failed update GTSAM's is unusable."""
+        return type(self)(self.cfg)
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                stamps: dict[int, float]) -> None:
@@ -66,6 +76,7 @@ class Isam2(Backend):
     name = "isam2"
 
     def __init__(self, cfg: GraphConfig):
+        super().__init__(cfg)
         self.solver = gtsam.ISAM2(isam2_params(cfg))
         self.refine = cfg.final_relinearization_iterations
 
@@ -90,6 +101,7 @@ class Isam2(Backend):
 
 class _FixedLag(Backend):
     def __init__(self, cfg: GraphConfig):
+        super().__init__(cfg)
         self.lag = cfg.lag
         self._stamps: dict[int, float] = {}
 
@@ -112,7 +124,26 @@ class _FixedLag(Backend):
         return self.solver.calculateEstimate()
 
 
+BATCH_FRACTION = 0.65  # ISAM2::recalculate's kBatchThreshold
+
+
 class FixedLag(_FixedLag):
+    """GTSAM's IncrementalFixedLagSmoother on a plain ISAM2, but eliminating in time order.
+
+    The GTSAM smoother orders each re-elimination in two groups (keys leaving the window
+    first, the rest of the window after, COLAMD inside each), so the newest state can land
+    deep in the Bayes tree: its marginal covariance, read after every update, then walks a
+    long path of cliques (~0.7 ms against ~0.08 ms at the root in plain ISAM2). Here each
+    stamp is its own group, oldest first. That puts the newest keyframe at the root, and
+    keeps an invariant marginalization needs: a clique's subtree holds only keys no newer
+    than its own (an orphaned subtree keeps it: it hangs below the first-eliminated key of
+    its separator), so the keys older than the horizon always form leaf subtrees. GTSAM
+    instead walks the Bayes tree for keys to re-eliminate (gatherAdditionalKeysToReEliminate,
+    not in the Python wrapper); without that, marginalizeLeaves of a non-leaf silently
+    corrupts a release build. Time order costs a keyframe chain nothing: it is the order of
+    a Kalman smoother.
+    """
+
     name = "fixed_lag"
 
     def __init__(self, cfg: GraphConfig):
@@ -121,7 +152,54 @@ class FixedLag(_FixedLag):
         # Marginalizing removes factors every update: reuse their slots, or the solver's
         # factor lists grow with the log (an hour at 0.1 s keyframes: ~10 MB of empty slots).
         params.findUnusedFactorSlots = True
-        self.solver = gtsam.IncrementalFixedLagSmoother(cfg.lag, params)
+        # Adaptive reordering forces full re-eliminations that predictUpdateInfo does not
+        # foresee (see _groups). Off by default; kept off.
+        params.enableAdaptiveReorder = False
+        self.solver = gtsam.ISAM2(params)
+        # Keys handed over without a stamp stay for good, eliminated last (with the newest).
+        self._unstamped: set[int] = set()
+        self._newest = float("-inf")
+
+    def _groups(self, graph, values, new: list[int]) -> gtsam.KeyGroupMap:
+        """Elimination groups: the rank of each key's stamp among the keys this update
+        re-eliminates. Ranks among those, not stamps nor window ranks: ccolamd takes group
+        numbers only below the number of variables it orders (else a garbage ordering and
+        ValueError). ISAM2 re-eliminates everything when the old keys it touches are at
+        least 65 % of all it holds (``recalculate``); predictUpdateInfo's own flag for that
+        counts before the new keys are added, so it is redone here."""
+        affected, _ = self.solver.predictUpdateInfo(graph, values, gtsam.ISAM2UpdateParams())
+        window, inf = self._stamps, float("inf")
+        stamp = {k: window.get(k, inf) for k in affected}  # one pass over a C++ set
+        old = len(stamp) - sum(k in stamp for k in new)
+        if old >= BATCH_FRACTION * (len(window) + len(self._unstamped)):
+            stamp = {k: window.get(k, inf) for k in window.keys() | self._unstamped}
+        rank = {t: i for i, t in enumerate(sorted(set(stamp.values())))}
+        groups = gtsam.KeyGroupMap()
+        for k, t in stamp.items():
+            groups.insert2(k, rank[t])
+        return groups
+
+    def update(self, graph, values, stamps):
+        new = values.keys()
+        self._unstamped.update(k for k in new if k not in stamps)
+        # In place: after a failure the smoother drops this backend and builds a new one.
+        window = self._stamps
+        window.update(stamps)
+        # As GTSAM: the newest stamp sets the horizon; keys strictly older than it leave.
+        self._newest = max(self._newest, *stamps.values()) if stamps else self._newest
+        horizon = self._newest - self.lag
+        leaving = [k for k, t in window.items() if t < horizon]
+        params = gtsam.ISAM2UpdateParams()
+        params.constrainedKeys = self._groups(graph, values, new)
+        # A RuntimeError from any of these calls leaves the solver unusable: the smoother
+        # drops it and rebuilds from its own copy of the window.
+        self.solver.update(graph, values, params)
+        if leaving:
+            keys = gtsam.KeyList()
+            for k in leaving:
+                keys.push_back(k)
+                del window[k]
+            self.solver.marginalizeLeaves(keys)
 
     def covariance(self, key):
         return self.solver.marginalCovariance(key)
@@ -173,45 +251,62 @@ class BatchFixedLag(_FixedLag):
 
 
 class Batch(Backend):
-    """Collects the whole graph; until ``optimize`` it answers with the initial values."""
+    """Levenberg-Marquardt over the whole log, once, in ``optimize()``.
+
+    Online, an iSAM2 runs over the same factors: it gives the online answers, and its
+    estimate is where Levenberg-Marquardt starts. Dead-reckoned first guesses, hundreds of
+    metres off after a GNSS outage, led LM to worse local minima (KITTI, GPS withheld
+    350-410 s: 5.6 m against isam2's 0.95 m).
+    """
 
     name = "batch"
-    has_marginals = False
+    has_marginals = False  # offline: the online covariances are not worth their cost
 
     def __init__(self, cfg: GraphConfig):
-        self.cfg = cfg
-        self.graph = gtsam.NonlinearFactorGraph()
-        self.values = gtsam.Values()
+        super().__init__(cfg)
+        self.graph = gtsam.NonlinearFactorGraph()  # every factor of the log
+        self.values = gtsam.Values()  # every key's first guess
+        self.online = Isam2(cfg)
         self.result: gtsam.Values | None = None
+        self._collect = True
 
     def update(self, graph, values, stamps):
-        self.graph.push_back(graph)
-        self.values.insert(values)
+        if self._collect:
+            self.graph.push_back(graph)
+            self.values.insert(values)
+        self._collect = True
+        self.online.update(graph, values, stamps)
 
-    def _current(self) -> gtsam.Values:
-        return self.values if self.result is None else self.result
+    def restart(self):
+        """A fresh iSAM2; the log's factors stay. The next update is the smoother's rebuild
+        of its window (factors collected already, priors standing in for the marginals):
+        for iSAM2 only."""
+        new = copy.copy(self)
+        new.online = Isam2(self.cfg)
+        new._collect = False
+        return new
 
     def pose(self, key):
-        return self._current().atPose3(key)
+        return self.online.pose(key) if self.result is None else self.result.atPose3(key)
 
     def velocity(self, key):
-        return np.asarray(self._current().atVector(key))
+        return (self.online.velocity(key) if self.result is None
+                else np.asarray(self.result.atVector(key)))
 
     def bias(self, key):
-        return self._current().atConstantBias(key)
-
-    def set_initial(self, key: int, value) -> None:
-        """Correct an initial value already handed over (the dead-reckoned online guess)."""
-        self.values.update(key, value)
+        return (self.online.bias(key) if self.result is None
+                else self.result.atConstantBias(key))
 
     def optimize(self) -> gtsam.Values:
+        start = gtsam.Values(self.values)
+        start.update(self.online.solver.calculateEstimate())
         p = gtsam.LevenbergMarquardtParams()
         p.setMaxIterations(self.cfg.batch_max_iterations)
-        self.result = gtsam.LevenbergMarquardtOptimizer(self.graph, self.values, p).optimize()
+        self.result = gtsam.LevenbergMarquardtOptimizer(self.graph, start, p).optimize()
         return self.result
 
     def estimate(self):
-        return self._current()
+        return self.online.solver.calculateEstimate() if self.result is None else self.result
 
 
 BACKENDS = {"isam2": Isam2, "fixed_lag": FixedLag, "batch": Batch,

@@ -132,7 +132,6 @@ class GraphSmoother:
         self.window: deque[Keyframe] = deque()
         self._smoothed = SmoothedHistory()  # fixed-lag: each state as it left the window
         self._z0 = 0.0
-        self._last_reset: tuple[float, np.ndarray] | None = None  # batch dead reckoning
         self._fault = 0
         # Counts.
         self.counts: dict[str, Counter] = {}
@@ -187,9 +186,9 @@ class GraphSmoother:
         if isinstance(self.backend, Batch):
             try:
                 values = self.backend.optimize()
-            except RuntimeError as exc:  # keep the online guesses rather than die
+            except RuntimeError as exc:  # keep the online estimate rather than die
                 self._recovered(f"batch optimize failed: {exc}")
-                values = self.backend.values
+                values = self.backend.estimate()
         else:
             try:
                 values = self.backend.estimate()
@@ -448,7 +447,6 @@ class GraphSmoother:
         for integ in (*self.twists.values(), *self.ackermanns.values()):
             integ.t = t
             integ.reset()
-        self._last_reset = (t, position)
         self._commit(batch)
 
     # ------------------------------------------------------------------ measurements
@@ -562,7 +560,7 @@ class GraphSmoother:
             return "gnss", F.gnss_factor(key, pos - shift, cov, arm, sensor.robust_kernel,
                                          sensor.robust_kernel_width)
 
-        return self._absolute(m.t, [build], antenna=(pos, arm))
+        return self._absolute(m.t, [build], arm)
 
     def _gnss_gate(self, t: float, pos: np.ndarray, arm: np.ndarray, cov: np.ndarray,
                    sensor: Sensor) -> bool:
@@ -616,21 +614,20 @@ class GraphSmoother:
                 .rotation())))
         return out
 
-    def _absolute(self, t: float, builders: list, antenna=None) -> State | None:
-        """An absolute measurement: a keyframe at its stamp, or attached to the last one."""
+    def _absolute(self, t: float, builders: list, arm: np.ndarray | None = None
+                  ) -> State | None:
+        """An absolute measurement: a keyframe at its stamp, or attached to the last one.
+        ``arm``: the lever arm of the point it measures (a GNSS antenna), if any."""
         self._advance(t)
         if self.cfg.gnss_keyframes and t - self.kf.t >= self.cfg.min_keyframe_gap:
-            return self._keyframe(t, builders, antenna)
+            return self._keyframe(t, builders)
         # Attach to the last keyframe, moved back by the motion since it (position only).
         pred = self._predict_pose(t)
         shift = pred.translation() - self.kf.pose.translation()
-        if antenna is not None:
-            arm = antenna[1]
+        if arm is not None:
             shift = shift + pred.rotation().matrix() @ arm - self.kf.pose.rotation().matrix() @ arm
         items = [b(X(self.kf.index), shift) for b in builders]
         batch = _Batch(t, None, [(k, f, self.kf.index) for k, f in items], gtsam.Values(), {})
-        if isinstance(self.backend, Batch) and antenna is not None:
-            self._dead_reckon_reset(self.kf, antenna[0] - shift, antenna[1])
         self._commit(batch)
         return self._predicted(t)
 
@@ -651,11 +648,7 @@ class GraphSmoother:
     def _predict(self, t: float) -> tuple[gtsam.Pose3, np.ndarray]:
         """The pose and world velocity at the time integrated to, from the last keyframe."""
         kf = self.kf
-        # Batch has no solver online: its guesses are dead reckoning, and wheel odometry
-        # drifts far less than a doubly integrated IMU, so it goes first there.
-        odometry_first = isinstance(self.backend, Batch) and any(
-            i.duration > 0 for i in (*self.twists.values(), *self.ackermanns.values()))
-        if self.imu is not None and self.imu.dt > 0 and not odometry_first:
+        if self.imu is not None and self.imu.dt > 0:
             nav = self.imu.pim.predict(gtsam.NavState(kf.pose, kf.velocity), kf.bias)
             return nav.pose(), np.asarray(nav.velocity())
         inc, dur = self._odometry_increment()
@@ -692,7 +685,7 @@ class GraphSmoother:
         return make_state(t, pose, vel, self._omega(), self.kf.state.pose_covariance
                           if self.kf.state is not None else None)
 
-    def _keyframe(self, t: float, builders: list, antenna=None) -> State:
+    def _keyframe(self, t: float, builders: list) -> State:
         self._advance(t)
         prev = self.kf
         i = prev.index + 1
@@ -751,14 +744,6 @@ class GraphSmoother:
         for b in builders:
             kind, f = b(X(i), np.zeros(3))
             batch.factors.append((kind, f, i))
-        if isinstance(self.backend, Batch):
-            # Batch's online output is dead reckoning; keep its guesses near the fixes.
-            for _ot, rot, _c, mask in self._orientation.values():
-                if all(mask):
-                    kf.pose = gtsam.Pose3(rot, kf.pose.translation())
-                    batch.values.update(X(i), kf.pose)
-            if antenna is not None:
-                self._dead_reckon_reset(kf, antenna[0], antenna[1], batch.values)
         self._commit(batch)
         if self.imu is not None:
             self.imu.reset(self.kf.bias)
@@ -780,42 +765,6 @@ class GraphSmoother:
             gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9)))
         yield "imu_outage", gtsam.PriorFactorVector(
             V(i), vel, gtsam.noiseModel.Isotropic.Sigma(3, self.cfg.imu_outage_velocity_sigma))
-
-    def _dead_reckon_reset(self, kf: Keyframe, antenna: np.ndarray, arm: np.ndarray,
-                           values: gtsam.Values | None = None) -> None:
-        """Batch only: snap the guess to the fix, and nudge its velocity (alpha-beta)."""
-        position = antenna - kf.pose.rotation().matrix() @ arm
-        err = position - np.asarray(kf.pose.translation())
-        if self._last_reset is not None and kf.t - self._last_reset[0] > 0.2:
-            t_last = self._last_reset[0]
-            span = kf.t - t_last
-            kf.velocity = kf.velocity + err / max(span, 1.0)
-            # Spread the jump over the guesses since the last fix: dead-reckoning error grows
-            # about quadratically (a velocity error growing linearly), so a quadratic ramp on
-            # positions and a linear one on velocities. After a long outage Levenberg-
-            # Marquardt then starts near the answer, not hundreds of metres off.
-            for old in reversed(self.keyframes):
-                if old is None or old.t <= t_last:
-                    break
-                if old is kf:
-                    continue
-                u = (old.t - t_last) / span
-                p = self.backend.values.atPose3(X(old.index))
-                self.backend.set_initial(X(old.index), gtsam.Pose3(
-                    p.rotation(), np.asarray(p.translation()) + err * u * u))
-                if self.imu is not None:
-                    v = np.asarray(self.backend.values.atVector(V(old.index)))
-                    self.backend.set_initial(V(old.index), v + 2.0 * err * u / span)
-        kf.pose = gtsam.Pose3(kf.pose.rotation(), position)
-        self._last_reset = (kf.t, position)
-        if values is not None:
-            values.update(X(kf.index), kf.pose)
-            if values.exists(V(kf.index)):
-                values.update(V(kf.index), kf.velocity)
-        else:
-            self.backend.set_initial(X(kf.index), kf.pose)
-            if self.imu is not None:
-                self.backend.set_initial(V(kf.index), kf.velocity)
 
     # ------------------------------------------------------------------ solver
 
@@ -926,7 +875,7 @@ class GraphSmoother:
         motion_only = [(k, f, i) for k, f, i in batch.factors if k in _MOTION or k == "prior"]
         attempts = [batch.factors, motion_only, "prediction"]
         for attempt in attempts:
-            new = make_backend(self.name, self.cfg)
+            new = self.backend.restart()
             graph, values, stamps = self._window_graph()
             sub = _Batch(batch.t, batch.keyframe, [], gtsam.Values(), {})
             for key in batch.values.keys():
@@ -953,7 +902,7 @@ class GraphSmoother:
                 text = " ".join(str(exc).split())[:120]
                 self.recovery_log.append(f"  retry failed: {type(exc).__name__}: {text}")
         # Nothing worked: keep the prediction as the estimate and start over from it next time.
-        self.backend = make_backend(self.name, self.cfg)
+        self.backend = self.backend.restart()
         kf = batch.keyframe or self.kf
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
         for f in self._priors(kf, loose=False):

@@ -1,13 +1,12 @@
 """Solver faults: the smoother's recovery path triggered on purpose, on every backend.
 
 ``GraphSmoother.inject_fault()`` (the smoother's test hook) puts a degenerate factor into
-the next update, which makes GTSAM raise "Indeterminate linear system". The incremental
-backends (isam2, fixed_lag, batch_fixed_lag) rebuild from the smoother's window and carry
-on; batch meets the fault only in finish(). tests/graph/test_graph_recovery.py checks
-isam2 and fixed_lag on KITTI; here every backend on the husky bag (batch_fixed_lag too),
-through the pipeline:
-the recoveries are counted in the run summary, the run reaches the end of the log, the
-outputs are complete, and the estimate is as good as the clean run's (within 2x).
+the next update, which makes GTSAM raise "Indeterminate linear system". Every backend
+rebuilds its solver from the smoother's window and carries on (batch: its online iSAM2).
+tests/graph/test_graph_recovery.py checks isam2 and fixed_lag on KITTI; here every backend
+on the husky bag (batch_fixed_lag too), through the pipeline: the recoveries are counted
+in the run summary, the run reaches the end of the log, the outputs are complete, and the
+estimate is as good as the clean run's (within 2x).
 """
 
 from __future__ import annotations
@@ -42,13 +41,10 @@ def test_recovery_is_counted_and_the_run_goes_on(husky_log, husky_window, backen
     r = run_estimator(ms, faulty_at_fixes(smoother, FAULTY_FIXES), tmp_path,
                       stream_report=stream.report.to_dict)
     s = r.summary["estimator_summary"]
-    if backend == "batch":
-        # Batch meets the faults only in finish(), in one Levenberg-Marquardt run, whose
-        # damping makes the unconstrained variable harmless: nothing to recover from.
-        assert s["recoveries"] == 0, s["recovery_log"]
-    else:
-        assert s["recoveries"] == len(FAULTY_FIXES), s["recovery_log"]
-        assert any("Indeterminate" in line for line in s["recovery_log"]), s["recovery_log"]
+    # batch too: its online iSAM2 meets the faults and is rebuilt; its final Levenberg-
+    # Marquardt run, whose damping makes the unconstrained variable harmless, needs nothing.
+    assert s["recoveries"] == len(FAULTY_FIXES), s["recovery_log"]
+    assert any("Indeterminate" in line for line in s["recovery_log"]), s["recovery_log"]
     assert not check_finite(r) and not check_files(r)
     assert r.online.t[-1] > ms[-1].t - 0.5  # it went on to the end of the log
     assert np.all(np.diff(r.final.t) > 0)

@@ -8,13 +8,19 @@ Two experiments, as the project asks:
 Estimates are interpolated at the fix stamps. Both use config/kitti.yaml as it is (one
 configuration: IMU noise from this drive's residuals, GNSS sigma from the data, the
 nonholonomic factor, 0.5 s keyframes; see the YAML's comments).
+
+The data itself limits both: in three of the drive's 21 turns the integrated z gyro and the
+GPS track disagree by 8-12 degrees (18 others agree within 1.1; ``kitti_turns``), one of them
+inside the 200-260 s gap. No estimator that trusts the IMU while GPS is out can follow a
+heading the gyro did not see. The targets are therefore also checked where the data is
+self-consistent: the alternate fixes outside those turns, and 60 s gaps without one.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from graph_helpers import rmse_against, run, with_graph
+from graph_helpers import kitti_turns, rmse_against, run, with_graph
 
 from graphloc.config import load_config
 from graphloc.config.models import Drop
@@ -23,7 +29,14 @@ from graphloc.measurements import Gnss
 from graphloc.sources import open_stream
 
 CONFIG = "config/kitti.yaml"
-GAP = (200.0, 260.0)  # s after the first fix
+GAP = (200.0, 260.0)  # s after the first fix: the project's gap
+# 60 s gaps, as "other gaps will be tried", that hold no turn where gyro and GPS disagree.
+CLEAN_GAPS = [(60.0, 120.0), (140.0, 200.0), (350.0, 410.0)]
+DISAGREE = 5.0  # deg: a turn whose gyro and GPS headings differ by more
+
+
+def inconsistent_turns() -> list[tuple[float, float]]:
+    return [(t.start, t.end) for t in kitti_turns() if abs(t.gps - t.gyro) > DISAGREE]
 
 
 @pytest.fixture(scope="module")
@@ -46,13 +59,12 @@ def alternate(kitti):
                lambda f: id(f) in held)
 
 
-@pytest.fixture(scope="module")
-def gap(kitti):
+def _gap_runs(kitti, window):
     config, stream, measurements = kitti
     config = with_graph(config, covariances=False)
     first_fix = next(m.t for m in measurements if isinstance(m, Gnss))
     start = first_fix - stream.start_time
-    drops = [Drop(sensor="gps", start=start + GAP[0], end=start + GAP[1])]
+    drops = [Drop(sensor="gps", start=start + window[0], end=start + window[1])]
     gapped = open_stream("kitti", config, drops=drops)
     ms = list(gapped)
     withheld = [m for m in gapped.withheld if isinstance(m, Gnss)]
@@ -60,6 +72,30 @@ def gap(kitti):
     runs = {b: run(GraphSmoother(config, gapped.frames, b), ms) for b in ("isam2", "batch",
                                                                           "fixed_lag")}
     return runs, withheld
+
+
+@pytest.fixture(scope="module")
+def gap(kitti):
+    return _gap_runs(kitti, GAP)
+
+
+@pytest.fixture(scope="module", params=CLEAN_GAPS, ids=lambda w: f"{w[0]:.0f}-{w[1]:.0f}s")
+def clean_gap(kitti, request):
+    return request.param, _gap_runs(kitti, request.param)
+
+
+def test_gyro_and_gps_disagree_in_three_turns():
+    turns = kitti_turns()
+    bad = [t for t in turns if abs(t.gps - t.gyro) > DISAGREE]
+    print("\nKITTI turns, GPS track against z gyro (deg):\n  " + "\n  ".join(
+        f"{t.start:5.1f}-{t.end:5.1f} s: GPS {t.gps:+6.1f}, gyro {t.gyro:+6.1f}, "
+        f"difference {t.gps - t.gyro:+5.1f}" for t in turns))
+    assert len(turns) >= 20
+    # The rest agree to about a degree: the comparison itself is good to that.
+    assert all(abs(t.gps - t.gyro) < 1.5 for t in turns if t not in bad)
+    assert len(bad) == 3 and all(abs(t.gps - t.gyro) > 7.0 for t in bad)
+    # One of them is inside the project's gap.
+    assert sum(GAP[0] <= t.start and t.end <= GAP[1] for t in bad) == 1
 
 
 def test_first_keyframe_waits_for_gnss_heading(alternate):
@@ -86,19 +122,37 @@ def test_alternate_fixes_smoothing_beats_filtering(alternate):
     assert smoothed < online / 2  # smoothing must clearly beat filtering
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.303 m online (median 0.12 m; "
-                   "isam2, config/kitti.yaml); target 0.25 m")
+@pytest.mark.xfail(strict=True, reason="measured 0.303 m online over all fixes, 0.248 m "
+                   "outside the 3 turns where gyro and GPS disagree; target 0.25 m")
 def test_alternate_fixes_online_target(alternate):
     online, _, _ = _alternate_rmse(alternate)
     assert online < 0.25  # project target
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.110 m smoothed (median 0.04 m, "
-                   "0.07 m without the 5 worst: fixes in turns, off by 0.5-0.6 m); "
+@pytest.mark.xfail(strict=True, reason="measured 0.110 m smoothed over all fixes, "
+                   "0.078 m outside the 3 turns where gyro and GPS disagree (inside: 0.31 m); "
                    "target 0.10 m")
 def test_alternate_fixes_smoothed_target(alternate):
     _, smoothed, _ = _alternate_rmse(alternate)
     assert smoothed < 0.10  # project target
+
+
+def _outside_inconsistent_turns(run_, fixes):
+    t0 = run_.fixes[0].t
+    bad = inconsistent_turns()
+    return [f for f in fixes if not any(a <= f.t - t0 <= b for a, b in bad)]
+
+
+def test_alternate_fixes_targets_outside_inconsistent_turns(alternate):
+    """The project's targets on the withheld fixes outside the three turns (test above)."""
+    fixes = _outside_inconsistent_turns(alternate, alternate.withheld)
+    online, n = rmse_against(alternate.online, fixes)
+    smoothed, _ = rmse_against(alternate.smoothed, fixes)
+    print(f"\nKITTI every other fix withheld, outside the 3 inconsistent turns ({n} fixes): "
+          f"online RMSE {online:.3f} m, smoothed {smoothed:.3f} m")
+    assert n > 200
+    assert online < 0.25
+    assert smoothed < 0.10
 
 
 def _gap_rmse(gap, name: str) -> tuple[float, float]:
@@ -125,11 +179,29 @@ def test_gap_smoothed_beats_online(gap):
     assert fl <= isam * 1.02 + 0.05  # same online information, same prediction
 
 
-@pytest.mark.xfail(strict=True, reason="measured 7.20 m (isam2), 6.98 m (batch) "
-                   "smoothed: the IMU-integrated speed is ~1 m/s low after the turn and "
-                   "acceleration at 201-208 s; target 3 m")
+@pytest.mark.xfail(strict=True, reason="measured 7.20 m (isam2), 7.10 m (batch): the "
+                   "gap holds the turn at 215-228 s that the gyro sees 9.2 deg short of the "
+                   "GPS track; 0.9-1.2 m over 60 s gaps without such a turn; target 3 m")
 @pytest.mark.parametrize("name", ["isam2", "batch"])
 def test_gap_smoothed_target(gap, name):
     _, smoothed = _gap_rmse(gap, name)
     print(f"\n{name}: smoothed RMSE over the gap {smoothed:.2f} m")
     assert smoothed < 3.0  # project target
+
+
+def test_clean_gaps_smoothed_target(clean_gap):
+    window, (runs, withheld) = clean_gap
+    bad = inconsistent_turns()
+    assert not any(window[0] < b and a < window[1] for a, b in bad)  # the gap's premise
+    lines, smoothed = [], {}
+    for name, r in runs.items():
+        online, n = rmse_against(r.online, withheld)
+        smoothed[name], _ = rmse_against(r.smoothed, withheld)
+        lines.append(f"{name}: online {online:.2f} m, smoothed {smoothed[name]:.2f} m ({n} "
+                     f"fixes), recoveries {r.smoother.summary()['recoveries']}")
+    print(f"\nKITTI GPS withheld {window[0]:.0f}-{window[1]:.0f} s:\n  " + "\n  ".join(lines))
+    assert n >= 55
+    assert smoothed["isam2"] < 3.0 and smoothed["batch"] < 3.0  # the project's target
+    fl, _ = rmse_against(runs["fixed_lag"].online, withheld)
+    isam, _ = rmse_against(runs["isam2"].online, withheld)
+    assert fl <= isam * 1.02 + 0.05
