@@ -100,7 +100,7 @@ def kitti_turns(min_turn: float = 20.0) -> list[Turn]:
     idx = np.flatnonzero(straight)
     gyro_yaw = np.interp(t_mid, t_imu, yaw)
     turns = []
-    for a, b in zip(idx[:-1], idx[1:]):
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
         gps_turn = np.degrees(course[b] - course[a])
         if abs(gps_turn) > min_turn:
             turns.append(Turn(float(t_mid[a]), float(t_mid[b]), float(gps_turn),
