@@ -15,6 +15,8 @@ Correction of the fields ``idx`` with measurement z and covariance Rm:
     S = H P H^T + Rm,  K = P H^T S^-1,  gate on  y^T S^-1 y >= threshold^2
     x <- x + K y,      P <- (I - K H) P (I - K H)^T + K Rm K^T   (Joseph form, not symmetrized)
 
+with covariance entries below NEGLIGIBLE flushed to zero now and then (slow subnormals).
+
 Hot loops use Python floats for the scalar trigonometry and a handful of small numpy ops:
 the filter runs hundreds of times faster than real time on one core.
 """
@@ -45,6 +47,16 @@ ANGLES = (ROLL, PITCH, YAW)
 _PI = math.pi
 _TAU = 2.0 * math.pi
 FLOOR = 1e-9  # robot_localization's floor for measurement variances
+# Covariance entries below NEGLIGIBLE (in any unit: 40 orders under any variance or
+# correlation that matters) are set to zero at every FLUSH_EVERY-th correction. Couplings
+# the measurements keep draining (on the KITTI drive the IMU's rates with the velocities
+# between two fixes: by up to 4 orders an update) otherwise decay towards 1e-308, and
+# products of such entries underflow into subnormal numbers, which x86 multiplies ~100x
+# slower than normal ones: most KITTI updates met them (~2 us a message). Between flushes an
+# entry falls to 1e-76 at worst, so products of three stay normal; flushing at every
+# correction would cost ~1 us.
+NEGLIGIBLE = 1e-60
+FLUSH_EVERY = 4
 
 
 def wrap(a: float) -> float:
@@ -123,7 +135,9 @@ def inverse(s: np.ndarray) -> np.ndarray:
                              [cb, a * i - c * g, c * d - a * f],
                              [cc, b * g - a * h, a * e - b * d]]) / det
     if _lapack_inv is not None:
-        out = _lapack_inv(s, signature="d->d")  # the kernel np.linalg.inv calls: same bits
+        # the kernel np.linalg.inv calls (same bits); S is float64, as P and R are, so no
+        # signature= is needed to pick the double one (~0.2 us)
+        out = _lapack_inv(s)
         if out.item(0) == out.item(0):  # a singular S comes back as NaN: let numpy raise
             return out
     return np.linalg.inv(s)
@@ -205,6 +219,7 @@ class Filter:
         # The last R that correct() found floored already (sensors hand out the same cached
         # R for a repeated covariance, and nothing writes into an R): saves re-checking it.
         self._rm_ok: np.ndarray | None = None
+        self._corrections = 0  # for the flush of negligible covariances (NEGLIGIBLE)
 
     def process_noise(self) -> tuple[np.ndarray, float]:
         """Q, and the factor its pose block was scaled by (dynamic_process_noise_covariance:
@@ -287,15 +302,20 @@ class Filter:
             if not -_PI <= v <= _PI:
                 x[a] = wrap(v)
         self.x = x
-        # Joseph form (I - KH) P (I - KH)^T + K R K^T multiplied out by associativity (exact,
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T multiplied out (exact for any gain K,
         # no symmetry assumed): with A = I - KH, A P = P - K (H P) and
-        # (A P) A^T + K R K^T = A P - (A P H^T - K R) K^T.
-        if h is None:
-            ap = p - k.dot(p.take(idx, 0))
-            self.P = ap - (ap.take(idx, 1) - k.dot(rm)).dot(k.T)
-        else:
-            ap = p - k.dot(h.dot(p))
-            self.P = ap - (ap.dot(h.T) - k.dot(rm)).dot(k.T)
+        # (A P) A^T + K R K^T = A P - (P H^T - K S) K^T   (S = H P H^T + R).
+        # (Written into the fresh products: P itself may be held by a published state.)
+        ap = k.dot(p.take(idx, 0) if h is None else h.dot(p))
+        np.subtract(p, ap, out=ap)
+        c = k.dot(s)
+        np.subtract(pht, c, out=c)
+        p = c.dot(k.T)
+        np.subtract(ap, p, out=p)
+        self._corrections += 1
+        if self._corrections % FLUSH_EVERY == 0:
+            p[np.abs(p) < NEGLIGIBLE] = 0.0
+        self.P = p
         return True
 
     def initialize(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray,

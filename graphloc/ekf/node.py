@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import Config
-from graphloc.ekf.filter import PITCH, ROLL, VX, YAW, Filter
+from graphloc.ekf.filter import ROLL, VX, Filter
 from graphloc.ekf.rts import RtsHistory
 from graphloc.ekf.sensors import Part, SensorModels
 from graphloc.frames import FrameTree
@@ -258,8 +258,13 @@ class Ekf:
         """One ungated, lever-free update of parts stacked (z, fields, block-diagonal R)."""
         if len(parts) == 1:
             return _single(parts[0])
-        idx, r, angle_pos = self._joint(parts)
-        return (parts, idx, np.concatenate([p.z for p in parts]), r, math.inf, angle_pos, None)
+        values: tuple[float, ...] = ()
+        key: tuple[int, ...] = ()
+        for p in parts:
+            values += p.values
+            key += (id(p.R),)
+        idx, r, angle_pos = self._joint(parts, key)
+        return (parts, idx, np.array(values), r, math.inf, angle_pos, None)
 
     def _process(self, update: _Update, clean: bool = False) -> None:
         """One update (parts of one message, same stamp): predict to its stamp if it is
@@ -277,8 +282,7 @@ class Ekf:
             for part in parts:
                 self.stats[part.sensor].older_than_filter += 1
         if f.correct(idx, z, r, threshold, angle_pos, lever):
-            for part in parts:
-                self._count(part)
+            self._count(parts)
         else:
             for part in parts:
                 self.stats[part.sensor].rejected += 1
@@ -291,7 +295,7 @@ class Ekf:
         f = self.filter
         clean = []
         for part in parts:
-            if not math.isfinite(part.z.sum()):  # NaN or Inf somewhere: drop those fields
+            if not math.isfinite(sum(part.values)):  # NaN or Inf somewhere: drop those fields
                 finite = np.isfinite(part.z)
                 self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
                 part = _subset(part, finite)
@@ -305,7 +309,7 @@ class Ekf:
             f.time = first.t
             if self._history is not None:
                 self._history.open()
-            self._count(first)
+            self._count([first])
             if not clean:
                 return
         if len(clean) == 1:
@@ -315,14 +319,14 @@ class Ekf:
             update = self._stacked(clean)
         self._process(update, clean=True)
 
-    def _joint(self, parts: list[Part]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...] | None]:
+    def _joint(self, parts: list[Part], key: tuple[int, ...]
+               ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...] | None]:
         """Fields, block-diagonal R and angle positions of several parts stacked (cached by
-        the identity of their R, which the sensor models cache per layout). An entry holds
-        its R arrays: while it exists no other array can take their ids."""
-        parts_r = [p.R for p in parts]
-        key = tuple([id(r) for r in parts_r])
+        ``key``, the identities of their R, which the sensor models cache per layout). An
+        entry holds its R arrays: while it exists no other array can take their ids."""
         hit = self._joint_cache.get(key)
         if hit is None:
+            parts_r = [p.R for p in parts]
             idx = np.concatenate([p.idx for p in parts])
             r = np.zeros((len(idx), len(idx)))
             angle_pos: list[int] = []
@@ -347,10 +351,13 @@ class Ekf:
         if h is not None:
             h.open(jac, dt, scale, self.filter.x)
 
-    def _count(self, part: Part) -> None:
-        st = self.stats[part.sensor]
-        st.fused += 1
-        st.by_part[part.group] = st.by_part.get(part.group, 0) + 1
+    def _count(self, parts: list[Part]) -> None:
+        """The parts were fused."""
+        stats = self.stats
+        for part in parts:
+            st = stats[part.sensor]
+            st.fused += 1
+            st.by_part[part.group] = st.by_part.get(part.group, 0) + 1
 
     # -- output -----------------------------------------------------------------------------------
     def _state(self) -> State:
@@ -358,11 +365,12 @@ class Ekf:
 
     @staticmethod
     def _make_state(t: float, x: np.ndarray, p: np.ndarray) -> State:
+        roll, pitch, yaw = x[ROLL:VX].tolist()
         return State(
             t=float(t),
             # Views: the filter replaces x and P at every step, never writes into them.
             position=x[:3],
-            orientation=rpy_quaternion(x.item(ROLL), x.item(PITCH), x.item(YAW)),
+            orientation=rpy_quaternion(roll, pitch, yaw),
             linear_velocity=x[VX:VX + 3],
             angular_velocity=x[VX + 3:VX + 6],
             pose_covariance=p[:6, :6],
@@ -405,5 +413,5 @@ def _subset(part: Part, keep: np.ndarray) -> Part | None:
     if part.lever is not None:
         rows = [remap[int(k)] for k in part.lever[1] if int(k) in remap]
         lever = (part.lever[0], np.array(rows, dtype=np.intp)) if rows else None
-    return Part(part.t, part.sensor, part.group, part.idx[pos], part.z[pos],
+    return Part(part.t, part.sensor, part.group, part.idx[pos], tuple(part.z[pos].tolist()),
                 part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever)

@@ -60,11 +60,18 @@ class Part:
     sensor: str
     group: str  # pose | twist | angular_velocity | linear_acceleration | gnss
     idx: np.ndarray
-    z: np.ndarray
+    # z as Python floats: the parts of a message that fuse together (an IMU's rates and
+    # accelerations) become one array in all, not one each and then a concatenation
+    values: tuple[float, ...]
     R: np.ndarray
     threshold: float
     angle_pos: tuple[int, ...] | None  # positions in idx holding angles (wrapped innovations)
     lever: tuple[np.ndarray, np.ndarray] | None = None  # (antenna lever arm, rows using it)
+
+    @property
+    def z(self) -> np.ndarray:
+        """The measurement as an array (a new one at every call)."""
+        return np.array(self.values)
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,8 +317,8 @@ class SensorModels:
         if self.two_d:
             for f in TWO_D_FIELDS:
                 z15[f] = 0.0
-        z = z15.take(lay.idx) if type(z15) is np.ndarray else np.array(lay.pick(z15))
-        return Part(t, s.name, group, lay.idx, z, r, threshold, lay.angle_pos, lever)
+        values = lay.pick(z15 if type(z15) is list else z15.tolist())
+        return Part(t, s.name, group, lay.idx, values, r, threshold, lay.angle_pos, lever)
 
     # -- dispatch ------------------------------------------------------------------------
     def parts(self, m: Measurement, x: np.ndarray) -> list[Part]:
@@ -450,7 +457,7 @@ class SensorModels:
             r0t = _transpose(r0)
             dp = _apply(r0t, (pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2]))
             dr = rows_rpy(_mul(r0t, rot))
-            z15 = np.zeros(N)
+            z15 = [0.0] * N
             z15[VX:AX] = [v / dt for v in (*dp, *dr)]
             both = cov + c0 if cov_rot is None else cov_rot.dot(cov + c0).dot(cov_rot.T)
             r = self._covariance(lay, VX + start, both * dt, cache=False)
@@ -466,7 +473,7 @@ class SensorModels:
             pos = tuple(a + b for a, b in zip(_apply(mount.rows, pos),  # type: ignore[union-attr]
                                               mount.t, strict=True))  # type: ignore[union-attr]
             rot = _mul(mount.rows, rot)  # type: ignore[union-attr]
-        z15 = np.zeros(N)
+        z15 = [0.0] * N
         z15[:6] = (*pos, *rows_rpy(rot))
         out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
                               self._threshold(s, "pose")))

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from graphloc.ekf import filter as ekf_filter
 from graphloc.ekf.filter import (
     PITCH,
     ROLL,
@@ -247,3 +248,42 @@ def test_prediction_refills_its_jacobian_in_place():
         x = f.x.copy()
         jac, _ = f.predict(0.05)
         np.testing.assert_array_equal(jac, transition(x, 0.05)[1])
+
+
+def test_dense_h_update_is_the_joseph_form():
+    # A GNSS antenna on a lever arm: h(x) is not a selection, H has attitude columns.
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=(15, 15))
+    p = a @ a.T / 15 + np.eye(15) * 0.1
+    x0 = rng.normal(size=15) * 0.2
+    idx = np.array([X, Y, Z])
+    lever = (np.array([0.5, -0.2, 1.1]), np.array([0, 1, 2]))
+    z = x0[idx] + np.array([0.3, -0.1, 0.2])
+    r = np.diag([0.07, 0.05, 0.09])
+    f = _filter(x0.copy(), p.copy())
+    _, h = f.innovation(idx, z, None, lever)
+    assert f.correct(idx, z, r, math.inf, lever=lever)
+    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+    i_kh = np.eye(15) - k @ h
+    np.testing.assert_allclose(f.P, i_kh @ p @ i_kh.T + k @ r @ k.T, atol=1e-12)
+
+
+def test_negligible_covariances_are_flushed_to_zero():
+    # Entries far below any variance (which would decay into slow subnormal arithmetic)
+    # become exact zeros at every FLUSH_EVERY-th correction; nothing else changes.
+    p = np.eye(15)
+    p[VX, VYAW] = p[VYAW, VX] = 1e-70
+    f = _filter(np.zeros(15), p.copy())
+    ref = _filter(np.zeros(15), p.copy())
+    ref_flush, ekf_filter.NEGLIGIBLE = ekf_filter.NEGLIGIBLE, 0.0  # the reference: no flush
+    try:
+        for _ in range(ekf_filter.FLUSH_EVERY):
+            ref.correct(np.array([X]), np.array([0.1]), np.array([[1.0]]), math.inf)
+    finally:
+        ekf_filter.NEGLIGIBLE = ref_flush
+    for _ in range(ekf_filter.FLUSH_EVERY):
+        f.correct(np.array([X]), np.array([0.1]), np.array([[1.0]]), math.inf)
+    assert ref.P[VX, VYAW] == 1e-70 and f.P[VX, VYAW] == 0.0 and f.P[VYAW, VX] == 0.0
+    keep = np.abs(ref.P) >= ekf_filter.NEGLIGIBLE
+    np.testing.assert_array_equal(f.P[keep], ref.P[keep])
+    np.testing.assert_array_equal(f.x, ref.x)
