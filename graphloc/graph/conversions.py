@@ -42,14 +42,15 @@ def rpy_rate_to_body_rate(rpy: np.ndarray) -> np.ndarray:
 
 def rpy_of(rot: gtsam.Rot3) -> np.ndarray:
     """Roll, pitch, yaw (Z-Y-X), as graphloc.frames.matrix_to_rpy."""
-    return np.array([rot.roll(), rot.pitch(), rot.yaw()])
+    return rot.rpy()  # one C++ call: roll(), pitch() and yaw() each compute all three
 
 
 def pose_covariance_to_ros(pose: gtsam.Pose3, cov: np.ndarray) -> np.ndarray:
     """GTSAM (rot, trans) body-frame covariance -> (x y z roll pitch yaw), position in world."""
+    rot = pose.rotation()
     j = np.zeros((6, 6))
-    j[:3, 3:] = pose.rotation().matrix()
-    j[3:, :3] = body_rate_to_rpy_rate(rpy_of(pose.rotation()))
+    j[:3, 3:] = rot.matrix()
+    j[3:, :3] = body_rate_to_rpy_rate(rpy_of(rot))
     out = j @ cov @ j.T
     return 0.5 * (out + out.T)
 
@@ -72,20 +73,15 @@ def make_state(
     """A State: pose in the world, velocity turned into base_link (R^T v_world)."""
     rot = pose.rotation()
     r = rot.matrix()
-    q = rot.toQuaternion()  # C++: ~10x cheaper than frames.matrix_to_quat at IMU rate
-    orientation = np.array([q.x(), q.y(), q.z(), q.w()])
-    if orientation[3] < 0:
-        orientation = -orientation
+    # C++: ~10x cheaper than frames.matrix_to_quat at IMU rate. coeffs() is Eigen's
+    # (x, y, z, w) in one call, a read-only view of the quaternion: the State gets a copy.
+    q = rot.toQuaternion().coeffs()
+    orientation = -q if q[3] < 0 else q.copy()
     twist_cov = None
     if velocity_cov_world is not None:
         twist_cov = np.zeros((6, 6))
         twist_cov[:3, :3] = r.T @ velocity_cov_world @ r
-    return State(
-        t=float(t),
-        position=np.asarray(pose.translation(), dtype=float),
-        orientation=orientation,
-        linear_velocity=r.T @ np.asarray(velocity_world, dtype=float),
-        angular_velocity=np.asarray(angular_velocity, dtype=float),
-        pose_covariance=pose_cov_ros,
-        twist_covariance=twist_cov,
-    )
+    # Positional: called at IMU rate, and keywords cost a frozen dataclass ~0.3 us more.
+    return State(float(t), np.asarray(pose.translation(), dtype=float), orientation,
+                 r.T @ np.asarray(velocity_world, dtype=float),
+                 np.asarray(angular_velocity, dtype=float), pose_cov_ros, twist_cov)

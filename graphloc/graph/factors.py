@@ -18,6 +18,10 @@ __all__ = ["B", "V", "X"]
 
 BIG_VARIANCE = 1e6  # "not measured": a direction the factor leaves practically free
 
+# nonholonomic_factor's information: the rotation left free, the translation block to fill.
+_ROTATION_FREE_INFO = np.zeros((6, 6))
+_ROTATION_FREE_INFO[:3, :3] = np.eye(3) / BIG_VARIANCE
+
 
 def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
     """A full Gaussian from a covariance (symmetrized, tiny eigenvalues lifted)."""
@@ -135,8 +139,7 @@ def nonholonomic_factor(key_from: int, key_to: int, rotation: gtsam.Rot3, distan
     span = math.sqrt(max(dt, 1e-3))
     inverse_variances = [1.0 / BIG_VARIANCE, 1.0 / (sigma_lateral * span) ** 2,
                          1.0 / (sigma_vertical * span) ** 2]
-    info = np.zeros((6, 6))
-    info[:3, :3] = np.eye(3) / BIG_VARIANCE
+    info = _ROTATION_FREE_INFO.copy()  # one per keyframe: fewer small numpy calls
     info[3:, 3:] = (axes * inverse_variances) @ axes.T
     measured = gtsam.Pose3(rotation, distance * half[:, 0])
     return gtsam.BetweenFactorPose3(key_from, key_to, measured,

@@ -128,6 +128,10 @@ class GraphSmoother:
         self._last_imu: Imu | None = None
         # Keyframes.
         self.kf: Keyframe | None = None
+        # Every IMU-rate prediction until the next keyframe starts from the last one's
+        # navigation state and gyro bias: made once, when it is accepted.
+        self._kf_nav: gtsam.NavState | None = None
+        self._kf_gyro_bias: np.ndarray | None = None
         self.keyframes: list[Keyframe | None] = []  # None: retired, its estimate smoothed
         self.window: deque[Keyframe] = deque()
         self._smoothed = SmoothedHistory()  # fixed-lag: each state as it left the window
@@ -649,7 +653,7 @@ class GraphSmoother:
         """The pose and world velocity at the time integrated to, from the last keyframe."""
         kf = self.kf
         if self.imu is not None and self.imu.dt > 0:
-            nav = self.imu.pim.predict(gtsam.NavState(kf.pose, kf.velocity), kf.bias)
+            nav = self.imu.pim.predict(self._kf_nav, kf.bias)
             return nav.pose(), np.asarray(nav.velocity())
         inc, dur = self._odometry_increment()
         if inc is None or dur <= 0:
@@ -669,7 +673,7 @@ class GraphSmoother:
 
     def _omega(self) -> np.ndarray:
         if self.imu is not None and self.imu.gyro is not None:
-            return self.imu.gyro - self.kf.bias.gyroscope()  # base_link already
+            return self.imu.gyro - self._kf_gyro_bias  # base_link already
         for integ in self.twists.values():
             if integ.xi is not None:
                 return integ.xi[:3]
@@ -691,13 +695,10 @@ class GraphSmoother:
         i = prev.index + 1
         pose, vel = self._predict(t)
         kf = Keyframe(i, t, pose, vel, prev.bias, self._omega())
-        batch = _Batch(t, kf, [], gtsam.Values(), {X(i): t})
-        batch.values.insert(X(i), pose)
+        batch = _Batch(t, kf, [], gtsam.Values(), {})
+        self._insert_state(kf, batch.values, batch.stamps)
         motion = False
         if self.imu is not None:
-            batch.values.insert(V(i), vel)
-            batch.values.insert(B(i), prev.bias)
-            batch.stamps.update({V(i): t, B(i): t})
             if self.imu.dt > 0 and t - self.imu.t <= self.cfg.keyframe_period + 1e-9:
                 self.imu.finish_interval(t)
                 batch.factors.append(("imu", gtsam.CombinedImuFactor(
@@ -839,18 +840,23 @@ class GraphSmoother:
             while self.window and self.window[0].t < kf.t - self.cfg.lag:
                 self._retire(self.window.popleft())
         self.kf = kf
+        self._kf_nav = gtsam.NavState(kf.pose, kf.velocity)
+        self._kf_gyro_bias = kf.bias.gyroscope()
         cov = kf.covariances.get("x")
         kf.state = make_state(kf.t, kf.pose, kf.velocity, kf.omega,
                               None if cov is None else pose_covariance_to_ros(kf.pose, cov),
                               kf.covariances.get("v"))
 
     def _insert_state(self, kf: Keyframe, values: gtsam.Values, stamps: dict) -> None:
-        """A keyframe's last estimate as the values (and fixed-lag stamps) of a rebuild."""
-        values.insert(X(kf.index), kf.pose)
+        """A keyframe's estimate as the values (and fixed-lag stamps) of an update: a new
+        keyframe's prediction, or a rebuild's last good estimate."""
+        # Keywords name the overload: pybind otherwise tries GTSAM's ~45 insert overloads in
+        # turn, 25 us a keyframe for a ConstantBias (the 44th) against 8 us.
+        values.insert(X(kf.index), pose3=kf.pose)
         stamps[X(kf.index)] = kf.t
         if self.imu is not None:
-            values.insert(V(kf.index), kf.velocity)
-            values.insert(B(kf.index), kf.bias)
+            values.insert(V(kf.index), vector=kf.velocity)
+            values.insert(B(kf.index), constant_bias=kf.bias)
             stamps.update({V(kf.index): kf.t, B(kf.index): kf.t})
 
     def _retire(self, kf: Keyframe) -> None:
@@ -983,10 +989,14 @@ class SmoothedHistory:
             self._where.extend([-1] * (index + 1 - len(self._where)))
         self._where[index] = self._count
         self._count += 1
-        self._rows.extend([s.t, *s.position, *s.orientation, *s.linear_velocity,
-                           *s.angular_velocity])
+        # As bytes: extending an array("d") from numpy arrays goes element by element.
+        self._rows.frombytes(np.concatenate(([s.t], s.position, s.orientation,
+                                             s.linear_velocity, s.angular_velocity)).tobytes())
         cov = s.pose_covariance
-        self._covs.extend(np.ravel(cov) if cov is not None else [math.nan] * 36)
+        if cov is None:
+            self._covs.extend([math.nan] * 36)
+        else:
+            self._covs.frombytes(np.asarray(cov, dtype=float).tobytes())  # C order
 
     def __getitem__(self, index: int) -> State:
         if index not in self:
