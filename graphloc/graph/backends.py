@@ -73,6 +73,13 @@ class Backend:
 
 
 class Isam2(Backend):
+    """Incremental smoothing of the whole history.
+
+    Its update cost grows with the history whatever the parameters: GTSAM 4.3.0's
+    ISAM2::update ends with ``result.treeNnz = treeNnz()``, a walk over every clique
+    (~0.3 ms at 2,800 keyframes on this machine, against ~0.1 ms for the rest).
+    """
+
     name = "isam2"
 
     def __init__(self, cfg: GraphConfig):
