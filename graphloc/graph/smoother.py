@@ -22,8 +22,9 @@ IMU. Samples are moved into base_link by the preintegrator (lever arm with the a
 acceleration term, which GTSAM's body_P_sensor leaves out). A sample is held at most
 ``imu_max_hold_samples`` periods: an IMU that falls silent gets, per keyframe, a bias
 random walk and a loose velocity prior instead of an IMU factor, and the first sample after
-the outage starts a keyframe. ``nonholonomic_sigma``: a factor per keyframe on base_link's
-body-frame lateral and vertical velocity (a car does not slide sideways or jump).
+the outage starts a keyframe. ``nonholonomic_sigma``: a factor between consecutive keyframes
+that keeps base_link on the chord of its path, not across it (a car does not slide
+sideways or jump; factors.nonholonomic_factor).
 
 Recovery. GTSAM raises RuntimeError ("Indeterminate linear system") and the solver is
 useless afterwards. The smoother keeps its own copy of the last ``lag`` seconds of
