@@ -37,6 +37,7 @@ def isam2_params(cfg: GraphConfig) -> gtsam.ISAM2Params:
 class Backend:
     name = "base"
     has_marginals = True
+    marginalizes = False  # fixed-lag: states leave the solver, each final as it leaves
 
     def __init__(self, cfg: GraphConfig):
         self.cfg = cfg
@@ -107,6 +108,8 @@ class Isam2(Backend):
 
 
 class _FixedLag(Backend):
+    marginalizes = True
+
     def __init__(self, cfg: GraphConfig):
         super().__init__(cfg)
         self.lag = cfg.lag

@@ -219,7 +219,7 @@ class GraphSmoother:
         window's at finish()), in keyframe order, instead of keeping them; finish() then
         returns an empty Trajectory. False, and nothing changes, for isam2 and batch, whose
         smoothed states all come at the end. Call before the first measurement."""
-        if self.name not in ("fixed_lag", "batch_fixed_lag") or self.keyframes:
+        if not self.backend.marginalizes or self.keyframes:
             return False
         self._smoothed = SmoothedHistory(sink)
         return True
