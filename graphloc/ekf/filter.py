@@ -24,6 +24,7 @@ the filter runs hundreds of times faster than real time on one core.
 from __future__ import annotations
 
 import math
+import struct
 import warnings
 from math import cos as _cos  # (module globals: a cheaper lookup in transition())
 from math import sin as _sin
@@ -113,6 +114,9 @@ _F_ENTRIES = (
        (VX, AX), (VY, AY), (VZ, AZ)]
 )
 _F_FLAT = np.array([i * N + j for i, j in _F_ENTRIES], dtype=np.intp)
+# The entries as packed doubles: numpy reads them ~0.2 us faster from those bytes than it
+# converts a list of Python floats (the same bits either way).
+_F_PACK = struct.Struct(f"{len(_F_ENTRIES)}d").pack
 _EYE = np.eye(N)
 
 
@@ -199,7 +203,7 @@ def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
         dt, dt, dt,
     ]
     f = _EYE.copy() if out is None else out
-    f.put(_F_FLAT, values)
+    f.put(_F_FLAT, np.frombuffer(_F_PACK(*values)))
     return new, f
 
 

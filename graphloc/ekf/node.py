@@ -15,7 +15,9 @@ and one older than the filter is corrected without prediction (time does not mov
 One speed-up departs from ekf_node's letter, not its answers: the parts of one message
 (an IMU's orientation, rates and acceleration) that no gate can reject are fused in one
 stacked update. With a selection H and independent noise that equals fusing them in turn
-(tests/ekf/test_filter.py checks it); with a finite threshold they go one by one.
+(tests/ekf/test_filter.py checks it); with a finite threshold they go one by one. The
+commonest message, an IMU's ungated rates and accelerations, comes stacked from the sensor
+models (SensorModels.stacked_imu) once the filter is initialized.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 from graphloc.config import Config
 from graphloc.ekf.filter import ROLL, VX, Filter
 from graphloc.ekf.rts import RtsHistory
-from graphloc.ekf.sensors import Part, SensorModels
+from graphloc.ekf.sensors import Part, SensorModels, stack
 from graphloc.frames import FrameTree
 from graphloc.measurements import Measurement
 from graphloc.trajectory import State, Trajectory
@@ -38,9 +40,9 @@ from graphloc.trajectory import State, Trajectory
 _MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
 
 
-# One update: (parts, fields idx, z, R, threshold, angle positions, lever) for Filter.correct.
-_Update = tuple[list[Part], np.ndarray, np.ndarray, np.ndarray, float, tuple[int, ...] | None,
-                tuple[np.ndarray, np.ndarray] | None]
+# One update (a part, or parts of a message stacked), and the parts it is made of: fused one
+# by one if the filter is not initialized or some value is NaN/Inf. None: known to be clean.
+_Update = tuple[Part, list[Part] | None]
 
 
 def rpy_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -89,7 +91,7 @@ class Ekf:
         self._queue: list[tuple[float, int, list[_Update]]] = []  # (stamp, seq, updates)
         self._seq = 0
         self._messages = 0
-        self._joint_cache: dict[tuple[int, ...], tuple[list[np.ndarray], tuple]] = {}
+        self._joint_cache: dict[tuple[int, ...], tuple[list[np.ndarray], Part]] = {}
         self._t0: float | None = None
         self._k = 0  # next tick: t0 + k * period
         self._last_published = -math.inf
@@ -130,10 +132,17 @@ class Ekf:
             if t > last:
                 st.last_stamp = t
         self._messages += 1
-        parts = self.models.parts(m, self.filter.x)
-        if parts:  # all parts of a message carry its stamp: one queue entry for them all
-            heapq.heappush(self._queue, (t, self._seq, self._updates(parts)))
-            self._seq += 1
+        # all parts of a message carry its stamp: one queue entry for them all
+        stacked = self.models.stacked_imu(m, self.filter.x) if self.filter.initialized else None
+        if stacked is not None:
+            updates: list[_Update] = [(stacked, None)]
+        else:
+            parts = self.models.parts(m, self.filter.x)
+            if not parts:
+                return out
+            updates = self._updates(parts)
+        heapq.heappush(self._queue, (t, self._seq, updates))
+        self._seq += 1
         return out
 
     def advance(self, t: float) -> State | None:
@@ -208,8 +217,8 @@ class Ekf:
         if q:
             process = self._process
             while q and q[0][0] <= now:
-                for update in heapq.heappop(q)[2]:
-                    process(update)
+                for update, parts in heapq.heappop(q)[2]:
+                    process(update, parts)
         elif f.initialized and now - f.time >= self.sensor_timeout:
             self._predict(now - f.time)
             f.time = now
@@ -239,7 +248,7 @@ class Ekf:
         of the cost. A gated part (or one with a lever arm) goes alone. Formed when the
         message is queued: the parts do not change while they wait."""
         if len(parts) == 1:
-            return [_single(parts[0])]
+            return [(parts[0], parts)]
         out: list[_Update] = []
         group: list[Part] = []
         for part in parts:
@@ -247,45 +256,51 @@ class Ekf:
                 group.append(part)
                 continue
             if group:
-                out.append(self._stacked(group))
+                out.append((self._stacked(group), group))
                 group = []
-            out.append(_single(part))
+            out.append((part, [part]))
         if group:
-            out.append(self._stacked(group))
+            out.append((self._stacked(group), group))
         return out
 
-    def _stacked(self, parts: list[Part]) -> _Update:
-        """One ungated, lever-free update of parts stacked (z, fields, block-diagonal R)."""
+    def _stacked(self, parts: list[Part]) -> Part:
+        """Ungated, lever-free parts as one update (sensors.stack), its fields and R cached by
+        the identities of the parts' R, which the sensor models cache per layout. An entry
+        holds its R arrays: while it exists no other array can take their ids."""
         if len(parts) == 1:
-            return _single(parts[0])
+            return parts[0]
+        key = tuple([id(p.R) for p in parts])
+        hit = self._joint_cache.get(key)
+        if hit is None:
+            if len(self._joint_cache) > 1024:
+                self._joint_cache.clear()
+            stacked = stack(parts)
+            self._joint_cache[key] = ([p.R for p in parts], stacked)
+            return stacked
         values: tuple[float, ...] = ()
-        key: tuple[int, ...] = ()
         for p in parts:
             values += p.values
-            key += (id(p.R),)
-        idx, r, angle_pos = self._joint(parts, key)
-        return (parts, idx, np.array(values), r, math.inf, angle_pos, None)
+        return hit[1].again(parts[0].t, values)
 
-    def _process(self, update: _Update, clean: bool = False) -> None:
-        """One update (parts of one message, same stamp): predict to its stamp if it is
-        ahead, then correct. ``clean``: the filter is initialized and z is finite (known)."""
-        parts, idx, z, r, threshold, angle_pos, lever = update
+    def _process(self, update: Part, parts: list[Part] | None) -> None:
+        """One update (a part, or parts of one message stacked): predict to its stamp if it
+        is ahead, then correct. ``parts``: what it is made of, for _process_unclean when the
+        filter is not initialized or a value is NaN/Inf (None: known not to be the case)."""
         f = self.filter
-        if not (clean or f.initialized and math.isfinite(sum(z.tolist()))):
+        if parts is not None and not (f.initialized and math.isfinite(sum(update.values))):
             self._process_unclean(parts)
             return
-        t = parts[0].t
+        t = update.t
         dt = t - f.time
         if dt > 0:
             self._predict(dt)
         elif dt < 0:
-            for part in parts:
-                self.stats[part.sensor].older_than_filter += 1
-        if f.correct(idx, z, r, threshold, angle_pos, lever):
-            self._count(parts)
+            self.stats[update.sensor].older_than_filter += len(update.groups)
+        if f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
+                     update.lever):
+            self._count(update)
         else:
-            for part in parts:
-                self.stats[part.sensor].rejected += 1
+            self.stats[update.sensor].rejected += len(update.groups)
         if dt >= 0:
             f.time = t
 
@@ -309,37 +324,10 @@ class Ekf:
             f.time = first.t
             if self._history is not None:
                 self._history.open()
-            self._count([first])
+            self._count(first)
             if not clean:
                 return
-        if len(clean) == 1:
-            p = clean[0]
-            update = (clean, p.idx, p.z, p.R, p.threshold, p.angle_pos, p.lever)
-        else:
-            update = self._stacked(clean)
-        self._process(update, clean=True)
-
-    def _joint(self, parts: list[Part], key: tuple[int, ...]
-               ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...] | None]:
-        """Fields, block-diagonal R and angle positions of several parts stacked (cached by
-        ``key``, the identities of their R, which the sensor models cache per layout). An
-        entry holds its R arrays: while it exists no other array can take their ids."""
-        hit = self._joint_cache.get(key)
-        if hit is None:
-            parts_r = [p.R for p in parts]
-            idx = np.concatenate([p.idx for p in parts])
-            r = np.zeros((len(idx), len(idx)))
-            angle_pos: list[int] = []
-            k = 0
-            for p in parts:
-                n = len(p.idx)
-                r[k:k + n, k:k + n] = p.R
-                angle_pos += [k + a for a in (p.angle_pos or ())]
-                k += n
-            if len(self._joint_cache) > 1024:
-                self._joint_cache.clear()
-            hit = self._joint_cache[key] = (parts_r, (idx, r, tuple(angle_pos) or None))
-        return hit[1]
+        self._process(self._stacked(clean), None)
 
     def _predict(self, dt: float) -> None:
         if dt > _MAX_DELTA:
@@ -351,13 +339,12 @@ class Ekf:
         if h is not None:
             h.open(jac, dt, scale, self.filter.x)
 
-    def _count(self, parts: list[Part]) -> None:
-        """The parts were fused."""
-        stats = self.stats
-        for part in parts:
-            st = stats[part.sensor]
-            st.fused += 1
-            st.by_part[part.group] = st.by_part.get(part.group, 0) + 1
+    def _count(self, update: Part) -> None:
+        """The update was fused: each part stacked in it counts."""
+        st = self.stats[update.sensor]
+        st.fused += len(update.groups)
+        for group in update.groups:
+            st.by_part[group] = st.by_part.get(group, 0) + 1
 
     # -- output -----------------------------------------------------------------------------------
     def _state(self) -> State:
@@ -395,11 +382,6 @@ def _trajectory(states: list[State]) -> Trajectory:
     )
 
 
-def _single(part: Part) -> _Update:
-    """The update of one part alone."""
-    return ([part], part.idx, part.z, part.R, part.threshold, part.angle_pos, part.lever)
-
-
 def _subset(part: Part, keep: np.ndarray) -> Part | None:
     """The part without the fields whose values are NaN/Inf (None when nothing is left)."""
     pos = np.flatnonzero(keep)
@@ -413,5 +395,5 @@ def _subset(part: Part, keep: np.ndarray) -> Part | None:
     if part.lever is not None:
         rows = [remap[int(k)] for k in part.lever[1] if int(k) in remap]
         lever = (part.lever[0], np.array(rows, dtype=np.intp)) if rows else None
-    return Part(part.t, part.sensor, part.group, part.idx[pos], tuple(part.z[pos].tolist()),
+    return Part(part.t, part.sensor, part.groups, part.idx[pos], tuple(part.z[pos].tolist()),
                 part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever)

@@ -2,9 +2,10 @@
 
 Every message splits into parts, each fused on its own and gated by its own threshold,
 as robot_localization's callbacks do: odometry -> pose + twist; IMU -> orientation +
-angular velocity + linear acceleration. A part carries the 15-field layout it measures:
-the sensor's mask is given in the sensor's frame and rotated with the data (a rotated
-mask row with any non-zero entry counts).
+angular velocity + linear acceleration (ungated parts may fuse stacked: stack(), and
+stacked_imu(), the direct path of the commonest message). A part carries the 15-field
+layout it measures: the sensor's mask is given in the sensor's frame and rotated with the
+data (a rotated mask row with any non-zero entry counts).
 
 robot_localization's quirks kept on purpose (they decide its answers):
 
@@ -58,7 +59,9 @@ class Part:
 
     t: float
     sensor: str
-    group: str  # pose | twist | angular_velocity | linear_acceleration | gnss
+    # pose | twist | angular_velocity | linear_acceleration | gnss: one, or those of the
+    # parts of a message stacked into one update (stack())
+    groups: tuple[str, ...]
     idx: np.ndarray
     # z as Python floats: the parts of a message that fuse together (an IMU's rates and
     # accelerations) become one array in all, not one each and then a concatenation
@@ -72,6 +75,31 @@ class Part:
     def z(self) -> np.ndarray:
         """The measurement as an array (a new one at every call)."""
         return np.array(self.values)
+
+    def again(self, t: float, values: tuple[float, ...]) -> Part:
+        """This update (fields, R, gate) measured anew: for the cached stacks."""
+        return Part(t, self.sensor, self.groups, self.idx, values, self.R, self.threshold,
+                    self.angle_pos, self.lever)
+
+
+def stack(parts: list[Part]) -> Part:
+    """Ungated, lever-free parts of one message as one update: fields and z end to end, R
+    block-diagonal (the parts' noises are independent)."""
+    idx = np.concatenate([p.idx for p in parts])
+    r = np.zeros((len(idx), len(idx)))
+    values: tuple[float, ...] = ()
+    groups: tuple[str, ...] = ()
+    angle_pos: list[int] = []
+    k = 0
+    for p in parts:
+        n = len(p.idx)
+        r[k:k + n, k:k + n] = p.R
+        values += p.values
+        groups += p.groups
+        angle_pos += [k + a for a in (p.angle_pos or ())]
+        k += n
+    return Part(parts[0].t, parts[0].sensor, groups, idx, values, r, math.inf,
+                tuple(angle_pos) or None)
 
 
 @dataclass(frozen=True, slots=True)
@@ -243,6 +271,15 @@ class SensorModels:
         self._initial: dict[str, tuple] = {}  # relative: the first pose
         self.skipped: dict[str, dict[str, int]] = {s.name: {} for s in config.sensors}
         self._groups = {s.name: _Groups.of(s.fuse) for s in config.sensors}
+        # stacked_imu(): the IMUs whose rates and accelerations fuse, ungated, without an
+        # orientation; and their stacks (the update without z) by frame and covariances
+        self._stackable = {
+            s.name for s in config.sensors
+            if self._groups[s.name].angular and self._groups[s.name].accel
+            and not self._groups[s.name].orientation
+            and s.angular_velocity_rejection_threshold == math.inf
+            and s.linear_acceleration_rejection_threshold == math.inf}
+        self._stacks: dict[tuple, tuple[Part, tuple, tuple]] = {}
 
     # -- helpers -------------------------------------------------------------------------
     def mount(self, target: str, frame: str) -> Mount:
@@ -256,11 +293,15 @@ class SensorModels:
         d = self.skipped.setdefault(sensor, {})
         d[reason] = d.get(reason, 0) + 1
 
+    def _older(self, key: tuple[str, str], t: float) -> bool:
+        """Stamped before the previous message of the (sensor, part)?"""
+        last = self._last_stamp.get(key)
+        return last is not None and t < last
+
     def _newer(self, sensor: str, part: str, t: float) -> bool:
         """robot_localization ignores a message stamped before its topic's previous one."""
         key = (sensor, part)
-        last = self._last_stamp.get(key)
-        if last is not None and t < last:
+        if self._older(key, t):
             self._skip(sensor, "older_than_previous")
             return False
         self._last_stamp[key] = t
@@ -310,15 +351,18 @@ class SensorModels:
             thr = self._thresholds[key] = getattr(s, _GROUP_THRESHOLD[group])
         return thr
 
-    def _part(self, s: Sensor, t: float, group: str, lay: _Layout,
-              z15: np.ndarray | list[float], r: np.ndarray, threshold: float,
-              lever: tuple[np.ndarray, np.ndarray] | None = None) -> Part:
+    def _measured(self, lay: _Layout, z15: np.ndarray | list[float]) -> tuple[float, ...]:
         """z15: the 15 state fields (array or list), of which the layout's are measured."""
         if self.two_d:
             for f in TWO_D_FIELDS:
                 z15[f] = 0.0
-        values = lay.pick(z15 if type(z15) is list else z15.tolist())
-        return Part(t, s.name, group, lay.idx, values, r, threshold, lay.angle_pos, lever)
+        return lay.pick(z15 if type(z15) is list else z15.tolist())
+
+    def _part(self, s: Sensor, t: float, group: str, lay: _Layout,
+              z15: np.ndarray | list[float], r: np.ndarray, threshold: float,
+              lever: tuple[np.ndarray, np.ndarray] | None = None) -> Part:
+        return Part(t, s.name, (group,), lay.idx, self._measured(lay, z15), r, threshold,
+                    lay.angle_pos, lever)
 
     # -- dispatch ------------------------------------------------------------------------
     def parts(self, m: Measurement, x: np.ndarray) -> list[Part]:
@@ -401,6 +445,51 @@ class SensorModels:
                 self._accel(s, m.t, frame, m.linear_acceleration,
                             m.linear_acceleration_covariance, m.orientation, x, out)
 
+    def stacked_imu(self, m: Measurement, x: np.ndarray) -> Part | None:
+        """The commonest message (the KITTI drive's 100 Hz IMU: rates and accelerations, no
+        gate) as the one update the node would stack from its parts(), prepared directly:
+        one cache lookup for the stacked fields and R and the two parts' plans (~3 us a
+        message less than parts() and stacking). A miss builds the stack from the parts
+        themselves; a hit computes z with the same helpers. None when it does not apply
+        (another kind of message, a missing field, one stamped before the previous or with
+        NaN/Inf values): use parts()."""
+        if type(m) is not Imu or m.sensor not in self._stackable:
+            return None
+        w, wc = m.angular_velocity, m.angular_velocity_covariance
+        acc, ac = m.linear_acceleration, m.linear_acceleration_covariance
+        if w is None or wc is None or acc is None or ac is None:
+            return None
+        s = self.sensors[m.sensor]
+        t = m.t
+        twist_key, accel_key = (s.name, "twist"), (s.name, "acceleration")  # as _imu's
+        if self._older(twist_key, t) or self._older(accel_key, t):
+            return None
+        frame = (s.frame or m.frame_id).lstrip("/") or self.base
+        key = (s.name, frame, wc.tobytes(), ac.tobytes())
+        hit = self._stacks.get(key)
+        ang = tuple(w.tolist())
+        if hit is None:
+            mask6 = self._groups[s.name].imu_angular
+            parts: list[Part] = []
+            self._twist(s, t, frame, (0.0, 0.0, 0.0), ang, wc, mask6, "angular_velocity", x,
+                        parts)
+            self._accel(s, t, frame, acc, ac, m.orientation, x, parts)
+            stacked = stack(parts)
+            if len(self._stacks) > 1024:
+                self._stacks.clear()
+            self._stacks[key] = (stacked, self._twist_plan(s, "angular_velocity", frame, mask6),
+                                 self._accel_plan(s, frame))
+        else:
+            stacked, (twist_mount, twist_lay, _), (accel_mount, accel_lay, _) = hit
+            z15 = self._twist_fields(twist_mount, (0.0, 0.0, 0.0), ang, x)
+            z15[AX:] = self._accel_base(s, accel_mount, acc, m.orientation, x)
+            stacked = stacked.again(t, self._measured(twist_lay, z15)
+                                    + self._measured(accel_lay, z15))
+        if not math.isfinite(sum(stacked.values)):
+            return None
+        self._last_stamp[twist_key] = self._last_stamp[accel_key] = t
+        return stacked
+
     # -- pose (odometry pose, PoseWithCovariance, IMU orientation) --------------------------
     def _pose(self, s: Sensor, t: float, frame: str, position: np.ndarray | None,
               orientation: np.ndarray, cov: np.ndarray, mask6: tuple[bool, ...], imu: bool,
@@ -482,6 +571,17 @@ class SensorModels:
     def _twist(self, s: Sensor, t: float, frame: str, lin: tuple[float, ...],
                ang: tuple[float, ...], cov6: np.ndarray, mask6: tuple[bool, ...], group: str,
                x: np.ndarray, out: list[Part]) -> None:
+        mount, lay, threshold = self._twist_plan(s, group, frame, mask6)
+        z15 = self._twist_fields(mount, lin, ang, x)
+        # cov6: 6x6 over the twist, or (an IMU's) 3x3 over the angular velocity alone
+        if cov6.shape[0] == 6:
+            r = self._covariance(lay, VX, cov6, mount.rot6)
+        else:
+            r = self._covariance(lay, VX + 3, cov6, mount.rotation)
+        out.append(self._part(s, t, group, lay, z15, r, threshold))
+
+    def _twist_plan(self, s: Sensor, group: str, frame: str, mask6: tuple[bool, ...]
+                    ) -> tuple[Mount, _Layout, float]:
         key = (s.name, group, frame)
         plan = self._plans.get(key)
         if plan is None:
@@ -489,8 +589,13 @@ class SensorModels:
             m6 = rotate_mask(mount.rotation, mask6[:3]) + rotate_mask(mount.rotation, mask6[3:])
             plan = self._plans[key] = (mount, self.layout(key, (False,) * 6 + m6 + (False,) * 3),
                                        self._threshold(s, group))
-        mount, lay, threshold = plan
-        # v_base = R v + t x w (w: the filter's rates in base_link), w_base = R w
+        return plan
+
+    @staticmethod
+    def _twist_fields(mount: Mount, lin: tuple[float, ...], ang: tuple[float, ...],
+                      x: np.ndarray) -> list[float]:
+        """The 15 fields with the twist in base_link: v_base = R v + t x w (w: the filter's
+        rates in base_link), w_base = R w."""
         z15 = [0.0] * N
         if mount.identity:
             z15[VX:AX] = (*lin, *ang)
@@ -500,12 +605,7 @@ class SensorModels:
             lever = _cross(mount.t, tuple(x[VX + 3:AX].tolist()))
             z15[VX], z15[VX + 1], z15[VX + 2] = (z15[VX] + lever[0], z15[VX + 1] + lever[1],
                                                  z15[VX + 2] + lever[2])
-        # cov6: 6x6 over the twist, or (an IMU's) 3x3 over the angular velocity alone
-        if cov6.shape[0] == 6:
-            r = self._covariance(lay, VX, cov6, mount.rot6)
-        else:
-            r = self._covariance(lay, VX + 3, cov6, mount.rotation)
-        out.append(self._part(s, t, group, lay, z15, r, threshold))
+        return z15
 
     def _ackermann(self, s: Sensor, m: Ackermann, x: np.ndarray, out: list[Part]) -> None:
         """The chassis report as a base_link twist (vx, vy = 0, vyaw): base_link is the rear
@@ -531,13 +631,24 @@ class SensorModels:
     # -- linear acceleration -----------------------------------------------------------------
     def _accel(self, s: Sensor, t: float, frame: str, acc: np.ndarray, cov3: np.ndarray,
                orientation: np.ndarray | None, x: np.ndarray, out: list[Part]) -> None:
+        mount, lay, threshold = self._accel_plan(s, frame)
+        z15 = [0.0] * N
+        z15[AX:] = self._accel_base(s, mount, acc, orientation, x)
+        out.append(self._part(s, t, "linear_acceleration", lay, z15,
+                              self._covariance(lay, AX, cov3, mount.rotation), threshold))
+
+    def _accel_plan(self, s: Sensor, frame: str) -> tuple[Mount, _Layout, float]:
         key = (s.name, "linear_acceleration", frame)
         plan = self._plans.get(key)
         if plan is None:
             mount = self.mount(self.base, frame)
             lay = self.layout(key, (False,) * 12 + rotate_mask(mount.rotation, s.fuse[12:15]))
             plan = self._plans[key] = (mount, lay, self._threshold(s, "linear_acceleration"))
-        mount, lay, threshold = plan
+        return plan
+
+    def _accel_base(self, s: Sensor, mount: Mount, acc: np.ndarray,
+                    orientation: np.ndarray | None, x: np.ndarray) -> tuple[float, ...]:
+        """The linear acceleration in base_link (gravity removed if asked)."""
         a = tuple(acc.tolist())
         if s.remove_gravitational_acceleration:
             # Gravity is removed in the IMU frame, with the IMU's own orientation, BEFORE the
@@ -555,17 +666,13 @@ class SensorModels:
             g = s.gravity
             a = (a[0] - g * up[0], a[1] - g * up[1], a[2] - g * up[2])
         ab = a if mount.identity else _apply(mount.rows, a)
-        z15 = [0.0] * N
         if mount.at_origin:
-            z15[AX:] = ab
-        else:
-            # The IMU sits a lever arm t from base_link: remove the centripetal w x (w x t)
-            # with the filter's rates (angular acceleration is not in the state: left out).
-            w = tuple(x[VX + 3:AX].tolist())
-            cen = _cross(w, _cross(w, mount.t))
-            z15[AX:] = (ab[0] - cen[0], ab[1] - cen[1], ab[2] - cen[2])
-        out.append(self._part(s, t, "linear_acceleration", lay, z15,
-                              self._covariance(lay, AX, cov3, mount.rotation), threshold))
+            return ab
+        # The IMU sits a lever arm t from base_link: remove the centripetal w x (w x t)
+        # with the filter's rates (angular acceleration is not in the state: left out).
+        w = tuple(x[VX + 3:AX].tolist())
+        cen = _cross(w, _cross(w, mount.t))
+        return (ab[0] - cen[0], ab[1] - cen[1], ab[2] - cen[2])
 
     @staticmethod
     def _up_from_state(mount: Mount, x: np.ndarray) -> tuple[float, float, float]:

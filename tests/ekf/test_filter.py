@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from graphloc.config import Config, Sensor, StaticTransform
+from graphloc.ekf import Ekf
 from graphloc.ekf import filter as ekf_filter
 from graphloc.ekf.filter import (
     PITCH,
@@ -21,6 +23,9 @@ from graphloc.ekf.filter import (
     transition,
     wrap,
 )
+from graphloc.ekf.sensors import SensorModels, stack
+from graphloc.frames import FrameTree
+from graphloc.measurements import Imu
 
 TINY_Q = np.eye(15) * 1e-12
 
@@ -287,3 +292,61 @@ def test_negligible_covariances_are_flushed_to_zero():
     keep = np.abs(ref.P) >= ekf_filter.NEGLIGIBLE
     np.testing.assert_array_equal(f.P[keep], ref.P[keep])
     np.testing.assert_array_equal(f.x, ref.x)
+
+
+def _imu_setup(**sensor_kw):
+    s = Sensor(name="imu0", kind="imu", topic="/imu", frame="imu_link",
+               fuse=["vroll", "vpitch", "vyaw", "ax", "ay", "az"],
+               remove_gravitational_acceleration=True, **sensor_kw)
+    mount = StaticTransform(parent="base_link", child="imu_link", translation=(0.5, 0.1, 0.2),
+                            rpy=(0.1, -0.2, 0.3))
+    config = Config(sensors=(s,), static_transforms=(mount,))
+    return config, FrameTree(config.static_transforms)
+
+
+def _imu_message(t, rng, cov=1e-3):
+    return Imu(t, "imu0", "imu_link", None, None, rng.normal(size=3) * 0.2, np.eye(3) * cov,
+               rng.normal(size=3) + np.array([0, 0, 9.8]), np.eye(3) * cov)
+
+
+def test_stacked_imu_is_the_stack_of_its_parts():
+    # SensorModels.stacked_imu, the direct path of an ungated IMU's rates and accelerations,
+    # hands over the very update parts() and stacking would: a miss builds it from the
+    # parts, a hit (the same covariances) computes z with the same helpers.
+    config, frames = _imu_setup()
+    rng = np.random.default_rng(12)
+    fast, ref = SensorModels(config, frames), SensorModels(config, frames)
+    for k in range(4):
+        x = rng.normal(size=15) * 0.3
+        m = _imu_message(0.01 * k, rng, cov=1e-3 if k < 3 else 2e-3)
+        got, want = fast.stacked_imu(m, x), stack(ref.parts(m, x))
+        assert got.groups == want.groups == ("angular_velocity", "linear_acceleration")
+        assert got.values == want.values and got.t == want.t and got.angle_pos is None
+        np.testing.assert_array_equal(got.idx, want.idx)
+        np.testing.assert_array_equal(got.R, want.R)
+    x = np.zeros(15)
+    assert fast.stacked_imu(_imu_message(0.0, rng), x) is None  # before the previous stamp
+    bad = _imu_message(1.0, rng)
+    bad.linear_acceleration[0] = math.nan
+    assert fast.stacked_imu(bad, x) is None  # parts() drops the NaN field
+    gated_config, gated_frames = _imu_setup(linear_acceleration_rejection_threshold=3.0)
+    assert SensorModels(gated_config, gated_frames).stacked_imu(_imu_message(0.0, rng),
+                                                               x) is None
+
+
+def test_ekf_with_stacked_imu_equals_the_general_path(monkeypatch):
+    config, frames = _imu_setup()
+    rng = np.random.default_rng(13)
+    stream = [_imu_message(0.01 * k, rng) for k in range(50)]
+    fast = Ekf(config, frames)
+    for m in stream:
+        fast.process(m)
+    fast.finish()
+    monkeypatch.setattr(SensorModels, "stacked_imu", lambda self, m, x: None)
+    ref = Ekf(config, frames)
+    for m in stream:
+        ref.process(m)
+    ref.finish()
+    np.testing.assert_array_equal(fast.filter.x, ref.filter.x)
+    np.testing.assert_array_equal(fast.filter.P, ref.filter.P)
+    assert fast.summary() == ref.summary()
