@@ -87,6 +87,18 @@ class Isam2(Backend):
         super().__init__(cfg)
         self.solver = gtsam.ISAM2(isam2_params(cfg))
         self.refine = cfg.final_relinearization_iterations
+        # After rebuilds: the failed solvers' estimates of the keys the new one does not
+        # hold (those before the rebuilt window), final as they were then.
+        self.earlier = gtsam.Values()
+
+    def restart(self):
+        new = Isam2(self.cfg)
+        new.earlier = gtsam.Values(self.earlier)
+        try:  # a failed iSAM2 still answers for what it held
+            new.earlier.insert_or_assign(self.solver.calculateEstimate())
+        except RuntimeError:
+            pass
+        return new
 
     def update(self, graph, values, stamps):
         self.solver.update(graph, values)
@@ -95,7 +107,14 @@ class Isam2(Backend):
         return self.solver.marginalCovariance(key)
 
     def estimate(self):
-        values = self.solver.calculateEstimate()
+        values = self._refined(self.solver.calculateEstimate())
+        if self.earlier.size() == 0:
+            return values
+        out = gtsam.Values(self.earlier)
+        out.insert_or_assign(values)
+        return out
+
+    def _refined(self, values: gtsam.Values) -> gtsam.Values:
         if not self.refine:
             return values
         # iSAM2 relinearizes only near the new factors (partial check): after a long GNSS
@@ -288,9 +307,16 @@ class Batch(Backend):
         self.online.update(graph, values, stamps)
 
     def restart(self):
-        """A fresh iSAM2; the log's factors stay. The next update is the smoother's rebuild
-        of its window (factors collected already, priors standing in for the marginals):
-        for iSAM2 only."""
+        """A fresh iSAM2; the log's factors stay, those of the failed update too (Levenberg-
+        Marquardt's damping copes with what made iSAM2 fail; no measurement is lost). The
+        next update is the smoother's rebuild of its window (factors collected already,
+        priors standing in for the marginals): for iSAM2 only."""
+        try:
+            # The failed iSAM2 still answers for the keys it held: keep its estimate as
+            # where LM starts them, not their first guesses (dead reckoning in a gap).
+            self.values.update(self.online.solver.calculateEstimate())
+        except RuntimeError:
+            pass
         new = copy.copy(self)
         new.online = Isam2(self.cfg)
         new._collect = False

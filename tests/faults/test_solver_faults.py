@@ -54,6 +54,19 @@ def test_recovery_is_counted_and_the_run_goes_on(husky_log, husky_window, backen
     print(f"{backend}: {s['recoveries']} recoveries; error after the faults {err:.2f} m, "
           f"clean {base:.2f} m")
     assert err < 2 * base
+    # Before the faults, the smoothed trajectory stays the failed solver's smoothed one
+    # (a rebuild keeps it), far closer to the clean run's than the filtered states are.
+    last_fault = fixes[max(FAULTY_FIXES) - 1].t
+    t = clean.final.t[clean.final.t < last_fault]
+    assert len(t) > 10
+    def gap(tr):
+        d = [np.interp(t, tr.t, tr.position[:, k]) - np.interp(t, clean.final.t,
+             clean.final.position[:, k]) for k in range(2)]
+        return float(np.sqrt(np.mean(np.square(d[0]) + np.square(d[1]))))
+    print(f"  before the faults: {gap(r.final):.4f} m from the clean smoothed run, the "
+          f"filtered states {gap(r.online):.4f} m")
+    # (Before, a rebuilt isam2 gave the states it lost their filtered estimates: 0.36 m.)
+    assert gap(r.final) < 0.4 * gap(r.online)
 
 
 @pytest.fixture(scope="module")
