@@ -93,11 +93,10 @@ class Isam2(Backend):
 
     def restart(self):
         new = Isam2(self.cfg)
-        new.earlier = gtsam.Values(self.earlier)
         try:  # a failed iSAM2 still answers for what it held
-            new.earlier.insert_or_assign(self.solver.calculateEstimate())
+            new.earlier = self.current()
         except RuntimeError:
-            pass
+            new.earlier = gtsam.Values(self.earlier)
         return new
 
     def update(self, graph, values, stamps):
@@ -106,8 +105,15 @@ class Isam2(Backend):
     def covariance(self, key):
         return self.solver.marginalCovariance(key)
 
+    def current(self) -> gtsam.Values:
+        """Every key's estimate now: the solver's, and the failed solvers' for the keys it
+        no longer holds."""
+        return self._with_earlier(self.solver.calculateEstimate())
+
     def estimate(self):
-        values = self._refined(self.solver.calculateEstimate())
+        return self._with_earlier(self._refined(self.solver.calculateEstimate()))
+
+    def _with_earlier(self, values: gtsam.Values) -> gtsam.Values:
         if self.earlier.size() == 0:
             return values
         out = gtsam.Values(self.earlier)
@@ -215,7 +221,8 @@ class FixedLag(_FixedLag):
         window = self._stamps
         window.update(stamps)
         # As GTSAM: the newest stamp sets the horizon; keys strictly older than it leave.
-        self._newest = max(self._newest, *stamps.values()) if stamps else self._newest
+        if stamps:
+            self._newest = max(self._newest, *stamps.values())
         horizon = self._newest - self.lag
         leaving = [k for k, t in window.items() if t < horizon]
         params = gtsam.ISAM2UpdateParams()
@@ -307,18 +314,13 @@ class Batch(Backend):
         self.online.update(graph, values, stamps)
 
     def restart(self):
-        """A fresh iSAM2; the log's factors stay, those of the failed update too (Levenberg-
-        Marquardt's damping copes with what made iSAM2 fail; no measurement is lost). The
-        next update is the smoother's rebuild of its window (factors collected already,
-        priors standing in for the marginals): for iSAM2 only."""
-        try:
-            # The failed iSAM2 still answers for the keys it held: keep its estimate as
-            # where LM starts them, not their first guesses (dead reckoning in a gap).
-            self.values.update(self.online.solver.calculateEstimate())
-        except RuntimeError:
-            pass
+        """A fresh iSAM2 (which keeps the failed one's estimate of the keys it loses: LM
+        starts them there, not at their first guesses); the log's factors stay, those of the
+        failed update too (Levenberg-Marquardt's damping copes with what made iSAM2 fail; no
+        measurement is lost). The next update is the smoother's rebuild of its window
+        (factors collected already, priors standing in for the marginals): for iSAM2 only."""
         new = copy.copy(self)
-        new.online = Isam2(self.cfg)
+        new.online = self.online.restart()
         new._collect = False
         return new
 
@@ -335,14 +337,14 @@ class Batch(Backend):
 
     def optimize(self) -> gtsam.Values:
         start = gtsam.Values(self.values)
-        start.update(self.online.solver.calculateEstimate())
+        start.update(self.online.current())
         p = gtsam.LevenbergMarquardtParams()
         p.setMaxIterations(self.cfg.batch_max_iterations)
         self.result = gtsam.LevenbergMarquardtOptimizer(self.graph, start, p).optimize()
         return self.result
 
     def estimate(self):
-        return self.online.solver.calculateEstimate() if self.result is None else self.result
+        return self.online.current() if self.result is None else self.result
 
 
 BACKENDS = {"isam2": Isam2, "fixed_lag": FixedLag, "batch": Batch,
