@@ -54,12 +54,17 @@ graph:
   gnss_sigma: 0.05
   # A car: the OXTS unit (x forward, y left, z up) moves along the chord of its path, up
   # to tyre slip and the lever arm between the unit and the rear axle (m/s per sqrt(Hz)).
-  # Tighter (0.05) helps the 60 s GPS gap (6.3 m smoothed) and hurts the alternate-fix
-  # test (0.128 m); looser (0.3) the reverse (10.2 m, 0.101 m).
+  # With the factor off (3.0), the all-fix smoothed body velocity is 0.14 m/s RMS sideways
+  # and 0.12 up, not proportional to the yaw rate (vy = L wz fits L = 0.05 m): 0.07 m over
+  # a 0.5 s keyframe, i.e. 0.1 m/s per sqrt(Hz). Tighter (0.05) gives the 200-260 s GPS gap
+  # 3.60 m (batch) and the alternate-fix test 0.342 m online, 0.099 m smoothed; looser
+  # (0.3) 4.08 m and 0.276 / 0.090; this 4.24 m and 0.306 / 0.093.
   nonholonomic_sigma: 0.1
   nonholonomic_vertical_sigma: 0.1
   # IMU preintegration carries 0.5 s as well as 0.1 s; 5x fewer states to solve.
   keyframe_period: 0.5
-  # No Levenberg-Marquardt pass over the whole graph in finish(): on both KITTI tests it
-  # changed nothing (to 1 mm) and cost ~2.5 s, a third of isam2's time on the drive.
+  # No Levenberg-Marquardt pass over the whole graph in finish(): it would bring isam2's
+  # smoothed trajectory to batch's (200-260 s gap: 4.23 m instead of 4.53; alternate fixes
+  # 0.092 m instead of 0.093) for 0.26 s CPU at these keyframes and 1.1 s at the
+  # benchmark's 0.1 s, a quarter of isam2's time on the drive. batch is that estimate.
   final_relinearization_iterations: 0

@@ -34,11 +34,17 @@ class GraphConfig(Model):
     message_imu_noise_scale: float = 10.0
     # Earth's rotation seen by the gyroscope (deg latitude); None: the datum's, if any.
     earth_rotation_latitude: float | None = None
-    # An IMU sample is held at most this many nominal sample periods; an IMU silent for
-    # longer is out: keyframes then get a bias random walk and a loose velocity prior (m/s)
-    # from the prediction (odometry's when there is odometry) instead of an IMU factor.
+    # An IMU sample is a measurement for this many nominal sample periods; an IMU silent for
+    # longer is out, and its last sample is held with these white noise densities: how far
+    # a car's acceleration (m/s^2/sqrt(Hz)) and its roll, pitch and yaw rates (rad/s per
+    # sqrt(Hz), base_link axes) stray from their last values. Measured on the KITTI drive's
+    # real samples, holding one for 1.6 s misses the velocity by 0.8-1.1 m/s RMS, roll and
+    # pitch by 0.04-0.05 rad and yaw by 0.17 rad (0.42 at the 95th percentile, a turn's
+    # entry): densities 0.6-0.85, 0.035-0.043 and 0.14. A car's roll and pitch stay small;
+    # its heading is what a dropout loses.
     imu_max_hold_samples: float = 3.0
-    imu_outage_velocity_sigma: float = 1.0
+    imu_outage_accel_sigma: float = 1.0
+    imu_outage_gyro_sigma: tuple[float, float, float] = (0.05, 0.05, 0.2)
     # GNSS position sigma (m, isotropic) replacing the fixes' covariance (None: the
     # sensor's or the message's), for logs whose covariance is a placeholder.
     gnss_sigma: float | None = None

@@ -22,6 +22,7 @@ import numpy as np
 from graphloc.evaluation import plots
 from graphloc.evaluation.compare import ComparisonResult
 from graphloc.evaluation.metrics import Metrics, has_orientation, timing
+from graphloc.sources.stream import StreamReport
 from graphloc.trajectory import Trajectory, write_tum
 
 
@@ -188,6 +189,21 @@ def _timing_table(result: ComparisonResult) -> str:
     return _table(header, rows)
 
 
+def _input_notes(result: ComparisonResult) -> list[str]:
+    """What the stream did not pass on (besides the dropout windows), and why: the same for
+    every run, which all read one stream."""
+    stream = next((r.summary["stream"] for r in result.runs.values()
+                   if r.summary.get("stream")), {})
+    dropped = [f"{name}: {n} {reason}" for name, c in stream.items()
+               for reason, n in c.get("dropped", {}).items() if reason != "withheld"]
+    damage = list(stream.get(StreamReport.LOG, {}).get("issues", {}))
+    parts = []
+    if dropped:
+        parts.append(f"Input not used: {'; '.join(dropped)}.\n")
+    parts.extend(f"- {d}\n" for d in damage)
+    return parts
+
+
 def markdown(result: ComparisonResult) -> str:
     """report.md: what was compared, the tables, the plots."""
     measured = result.metrics()
@@ -207,6 +223,7 @@ def markdown(result: ComparisonResult) -> str:
         t0 = result.t0
         spans = ", ".join(f"[{a - t0:.1f}, {b - t0:.1f}] s" for a, b in result.windows)
         parts.append(f"Dropout windows: {spans}.\n")
+    parts.extend(_input_notes(result))
     for e in result.evaluated:
         if e.error:
             parts.append(f"- {e.label}: not measured: {e.error}\n")

@@ -41,6 +41,21 @@ def imu_params(
     return p
 
 
+def outage_params(
+    noise: ImuNoise, gravity: float, latitude: float | None, accel_sigma: float,
+    gyro_sigmas: tuple[float, float, float],
+) -> gtsam.PreintegrationCombinedParams:
+    """The noise of a held sample standing in for a silent IMU (base_link axes): white
+    densities (m/s^2 and rad/s per sqrt(Hz)) of how far the vehicle's acceleration and its
+    roll, pitch and yaw rates stray from their last values, never below the IMU's own.
+    The bias random walks are the IMU's."""
+    held = noise.model_copy(update={
+        "accel_noise_density": max(accel_sigma, noise.accel_noise_density)})
+    p = imu_params(held, gravity, None, latitude)
+    p.setGyroscopeCovariance(np.diag(np.maximum(gyro_sigmas, noise.gyro_noise_density) ** 2))
+    return p
+
+
 def noise_from_messages(
     noise: ImuNoise, gyro_cov: np.ndarray | None, accel_cov: np.ndarray | None, rate: float,
     scale: float = 1.0,
@@ -80,16 +95,23 @@ class ImuPreintegrator:
     with dw/dt the difference of successive gyro samples (its integral telescopes, so the
     differenced noise never accumulates).
 
-    A held sample is integrated at most ``max_hold`` past its stamp: an IMU that falls
-    silent must not have its last reading extrapolated through the outage. ``t`` is the time
-    covered up to; ``t_sample`` the held sample's stamp.
+    A held sample is integrated into ``pim`` at most ``max_hold`` past its stamp. After that
+    the IMU is silent: the sample is still held (a car goes on as it went), but into
+    ``outage``, whose noise densities (``outage_params``) say how little that is worth, so
+    the other sensors decide what happened. The smoother cuts a keyframe where the IMU falls
+    silent (``falls_silent``), so one interval's factor is either measured or held. ``t`` is
+    the time covered up to; ``t_sample`` the held sample's stamp.
     """
 
     def __init__(self, params: gtsam.PreintegrationCombinedParams,
+                 outage_params: gtsam.PreintegrationCombinedParams,
                  rotation: np.ndarray | None = None, lever_arm: np.ndarray | None = None,
                  max_hold: float = math.inf):
         self.params = params
         self.pim = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
+        self.outage = gtsam.PreintegratedCombinedMeasurements(outage_params,
+                                                              gtsam.imuBias.ConstantBias())
+        self.held = False  # this interval's factor is the outage's
         self.rotation = None if rotation is None or np.allclose(rotation, np.eye(3)) else \
             np.asarray(rotation, float)
         self.arm = None if lever_arm is None or np.allclose(lever_arm, 0.0) else \
@@ -122,27 +144,44 @@ class ImuPreintegrator:
             return
         end = min(t, self.t_sample + self.max_hold)
         if end > self.t:
-            self.pim.integrateMeasurement(self.acc, self.gyro, end - self.t)
+            # Measured; but an interval that was held once stays held to its keyframe.
+            (self.outage if self.held else self.pim).integrateMeasurement(
+                self.acc, self.gyro, end - self.t)
             self.t = end
-
-    def finish_interval(self, t: float) -> None:
-        """The IMU fell silent inside this interval: hold its sample to the keyframe (less
-        than one keyframe period), so the factor spans the whole interval."""
-        if self.acc is not None and self.t is not None and self.pim.deltaTij() > 0 and t > self.t:
-            self.pim.integrateMeasurement(self.acc, self.gyro, t - self.t)
+        if t > self.t:
+            if not self.held and self.pim.deltaTij() > 0:
+                # No keyframe was cut where the IMU fell silent (too close to the last
+                # one): the interval's few measured samples are taken as held too.
+                self.outage.integrateMeasurement(self.acc, self.gyro, self.pim.deltaTij())
+            self.outage.integrateMeasurement(self.acc, self.gyro, t - self.t)
+            self.held = True
             self.t = t
 
+    def falls_silent(self, t: float) -> float | None:
+        """The stamp inside (covered, t) where the held sample stops being a measurement,
+        if there is one."""
+        if self.acc is None or self.t is None:
+            return None
+        silent = self.t_sample + self.max_hold
+        return silent if self.t < silent < t else None
+
+    def returns(self, t: float) -> bool:
+        """Is a sample at ``t`` the first after an outage (longer than ``max_hold``)?"""
+        return self.t_sample is not None and t - self.t_sample > self.max_hold + 1e-9
+
     @property
-    def silent(self) -> bool:
-        """No sample for longer than ``max_hold``: the IMU is out."""
-        return self.t_sample is None or self.t - self.t_sample >= self.max_hold - 1e-9
+    def current(self) -> gtsam.PreintegratedCombinedMeasurements:
+        """This interval's preintegration: the held one if the IMU was silent in it."""
+        return self.outage if self.held else self.pim
 
     def reset(self, bias: gtsam.imuBias.ConstantBias) -> None:
         self.pim.resetIntegrationAndSetBias(bias)
+        self.outage.resetIntegrationAndSetBias(bias)
+        self.held = False
 
     @property
     def dt(self) -> float:
-        return self.pim.deltaTij()
+        return self.current.deltaTij()
 
 
 # ---------------------------------------------------------------------------------------

@@ -19,12 +19,15 @@ measurements are buffered; the first keyframe is made at the fix (or measurement
 completes them, with priors from what was buffered.
 
 IMU. Samples are moved into base_link by the preintegrator (lever arm with the angular
-acceleration term, which GTSAM's body_P_sensor leaves out). A sample is held at most
-``imu_max_hold_samples`` periods: an IMU that falls silent gets, per keyframe, a bias
-random walk and a loose velocity prior instead of an IMU factor, and the first sample after
-the outage starts a keyframe. ``nonholonomic_sigma``: a factor between consecutive keyframes
-that keeps base_link on the chord of its path, not across it (a car does not slide
-sideways or jump; factors.nonholonomic_factor).
+acceleration term, which GTSAM's body_P_sensor leaves out). A sample is measured for
+``imu_max_hold_samples`` periods. An IMU that falls silent for longer (a dropout) gets a
+keyframe where it fell silent; its last sample is then held through the outage with the
+loose ``imu_outage_*_sigma`` noise densities (the vehicle goes on as it went, as far as the
+other sensors agree), and its first sample after the outage starts a keyframe.
+``nonholonomic_sigma``: a factor between consecutive keyframes that keeps base_link on the
+chord of its path, not across it (a car does not slide sideways or jump;
+factors.nonholonomic_factor; through an outage the chord follows the estimated rotation,
+factors.outage_nonholonomic_factor).
 
 Recovery. GTSAM raises RuntimeError ("Indeterminate linear system") and the solver is
 useless afterwards. The smoother keeps its own copy of the last ``lag`` seconds of
@@ -61,6 +64,7 @@ from graphloc.graph.preintegration import (
     TwistIntegrator,
     imu_params,
     noise_from_messages,
+    outage_params,
     roll_pitch_from_gravity,
 )
 from graphloc.measurements import Accel, Ackermann, Gnss, Imu, Measurement, Odometry, Pose, Twist
@@ -429,8 +433,10 @@ class GraphSmoother:
             # Samples are moved into base_link by the preintegrator (lever arm with the
             # angular-acceleration term), so GTSAM sees a body-frame IMU.
             params = imu_params(noise, self.imu_sensor.gravity, None, lat)
+            held = outage_params(noise, self.imu_sensor.gravity, lat,
+                                 self.cfg.imu_outage_accel_sigma, self.cfg.imu_outage_gyro_sigma)
             dt = statistics.median(self._imu_dts) if self._imu_dts else 0.01
-            self.imu = ImuPreintegrator(params, tf.rotation, tf.translation,
+            self.imu = ImuPreintegrator(params, held, tf.rotation, tf.translation,
                                         max(self.cfg.imu_max_hold_samples * dt, 1e-3))
             self.imu.hold(last.t, last.linear_acceleration, last.angular_velocity)
             self.imu.t = t
@@ -462,7 +468,7 @@ class GraphSmoother:
             self._orientation[sensor.name] = (m.t, *o)
         if sensor is self.imu_sensor and m.linear_acceleration is not None \
                 and m.angular_velocity is not None:
-            if self.imu.silent and m.t > self.imu.t and m.t > self.kf.t:
+            if self.imu.returns(m.t) and m.t > self.kf.t:
                 # Back after an outage: the first factor starts at this sample.
                 self._keyframe(m.t, [])
             self._advance(m.t)
@@ -641,6 +647,10 @@ class GraphSmoother:
     def _advance(self, t: float) -> None:
         """Integrate every held input up to ``t``."""
         if self.imu is not None:
+            silent = self.imu.falls_silent(t)
+            if silent is not None and silent - self.kf.t >= self.cfg.min_keyframe_gap:
+                # The IMU fell silent: its measured samples end at this keyframe.
+                self._keyframe(silent, [])
             self.imu.integrate_to(t)
         for integ in self.twists.values():
             integ.integrate_to(t)
@@ -654,7 +664,7 @@ class GraphSmoother:
         """The pose and world velocity at the time integrated to, from the last keyframe."""
         kf = self.kf
         if self.imu is not None and self.imu.dt > 0:
-            nav = self.imu.pim.predict(self._kf_nav, kf.bias)
+            nav = self.imu.current.predict(self._kf_nav, kf.bias)
             return nav.pose(), np.asarray(nav.velocity())
         inc, dur = self._odometry_increment()
         if inc is None or dur <= 0:
@@ -699,22 +709,23 @@ class GraphSmoother:
         batch = _Batch(t, kf, [], gtsam.Values(), {})
         self._insert_state(kf, batch.values, batch.stamps)
         motion = False
-        if self.imu is not None:
-            if self.imu.dt > 0 and t - self.imu.t <= self.cfg.keyframe_period + 1e-9:
-                self.imu.finish_interval(t)
-                batch.factors.append(("imu", gtsam.CombinedImuFactor(
-                    X(prev.index), V(prev.index), X(i), V(i), B(prev.index), B(i),
-                    self.imu.pim), i))
-                motion = True
-                if self.cfg.nonholonomic_sigma is not None:
-                    # The gyro's rotation over the interval, bias-corrected at its start.
-                    moved = prev.pose.transformTo(pose.translation())
-                    batch.factors.append(("nonholonomic", F.nonholonomic_factor(
-                        X(prev.index), X(i), self.imu.pim.deltaRij(), float(moved[0]),
-                        t - prev.t, self.cfg.nonholonomic_sigma,
-                        self.cfg.nonholonomic_vertical_sigma), i))
-            else:
-                batch.factors.extend((k, f, i) for k, f in self._imu_outage(prev, i, vel, t))
+        if self.imu is not None and self.imu.dt > 0:
+            pim = self.imu.current  # measured, or the last sample held through an outage
+            batch.factors.append(("imu" if pim is self.imu.pim else "imu_outage",
+                                  gtsam.CombinedImuFactor(X(prev.index), V(prev.index), X(i),
+                                                          V(i), B(prev.index), B(i), pim), i))
+            motion = True
+            if self.cfg.nonholonomic_sigma is not None and pim is self.imu.pim:
+                # The gyro's rotation over the interval, bias-corrected at its start.
+                moved = prev.pose.transformTo(pose.translation())
+                batch.factors.append(("nonholonomic", F.nonholonomic_factor(
+                    X(prev.index), X(i), pim.deltaRij(), float(moved[0]), t - prev.t,
+                    self.cfg.nonholonomic_sigma, self.cfg.nonholonomic_vertical_sigma), i))
+            elif self.cfg.nonholonomic_sigma is not None:
+                # A held sample's rotation is a guess: the chord follows the estimate.
+                batch.factors.append(("nonholonomic", F.outage_nonholonomic_factor(
+                    X(prev.index), X(i), t - prev.t, self.cfg.nonholonomic_sigma,
+                    self.cfg.nonholonomic_vertical_sigma), i))
         for integ in self.twists.values():
             if integ.duration > 0:
                 batch.factors.append(("odometry", F.between_factor(
@@ -754,19 +765,6 @@ class GraphSmoother:
         for integ in self.ackermanns.values():
             integ.reset()
         return self.kf.state
-
-    def _imu_outage(self, prev: Keyframe, i: int, vel: np.ndarray, t: float):
-        """No IMU over this interval: the bias walks on, the velocity follows the prediction
-        (odometry's, if any) loosely."""
-        dt = max(t - prev.t, 1e-3)
-        n = self.imu.params
-        walk = np.concatenate([np.sqrt(np.diag(n.getBiasAccCovariance())),
-                               np.sqrt(np.diag(n.getBiasOmegaCovariance()))]) * math.sqrt(dt)
-        yield "imu_outage", gtsam.BetweenFactorConstantBias(
-            B(prev.index), B(i), gtsam.imuBias.ConstantBias(),
-            gtsam.noiseModel.Diagonal.Sigmas(np.maximum(walk, 1e-9)))
-        yield "imu_outage", gtsam.PriorFactorVector(
-            V(i), vel, gtsam.noiseModel.Isotropic.Sigma(3, self.cfg.imu_outage_velocity_sigma))
 
     # ------------------------------------------------------------------ solver
 

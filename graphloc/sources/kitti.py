@@ -9,6 +9,13 @@ Files (found beside the installed gtsam package, without importing it):
 
 A configured sensor's ``topic`` names its file, as a ROS topic names its messages; the
 sensor kinds must match (imu for the IMU file, gnss for the GPS file).
+
+The IMU file bridges eight gaps in the recording with straight lines: 1,257 samples in
+stretches of 1.5-1.7 s whose stamp and six channels all lie on the line through their
+neighbours (to 4e-8; outside them no sample comes within 2e-3 of that). No sensor's noise
+does this: they are interpolations, not measurements, and in three turns they miss the GPS
+track's heading by 8-12 degrees. They are dropped, counted per sensor as ``interpolated``
+and described in ``errors``, so estimators see the IMU dropouts these were.
 """
 
 from __future__ import annotations
@@ -34,6 +41,11 @@ KINDS = {IMU_FILE: "imu", GPS_FILE: "gnss"}
 # up (GNSS heights are about twice as uncertain as positions). config/kitti.yaml overrides it.
 DEFAULT_GPS_COVARIANCE = np.diag([1.0, 1.0, 4.0])
 
+# A run of this many samples on one straight line (stamp and every channel, within
+# ON_A_LINE of it) is an interpolation; real samples miss a line by 1e-3 or more.
+INTERPOLATED_RUN = 10
+ON_A_LINE = 1e-6  # s, m/s^2, rad/s
+
 
 def data_dir() -> Path:
     """gtsam's example data folder (the same one gtsam.findExampleDataFile searches)."""
@@ -58,6 +70,21 @@ def _load(path: Path, delimiter: str | None, columns: int) -> np.ndarray:
     if rows.shape[1] != columns:
         raise LogError(f"expected {columns} columns, found {rows.shape[1]}", path)
     return rows
+
+
+def interpolated(rows: np.ndarray) -> np.ndarray:
+    """Mask of the IMU rows that lie, with at least INTERPOLATED_RUN others in a row, on the
+    straight line through their neighbours (the stretch's two real ends are kept)."""
+    x = rows[:, [0, 2, 3, 4, 5, 6, 7]]  # stamp, acc, gyro (the dt column follows the stamp)
+    inner = np.zeros(len(rows), bool)
+    if len(rows) >= 3:
+        inner[1:-1] = np.all(np.abs(np.diff(x, 2, axis=0)) <= ON_A_LINE, axis=1)
+    edges = np.flatnonzero(np.diff(np.r_[0, inner.astype(np.int8), 0]))
+    mask = np.zeros(len(rows), bool)
+    for start, end in zip(edges[::2], edges[1::2], strict=True):
+        if end - start >= INTERPOLATED_RUN:
+            mask[start:end] = True
+    return mask
 
 
 class KittiMetadata:
@@ -102,6 +129,16 @@ class KittiSource:
                                     8 if path.name == IMU_FILE else 4)
                         for _, path in self.sensors}
         self.count_hint = sum(len(t) for t in self._tables.values())
+        self.errors: list[str] = []
+        self._skipped: dict[str, dict[str, int]] = {}
+        masks = {p: interpolated(self._tables[p]) for s, p in self.sensors if s.kind == "imu"}
+        for sensor, path in self.sensors:
+            if path in masks and masks[path].any():
+                self._skipped[sensor.name] = {"interpolated": int(masks[path].sum())}
+        for path, mask in masks.items():
+            if mask.any():
+                self.errors.append(_describe_interpolated(path.name, self._tables[path], mask))
+                self._tables[path] = self._tables[path][~mask]
         firsts = [t[0, 0] for t in self._tables.values() if len(t)]
         lasts = [t[-1, 0] for t in self._tables.values() if len(t)]
         self.start_time = min(firsts) if firsts else math.nan
@@ -114,6 +151,10 @@ class KittiSource:
                             translation=(tx, ty, tz), rpy=rpy)
             for s, _ in self.sensors if s.kind == "imu"
         ]
+
+    def skipped(self) -> dict[str, dict[str, int]]:
+        """Per sensor and reason, rows of the files that are not delivered."""
+        return {name: dict(reasons) for name, reasons in self._skipped.items()}
 
     def messages(self) -> Iterator[Measurement]:
         streams = [(self._imu if s.kind == "imu" else self._gps)(s, self._tables[p])
@@ -149,3 +190,13 @@ class KittiSource:
                 covariance=DEFAULT_GPS_COVARIANCE.copy(), status=FixStatus.FIX,
                 position=row[1:4].copy(),
             )
+
+
+def _describe_interpolated(name: str, rows: np.ndarray, mask: np.ndarray) -> str:
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
+    t = rows[:, 0] - rows[0, 0]
+    spans = [(t[a - 1], t[b]) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    where = ", ".join(f"{a:.1f}-{b:.1f}" for a, b in spans)
+    return (f"{name}: {int(mask.sum())} samples in {len(spans)} stretches ({where} s after "
+            "its first) lie exactly on straight lines, interpolated across gaps in the "
+            "recording: dropped, not measurements")

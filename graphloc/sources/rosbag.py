@@ -7,7 +7,7 @@ The values are taken as the message gives them; validation is the Stream's job.
 
 A damaged log is read as far as it goes: a read error inside the log (a corrupt chunk)
 skips ahead in receive time past the damage, the messages the index promised but that could
-not be read are counted per sensor (``unread()``, the Stream reports them as ``unreadable``)
+not be read are counted per sensor (``skipped()``, the Stream reports them as ``unreadable``)
 and each damage is described in ``errors``. A log that cannot be opened at all (its index
 lost to truncation) is a LogError. A log with no messages at all is an empty source.
 
@@ -568,11 +568,12 @@ class RosbagSource:
                     self._delivered[sensor.name] += 1
                     yield CONVERTERS[sensor.kind](msg, sensor)
 
-    def unread(self) -> dict[str, int]:
+    def skipped(self) -> dict[str, dict[str, int]]:
         """Per sensor: messages the index lists that the last ``messages()`` did not deliver
-        (lost to damage). Meaningful once ``messages()`` has been read to the end."""
-        return {name: n - self._delivered.get(name, 0) for name, n in self.expected.items()
-                if n > self._delivered.get(name, 0)}
+        (lost to damage, ``unreadable``). Meaningful once ``messages()`` has been read to
+        the end."""
+        return {name: {"unreadable": n - self._delivered.get(name, 0)}
+                for name, n in self.expected.items() if n > self._delivered.get(name, 0)}
 
 
 def header_stamp_reader(reader: AnyReader, msgtype: str) -> Callable[[bytes], float] | None:

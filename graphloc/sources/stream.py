@@ -27,9 +27,10 @@ Finally the configured drop windows withhold measurements (``withheld``), which 
 ``stream.withheld`` for evaluation.
 
 A damaged log does not end the run: what the source could read is delivered, the messages it
-lost are counted per sensor as ``unreadable`` (a source that knows, ``RosbagSource``, says how
-many), and the damage is described in ``stream.errors`` and, in the report, under the
-pseudo-sensor ``(log)``.
+lost are counted per sensor and reason (a source that knows says, from ``skipped()``:
+``RosbagSource`` counts them ``unreadable``, ``KittiSource`` its ``interpolated`` IMU rows),
+and the damage is described in ``stream.errors`` and, in the report, under the pseudo-sensor
+``(log)``.
 """
 
 from __future__ import annotations
@@ -410,10 +411,11 @@ class Stream:
         except LogError as exc:
             self.errors.append(exc.message)
         self.errors = list(getattr(self.source, "errors", [])) + self.errors
-        unread = getattr(self.source, "unread", None)
-        for sensor, n in (unread() if unread is not None else {}).items():
-            self.report[sensor].read += n
-            self.report[sensor].dropped["unreadable"] = n
+        skipped = getattr(self.source, "skipped", None)
+        for sensor, reasons in (skipped() if skipped is not None else {}).items():
+            for reason, n in reasons.items():
+                self.report[sensor].read += n
+                self.report[sensor].dropped[reason] = n
         for e in self.errors:
             self.report.issue(StreamReport.LOG, e)
 

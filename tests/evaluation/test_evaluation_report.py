@@ -131,6 +131,23 @@ def test_trajectories_are_written_as_graphloc_run_names_them(result_dir):
     assert len(read_tum(out / "reference.tum")) == 100
 
 
+def test_report_says_what_the_stream_did_not_pass_on(tmp_path):
+    t = np.arange(0.0, 10.0, 0.1)
+    run = fake_run("ekf", circle(t), None)
+    run.summary["stream"] = {
+        "imu": {"read": 120, "passed": 100, "dropped": {"interpolated": 15, "late": 5},
+                "issues": {}},
+        "gps": {"read": 10, "passed": 4, "dropped": {"withheld": 6}, "issues": {}},
+        "(log)": {"read": 0, "passed": 0, "dropped": {},
+                  "issues": {"imu.txt: 15 samples lie on straight lines": 1}},
+    }
+    write_report(evaluate_runs({"ekf": run}, circle(t)), tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    assert "Input not used: imu: 15 interpolated; imu: 5 late.\n" in text
+    assert "- imu.txt: 15 samples lie on straight lines\n" in text
+    assert "withheld" not in text  # the drop windows have their own line and table
+
+
 def test_report_without_reference_still_has_trajectories_and_timing(tmp_path):
     t = np.arange(0.0, 10.0, 0.1)
     result = evaluate_runs({"ekf": fake_run("ekf", circle(t), None)}, None, windows=[(2.0, 4.0)])

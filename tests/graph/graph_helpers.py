@@ -74,11 +74,25 @@ class Turn:
     gyro: float  # the z gyro integrated over the same time (deg)
 
 
+def kitti_dropouts() -> list[tuple[float, float]]:
+    """The IMU file's interpolated stretches (s after the first fix), which the KITTI source
+    drops: (last real sample before, first real sample after)."""
+    from graphloc.sources import kitti
+
+    d = kitti.data_dir()
+    imu = np.loadtxt(d / kitti.IMU_FILE, skiprows=1)
+    t0 = np.loadtxt(d / kitti.GPS_FILE, skiprows=1, delimiter=",")[0, 0]
+    edges = np.flatnonzero(np.diff(np.r_[0, kitti.interpolated(imu).astype(np.int8), 0]))
+    return [(float(imu[a - 1, 0] - t0), float(imu[b, 0] - t0))
+            for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
 def kitti_turns(min_turn: float = 20.0) -> list[Turn]:
     """Every turn of more than ``min_turn`` degrees, measured twice: by the GPS course on the
-    straights either side, and by the z gyro. Read from the raw files, without graphloc: an
-    independent check of the data. The car is level within 2 degrees (mean specific force),
-    so z gyro is yaw rate to 0.1 %; its bias (~1e-4 rad/s) adds < 0.1 degree over a turn."""
+    straights either side, and by the z gyro (every row of the file, the interpolated ones
+    too). Read from the raw files, without graphloc: an independent check of the data. The
+    car is level within 2 degrees (mean specific force), so z gyro is yaw rate to 0.1 %;
+    its bias (~1e-4 rad/s) adds < 0.1 degree over a turn."""
     from graphloc.sources import kitti
 
     d = kitti.data_dir()

@@ -18,6 +18,7 @@ from graphloc.graph.preintegration import (
     ImuPreintegrator,
     TwistIntegrator,
     imu_params,
+    outage_params,
 )
 
 
@@ -59,7 +60,7 @@ def test_imu_preintegration_constant_acceleration_and_rotation():
     r0 = gtsam.Rot3.Rz(0.4)
     gravity = np.array([0.0, 0.0, -g])
     params = imu_params(ImuNoise(), g, None)
-    imu = ImuPreintegrator(params)
+    imu = ImuPreintegrator(params, params)
     dt, duration = 0.001, 2.0
     n = round(duration / dt)
     for k in range(n + 1):
@@ -198,10 +199,12 @@ def test_planar_prior_holds_z_roll_pitch_only():
     np.testing.assert_allclose([p.x(), p.y(), p.rotation().yaw()], [4.0, 7.0, 0.9], atol=0.02)
 
 
-def test_nonholonomic_factor_puts_the_next_pose_on_the_chord_of_the_arc():
-    # A car turning 0.4 rad on a circle of radius 10 m: the chord from the start is
-    # 2 r sin(0.2) long, 0.2 rad (half the turn) left of the start heading.
-    turn, radius = 0.4, 10.0
+@pytest.mark.parametrize("turn,kind", [(0.4, "measured"), (0.4, "outage"), (1.2, "outage")])
+def test_nonholonomic_factor_puts_the_next_pose_on_the_chord_of_the_arc(turn, kind):
+    # A car turning on a circle of radius 10 m: the chord from the start is 2 r sin(turn / 2)
+    # long, half the turn left of the start heading. The outage factor is told no rotation:
+    # its chord follows the estimated one (here the rotation prior's).
+    radius = 10.0
     chord = 2 * radius * math.sin(turn / 2)
     end = np.array([chord * math.cos(turn / 2), chord * math.sin(turn / 2), 0.0])
     graph = gtsam.NonlinearFactorGraph()
@@ -212,13 +215,31 @@ def test_nonholonomic_factor_puts_the_next_pose_on_the_chord_of_the_arc():
                                         gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)))
     graph.add(gtsam.PoseTranslationPrior3D(X(1), np.array([end[0], 0.0, 0.0]),
                                            gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e3, 1e3])))
-    graph.add(F.nonholonomic_factor(X(0), X(1), gtsam.Rot3.Rz(turn), distance=3.0, dt=0.5,
-                                    sigma_lateral=0.05, sigma_vertical=0.05))
+    if kind == "measured":
+        graph.add(F.nonholonomic_factor(X(0), X(1), gtsam.Rot3.Rz(turn), distance=3.0, dt=0.5,
+                                        sigma_lateral=0.05, sigma_vertical=0.05))
+    else:
+        graph.add(F.outage_nonholonomic_factor(X(0), X(1), dt=0.5, sigma_lateral=0.05,
+                                               sigma_vertical=0.05))
     values = gtsam.Values()
     values.insert(X(0), gtsam.Pose3())
     values.insert(X(1), gtsam.Pose3(gtsam.Rot3.Rz(0.3), np.array([3.0, 2.0, 1.0])))
     p = _solve(graph, values).atPose3(X(1))
-    np.testing.assert_allclose(p.translation(), end, atol=1e-3)  # y = 0.7947 m, z = 0
+    np.testing.assert_allclose(p.translation(), end, atol=1e-3)  # 0.4 rad: y = 0.7947 m, z = 0
+
+
+def test_outage_nonholonomic_error_is_the_offset_across_the_chord():
+    # 1 rad turn on a 10 m circle, then the end moved 0.3 m left across the chord and 0.1 m
+    # up: the error is (0.3, 0.1), whatever rotation a held sample would have claimed.
+    turn, radius = 1.0, 10.0
+    chord = 2 * radius * math.sin(turn / 2)
+    across = np.array([-math.sin(turn / 2), math.cos(turn / 2), 0.0])
+    end = np.array([chord * math.cos(turn / 2), chord * math.sin(turn / 2), 0.0])
+    f = F.outage_nonholonomic_factor(X(0), X(1), dt=1.0, sigma_lateral=1.0, sigma_vertical=1.0)
+    values = gtsam.Values()
+    values.insert(X(0), gtsam.Pose3())
+    values.insert(X(1), gtsam.Pose3(gtsam.Rot3.Rz(turn), end + 0.3 * across + [0, 0, 0.1]))
+    np.testing.assert_allclose(f.unwhitenedError(values), [0.3, 0.1], atol=1e-12)
 
 
 def test_nonholonomic_factor_is_a_density_and_leaves_the_along_track_free():
@@ -250,7 +271,8 @@ def test_imu_lever_arm_includes_angular_acceleration():
     r_bi = gtsam.Rot3.Rz(math.pi / 2).matrix()  # base_link <- imu
     noise = ImuNoise(accel_noise_density=0.01, gyro_noise_density=1e-4,
                      accel_bias_random_walk=1e-4, gyro_bias_random_walk=1e-5)
-    pre = ImuPreintegrator(imu_params(noise, 9.81, None), r_bi, r, max_hold=0.05)
+    params = imu_params(noise, 9.81, None)
+    pre = ImuPreintegrator(params, params, r_bi, r, max_hold=0.05)
     for k in range(1, 101):
         t = k * 0.01
         w = np.array([0.0, 0.0, alpha * t])
@@ -264,13 +286,42 @@ def test_imu_lever_arm_includes_angular_acceleration():
     assert np.linalg.norm(nav.pose().translation()) < 0.02
 
 
-def test_imu_sample_is_not_held_through_an_outage():
+def test_imu_sample_is_held_through_an_outage_with_the_outage_noise():
     noise = ImuNoise(accel_noise_density=0.01, gyro_noise_density=1e-4,
                      accel_bias_random_walk=1e-4, gyro_bias_random_walk=1e-5)
-    pre = ImuPreintegrator(imu_params(noise, 9.81, None), max_hold=0.03)
+    held = outage_params(noise, 9.81, None, accel_sigma=1.0, gyro_sigmas=(0.05, 0.05, 0.2))
+    np.testing.assert_allclose(np.diag(held.getGyroscopeCovariance()), [0.05**2, 0.05**2, 0.04])
+    np.testing.assert_allclose(np.diag(held.getAccelerometerCovariance()), [1.0] * 3)
+    np.testing.assert_allclose(held.getBiasOmegaCovariance(), np.eye(3) * 1e-10)  # the IMU's
+    pre = ImuPreintegrator(imu_params(noise, 9.81, None), held, max_hold=0.03)
     pre.hold(0.0, np.array([1.0, 0.0, 9.81]), np.array([0.0, 0.0, 0.5]))
-    pre.integrate_to(2.0)  # the IMU fell silent at 0 s
-    assert pre.dt == pytest.approx(0.03)
-    assert pre.silent
+    assert pre.falls_silent(0.02) is None
+    assert pre.falls_silent(2.0) == pytest.approx(0.03)  # where the smoother cuts a keyframe
+    pre.integrate_to(0.03)
+    assert pre.current is pre.pim and pre.dt == pytest.approx(0.03)
+    pre.reset(gtsam.imuBias.ConstantBias())
+    pre.integrate_to(2.0)  # silent from 0.03 s: the sample held, into the outage
+    assert pre.returns(2.0) and pre.falls_silent(3.0) is None
+    assert pre.current is pre.outage and pre.dt == pytest.approx(1.97)
+    assert pre.pim.deltaTij() == 0.0
+    assert gtsam.Rot3.Logmap(pre.outage.deltaRij())[2] == pytest.approx(0.5 * 1.97)
+    # Rotation noise of a held rate: density^2 x 1.97 s (a small turn per step keeps the
+    # propagation's Jacobians orthogonal to ~1e-5); the turn mixes roll and pitch, not yaw.
+    cov = pre.outage.preintMeasCov()
+    assert np.trace(cov[:2, :2]) == pytest.approx(2 * 0.05**2 * 1.97, rel=1e-3)
+    assert cov[2, 2] == pytest.approx(0.2**2 * 1.97, rel=1e-3)
     pre.hold(2.0, np.array([0.0, 0.0, 9.81]), np.zeros(3))
-    assert not pre.silent
+    assert not pre.returns(2.02)
+
+
+def test_few_measured_samples_before_an_outage_are_held_too():
+    # No keyframe cut where the IMU fell silent (the smoother skips a cut closer than
+    # min_keyframe_gap to the last keyframe): the interval is held throughout, 2 s of it.
+    noise = ImuNoise(accel_noise_density=0.01, gyro_noise_density=1e-4,
+                     accel_bias_random_walk=1e-4, gyro_bias_random_walk=1e-5)
+    pre = ImuPreintegrator(imu_params(noise, 9.81, None),
+                           outage_params(noise, 9.81, None, 1.0, (0.05, 0.05, 0.2)), max_hold=0.03)
+    pre.hold(0.0, np.array([1.0, 0.0, 9.81]), np.array([0.0, 0.0, 0.5]))
+    pre.integrate_to(2.0)
+    assert pre.current is pre.outage and pre.dt == pytest.approx(2.0)
+    assert gtsam.Rot3.Logmap(pre.outage.deltaRij())[2] == pytest.approx(1.0)

@@ -11,7 +11,7 @@ from graphloc import kinematics
 from graphloc.config import Config, Sensor, StaticTransform
 from graphloc.frames import FrameTree, quat_to_rpy
 from graphloc.graph import GraphSmoother
-from graphloc.measurements import Ackermann, FixStatus, Gnss, Twist
+from graphloc.measurements import Ackermann, FixStatus, Gnss, Imu, Twist
 
 WHEELBASE = 2.7
 ARM = (1.0, 0.5, 1.5)  # antenna in base_link
@@ -110,3 +110,61 @@ def test_twist_only_dead_reckons_in_the_odom_frame():
     assert quat_to_rpy(final.orientation[-1])[2] == pytest.approx(inc[2], abs=1e-3)
     np.testing.assert_allclose(last.linear_velocity[:2], [v, 0.0], atol=1e-2)
     assert smoother.summary()["factors"]["odometry"] == len(final) - 1
+
+
+def _circle_imu_and_fixes(silent: tuple[float, float], turn_after: float | None = None):
+    """A car at 8 m/s turning 0.3 rad/s (0 rad/s from ``turn_after`` on), on flat ground:
+    exact 100 Hz IMU samples in base_link (specific force v w left plus g up, gyro w) and
+    exact 1 Hz fixes of base_link. The IMU is silent over ``silent``."""
+    v, dt = 8.0, 0.01
+    x = y = yaw = 0.0
+    truth, ms = [], []
+    for k in range(3001):
+        t = k * dt
+        w = 0.3 if turn_after is None or t < turn_after else 0.0
+        truth.append((t, x, y))
+        if not silent[0] < t < silent[1]:
+            ms.append(Imu(t, "imu", "base_link", None, None, np.array([0.0, 0.0, w]),
+                          np.eye(3) * 1e-6, np.array([0.0, v * w, 9.81]), np.eye(3) * 1e-4))
+        if k % 100 == 50:
+            ms.append(Gnss(t, "gps", "base_link", math.nan, math.nan, math.nan,
+                           np.eye(3) * 1e-4, FixStatus.FIX, np.array([x, y, 0.0])))
+        # Exact arc over dt (constant w in the step).
+        if w:
+            x += v / w * (math.sin(yaw + w * dt) - math.sin(yaw))
+            y -= v / w * (math.cos(yaw + w * dt) - math.cos(yaw))
+        else:
+            x, y = x + v * dt * math.cos(yaw), y + v * dt * math.sin(yaw)
+        yaw += w * dt
+    return truth, ms
+
+
+@pytest.mark.parametrize("silent,turn_after,cut", [
+    ((10.045, 11.6), None, 10.07), ((10.045, 11.6), 10.8, 10.07), ((20.045, 20.13), None, None)])
+def test_imu_dropout_holds_the_last_sample_loosely(silent, turn_after, cut):
+    """Without IMU in a turn. Held, its last sample is the exact motion while the turn goes
+    on; when the car straightens inside the dropout it is 0.19 rad wrong, and the fixes must
+    decide (the outage's noise lets them). A keyframe is cut where the IMU fell silent (3
+    periods after its last sample) unless that is too close to the last one, as after the
+    20.03 s keyframe, and one is made at its first sample after: no factor spans a
+    different time than its interval."""
+    config = Config(sensors=(Sensor(name="imu", kind="imu", topic="/imu", imu_noise={
+        "accel_noise_density": 0.01, "gyro_noise_density": 1e-4,
+        "accel_bias_random_walk": 1e-4, "gyro_bias_random_walk": 1e-5}),
+        Sensor(name="gps", kind="gnss", topic="/fix")), graph={"nonholonomic_sigma": 0.1})
+    smoother = GraphSmoother(config, FrameTree(()), "batch")
+    truth, ms = _circle_imu_and_fixes(silent, turn_after)
+    for m in ms:
+        smoother.process(m)
+    final = smoother.finish()
+    tt, tx, ty = (np.array(c) for c in zip(*truth, strict=True))
+    err = np.hypot(final.position[:, 0] - np.interp(final.t, tt, tx),
+                   final.position[:, 1] - np.interp(final.t, tt, ty))
+    s = smoother.summary()
+    print(f"\nIMU silent {silent} s, turn ends at {turn_after}: max error {err.max():.4f} m; "
+          f"factors {s['factors']}")
+    assert np.any(np.isclose(final.t, silent[1]))
+    if cut is not None:
+        assert np.any(np.isclose(final.t, cut))
+    assert s["factors"]["imu_outage"] >= (2 if cut else 1) and s["recoveries"] == 0
+    assert err.max() < (0.01 if turn_after is None else 0.05)

@@ -27,9 +27,64 @@ def kitti(kitti_config):
     return stream, list(stream)
 
 
+def _on_a_line(rows: list[list[float]]) -> list[bool]:
+    """Per row (plain Python): does it lie, stamp and all six channels, within 1e-6 of the
+    straight line through the rows either side of it?"""
+    cols = [0, 2, 3, 4, 5, 6, 7]
+    return [False] + [all(abs(rows[i - 1][c] - 2 * rows[i][c] + rows[i + 1][c]) <= 1e-6
+                          for c in cols) for i in range(1, len(rows) - 1)] + [False]
+
+
+def _stretches(flags: list[bool], min_run: int = 10) -> list[tuple[int, int]]:
+    runs, start = [], None
+    for i, f in enumerate([*flags, False]):
+        if f and start is None:
+            start = i
+        elif not f and start is not None:
+            if i - start >= min_run:
+                runs.append((start, i))
+            start = None
+    return runs
+
+
+def test_interpolated_imu_stretches_are_dropped_and_reported(kitti):
+    """Eight stretches of the IMU file are linear interpolations between the real rows at
+    their ends, to the file's precision; no other row comes near a line (noise)."""
+    stream, ms = kitti
+    rows = _rows(data_dir() / "KittiEquivBiasedImu.txt", None)
+    stretches = _stretches(_on_a_line(rows))
+    print("\ninterpolated stretches (s after the first row):",
+          [(round(rows[a - 1][0] - rows[0][0], 2), round(rows[b][0] - rows[0][0], 2))
+           for a, b in stretches])
+    assert len(stretches) == 8
+    for a, b in stretches:
+        t0, t1 = rows[a - 1][0], rows[b][0]
+        assert 1.5 <= t1 - t0 <= 1.7
+        for i in range(a, b):  # the line between the stretch's two real ends
+            w = (rows[i][0] - t0) / (t1 - t0)
+            for c in range(2, 8):
+                assert rows[i][c] == pytest.approx(
+                    rows[a - 1][c] + w * (rows[b][c] - rows[a - 1][c]), abs=1e-6)
+    inside = {i for a, b in stretches for i in range(a, b)}
+    cols = [2, 3, 4, 5, 6, 7]
+    for i in range(1, len(rows) - 1):
+        if i not in inside and i - 1 not in inside and i + 1 not in inside:
+            assert max(abs(rows[i - 1][c] - 2 * rows[i][c] + rows[i + 1][c]) for c in cols) \
+                > 1e-3
+    counts = stream.report["imu"]
+    assert counts.dropped == {"interpolated": len(inside)} == {"interpolated": 1257}
+    assert counts.read == len(rows) and counts.passed == len(rows) - 1257
+    assert len(stream.errors) == 1 and "8 stretches" in stream.errors[0]
+    assert "KittiEquivBiasedImu.txt" in stream.errors[0]
+    imus = [m.t for m in ms if isinstance(m, Imu)]
+    assert imus == [r[0] for i, r in enumerate(rows) if i not in inside]
+
+
 def test_every_imu_row_and_every_gps_position(kitti):
     stream, ms = kitti
     imu_rows = _rows(data_dir() / "KittiEquivBiasedImu.txt", None)
+    imu_rows = [r for r, f in zip(imu_rows, _interpolated_flags(imu_rows), strict=True)
+                if not f]
     gps_rows = _rows(data_dir() / "KittiGps_converted.txt", ",")
     imus = [m for m in ms if isinstance(m, Imu)]
     fixes = [m for m in ms if isinstance(m, Gnss)]
@@ -44,7 +99,14 @@ def test_every_imu_row_and_every_gps_position(kitti):
                                   [r[5:8] for r in imu_rows])
     np.testing.assert_array_equal([m.position for m in fixes], [r[1:4] for r in gps_rows])
     assert np.all(np.diff([m.t for m in ms]) >= 0)
-    assert stream.count_hint == len(imu_rows) + len(gps_rows)
+    assert stream.count_hint == len(imu_rows) + 1257 + len(gps_rows)  # every row of the files
+
+
+def _interpolated_flags(rows: list[list[float]]) -> list[bool]:
+    flags = [False] * len(rows)
+    for a, b in _stretches(_on_a_line(rows)):
+        flags[a:b] = [True] * (b - a)
+    return flags
 
 
 def test_first_imu_row_kept_at_its_stamp(kitti):
