@@ -28,7 +28,14 @@ NOTEBOOKS = {
             "config = load_config(Path('..') / 'config' / 'kitti.yaml')\n"
             "stream = open_stream('kitti', config, drops=['gps:200-260'])\n"
             "measurements = list(stream)\n"
-            "print(len(measurements), 'measurements;', len(stream.withheld), 'fixes withheld')"
+            "print(len(measurements), 'measurements;', len(stream.withheld), 'fixes withheld')\n"
+            "print(stream.report['imu'].dropped, *stream.errors, sep='\\n')"
+        ),
+        new_markdown_cell(
+            "The IMU file is not all measurement: eight 1.5-1.7 s stretches are straight-line "
+            "interpolations across gaps in the recording. The stream drops them, so the "
+            "estimators meet them as the IMU dropouts they were; three fall inside the GPS "
+            "outage, where nothing observes how the car turned in them."
         ),
         new_code_cell(
             "names = ['ekf', 'ekf_rts', 'isam2', 'batch']\n"
