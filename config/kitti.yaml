@@ -54,17 +54,16 @@ graph:
   gnss_sigma: 0.05
   # A car: the OXTS unit (x forward, y left, z up) moves along the chord of its path, up
   # to tyre slip and the lever arm between the unit and the rear axle (m/s per sqrt(Hz)).
-  # With the factor off (3.0), the all-fix smoothed body velocity is 0.14 m/s RMS sideways
-  # and 0.12 up, not proportional to the yaw rate (vy = L wz fits L = 0.05 m): 0.07 m over
+  # With the factor off (3.0), the all-fix smoothed body velocity is 0.13 m/s RMS sideways
+  # and 0.12 up, not proportional to the yaw rate (vy = L wz fits L = 0.06 m): 0.06 m over
   # a 0.5 s keyframe, i.e. 0.1 m/s per sqrt(Hz). Tighter (0.05) gives the 200-260 s GPS gap
-  # 3.60 m (batch) and the alternate-fix test 0.342 m online, 0.099 m smoothed; looser
-  # (0.3) 4.08 m and 0.276 / 0.090; this 4.24 m and 0.306 / 0.093.
+  # 3.20 m (batch) and the alternate-fix test 0.314 m online, 0.082 m smoothed; looser
+  # (0.3) 5.45 m and 0.302 / 0.080; this 3.76 m and 0.305 / 0.078.
   nonholonomic_sigma: 0.1
   nonholonomic_vertical_sigma: 0.1
   # IMU preintegration carries 0.5 s as well as 0.1 s; 5x fewer states to solve.
   keyframe_period: 0.5
-  # No Levenberg-Marquardt pass over the whole graph in finish(): it would bring isam2's
-  # smoothed trajectory to batch's (200-260 s gap: 4.23 m instead of 4.53; alternate fixes
-  # 0.092 m instead of 0.093) for 0.26 s CPU at these keyframes and 1.1 s at the
-  # benchmark's 0.1 s, a quarter of isam2's time on the drive. batch is that estimate.
-  final_relinearization_iterations: 0
+  # finish() ends with a Levenberg-Marquardt pass over the whole graph (graphloc's default,
+  # 5 iterations): iSAM2 relinearizes only what moved more than its threshold, and after a
+  # GPS gap through IMU dropouts its smoothed trajectory is then not converged (20-80 s
+  # gap: 3.10 m without the pass, batch's 1.21 m with it). 0.26 s CPU at these keyframes.

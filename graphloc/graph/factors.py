@@ -1,5 +1,4 @@
-"""Measurements -> native GTSAM factors (a Python CustomFactor costs 24 us a linearization
-against 2 us: only the rare IMU-outage chord is one).
+"""Measurements -> native GTSAM factors (no Python CustomFactor: 24 us vs 2 us each).
 
 Key layout: X(i) pose of base_link at keyframe i, V(i) its world-frame velocity, B(i) the
 IMU bias.
@@ -145,41 +144,3 @@ def nonholonomic_factor(key_from: int, key_to: int, rotation: gtsam.Rot3, distan
     measured = gtsam.Pose3(rotation, distance * half[:, 0])
     return gtsam.BetweenFactorPose3(key_from, key_to, measured,
                                     gtsam.noiseModel.Gaussian.Information(info))
-
-
-
-def _chord_error(pose_from: gtsam.Pose3, pose_to: gtsam.Pose3) -> np.ndarray:
-    """Lateral and vertical components of the move, in the frame turned half-way through
-    the estimated rotation (where an arc's chord points)."""
-    rel = pose_from.between(pose_to)
-    half = gtsam.Rot3.Expmap(gtsam.Rot3.Logmap(rel.rotation()) / 2)
-    return half.unrotate(rel.translation())[1:]
-
-
-def outage_nonholonomic_factor(key_from: int, key_to: int, dt: float, sigma_lateral: float,
-                               sigma_vertical: float) -> gtsam.NonlinearFactor:
-    """nonholonomic_factor for an interval whose rotation is not measured (an IMU outage):
-    the chord turns with the ESTIMATED rotation, so the factor neither pins the rotation to
-    a held sample nor lets the move go sideways. A CustomFactor with central-difference
-    Jacobians: outages are rare, and the half-rotation's exact Jacobian is not worth it."""
-    span = math.sqrt(max(dt, 1e-3))
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_lateral, sigma_vertical]) * span)
-
-    def error(factor: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
-        a, b = values.atPose3(factor.keys()[0]), values.atPose3(factor.keys()[1])
-        e = _chord_error(a, b)
-        if jacobians is not None:
-            h = 1e-6
-            for k, (pose, other) in enumerate(((a, b), (b, a))):
-                jac = np.zeros((2, 6))
-                for j in range(6):
-                    d = np.zeros(6)
-                    d[j] = h
-                    plus, minus = pose.retract(d), pose.retract(-d)
-                    pair = ((plus, other), (minus, other)) if k == 0 else ((other, plus),
-                                                                            (other, minus))
-                    jac[:, j] = (_chord_error(*pair[0]) - _chord_error(*pair[1])) / (2 * h)
-                jacobians[k] = jac
-        return e
-
-    return gtsam.CustomFactor(noise, [key_from, key_to], error)

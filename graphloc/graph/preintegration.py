@@ -99,14 +99,16 @@ class ImuPreintegrator:
     the IMU is silent: the sample is still held (a car goes on as it went), but into
     ``outage``, whose noise densities (``outage_params``) say how little that is worth, so
     the other sensors decide what happened. The smoother cuts a keyframe where the IMU falls
-    silent (``falls_silent``), so one interval's factor is either measured or held. ``t`` is
-    the time covered up to; ``t_sample`` the held sample's stamp.
+    silent (``falls_silent``), so one interval's factor is either measured or held. A held
+    sample is integrated in steps of the IMU's ``period``: one long step would integrate a
+    turning car's arc in its start frame (0.5 m off after 1.6 s at 8 m/s and 0.3 rad/s).
+    ``t`` is the time covered up to; ``t_sample`` the held sample's stamp.
     """
 
     def __init__(self, params: gtsam.PreintegrationCombinedParams,
                  outage_params: gtsam.PreintegrationCombinedParams,
                  rotation: np.ndarray | None = None, lever_arm: np.ndarray | None = None,
-                 max_hold: float = math.inf):
+                 max_hold: float = math.inf, period: float = 0.01):
         self.params = params
         self.pim = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
         self.outage = gtsam.PreintegratedCombinedMeasurements(outage_params,
@@ -117,6 +119,7 @@ class ImuPreintegrator:
         self.arm = None if lever_arm is None or np.allclose(lever_arm, 0.0) else \
             np.asarray(lever_arm, float)
         self.max_hold = max_hold
+        self.period = period
         self.t = None  # time integrated up to
         self.t_sample: float | None = None
         self.acc: np.ndarray | None = None
@@ -144,18 +147,25 @@ class ImuPreintegrator:
             return
         end = min(t, self.t_sample + self.max_hold)
         if end > self.t:
-            # Measured; but an interval that was held once stays held to its keyframe.
-            (self.outage if self.held else self.pim).integrateMeasurement(
-                self.acc, self.gyro, end - self.t)
+            if self.held:  # an interval that was held once stays held to its keyframe
+                self._hold(end - self.t)
+            else:
+                self.pim.integrateMeasurement(self.acc, self.gyro, end - self.t)
             self.t = end
         if t > self.t:
             if not self.held and self.pim.deltaTij() > 0:
                 # No keyframe was cut where the IMU fell silent (too close to the last
                 # one): the interval's few measured samples are taken as held too.
-                self.outage.integrateMeasurement(self.acc, self.gyro, self.pim.deltaTij())
-            self.outage.integrateMeasurement(self.acc, self.gyro, t - self.t)
+                self._hold(self.pim.deltaTij())
+            self._hold(t - self.t)
             self.held = True
             self.t = t
+
+    def _hold(self, duration: float) -> None:
+        """The held sample into the outage's preintegration, in steps of one period."""
+        n = max(1, math.ceil(duration / self.period - 1e-9))
+        for _ in range(n):
+            self.outage.integrateMeasurement(self.acc, self.gyro, duration / n)
 
     def falls_silent(self, t: float) -> float | None:
         """The stamp inside (covered, t) where the held sample stops being a measurement,

@@ -24,10 +24,9 @@ acceleration term, which GTSAM's body_P_sensor leaves out). A sample is measured
 keyframe where it fell silent; its last sample is then held through the outage with the
 loose ``imu_outage_*_sigma`` noise densities (the vehicle goes on as it went, as far as the
 other sensors agree), and its first sample after the outage starts a keyframe.
-``nonholonomic_sigma``: a factor between consecutive keyframes that keeps base_link on the
-chord of its path, not across it (a car does not slide sideways or jump;
-factors.nonholonomic_factor; through an outage the chord follows the estimated rotation,
-factors.outage_nonholonomic_factor).
+``nonholonomic_sigma``: a factor between consecutive measured keyframes that keeps base_link
+on the chord of its path, not across it (a car does not slide sideways or jump;
+factors.nonholonomic_factor).
 
 Recovery. GTSAM raises RuntimeError ("Indeterminate linear system") and the solver is
 useless afterwards. The smoother keeps its own copy of the last ``lag`` seconds of
@@ -437,7 +436,7 @@ class GraphSmoother:
                                  self.cfg.imu_outage_accel_sigma, self.cfg.imu_outage_gyro_sigma)
             dt = statistics.median(self._imu_dts) if self._imu_dts else 0.01
             self.imu = ImuPreintegrator(params, held, tf.rotation, tf.translation,
-                                        max(self.cfg.imu_max_hold_samples * dt, 1e-3))
+                                        max(self.cfg.imu_max_hold_samples * dt, 1e-3), dt)
             self.imu.hold(last.t, last.linear_acceleration, last.angular_velocity)
             self.imu.t = t
             self.imu.reset(gtsam.imuBias.ConstantBias())
@@ -716,16 +715,14 @@ class GraphSmoother:
                                                           V(i), B(prev.index), B(i), pim), i))
             motion = True
             if self.cfg.nonholonomic_sigma is not None and pim is self.imu.pim:
-                # The gyro's rotation over the interval, bias-corrected at its start.
+                # The gyro's rotation over the interval, bias-corrected at its start. Not
+                # through an outage: the chord lies at half the rotation only while the turn
+                # rate holds, and a held interval is as long as the silence (no keyframe
+                # inside without messages) and its rotation a guess.
                 moved = prev.pose.transformTo(pose.translation())
                 batch.factors.append(("nonholonomic", F.nonholonomic_factor(
                     X(prev.index), X(i), pim.deltaRij(), float(moved[0]), t - prev.t,
                     self.cfg.nonholonomic_sigma, self.cfg.nonholonomic_vertical_sigma), i))
-            elif self.cfg.nonholonomic_sigma is not None:
-                # A held sample's rotation is a guess: the chord follows the estimate.
-                batch.factors.append(("nonholonomic", F.outage_nonholonomic_factor(
-                    X(prev.index), X(i), t - prev.t, self.cfg.nonholonomic_sigma,
-                    self.cfg.nonholonomic_vertical_sigma), i))
         for integ in self.twists.values():
             if integ.duration > 0:
                 batch.factors.append(("odometry", F.between_factor(

@@ -199,12 +199,10 @@ def test_planar_prior_holds_z_roll_pitch_only():
     np.testing.assert_allclose([p.x(), p.y(), p.rotation().yaw()], [4.0, 7.0, 0.9], atol=0.02)
 
 
-@pytest.mark.parametrize("turn,kind", [(0.4, "measured"), (0.4, "outage"), (1.2, "outage")])
-def test_nonholonomic_factor_puts_the_next_pose_on_the_chord_of_the_arc(turn, kind):
-    # A car turning on a circle of radius 10 m: the chord from the start is 2 r sin(turn / 2)
-    # long, half the turn left of the start heading. The outage factor is told no rotation:
-    # its chord follows the estimated one (here the rotation prior's).
-    radius = 10.0
+def test_nonholonomic_factor_puts_the_next_pose_on_the_chord_of_the_arc():
+    # A car turning 0.4 rad on a circle of radius 10 m: the chord from the start is
+    # 2 r sin(0.2) long, 0.2 rad (half the turn) left of the start heading.
+    turn, radius = 0.4, 10.0
     chord = 2 * radius * math.sin(turn / 2)
     end = np.array([chord * math.cos(turn / 2), chord * math.sin(turn / 2), 0.0])
     graph = gtsam.NonlinearFactorGraph()
@@ -215,31 +213,13 @@ def test_nonholonomic_factor_puts_the_next_pose_on_the_chord_of_the_arc(turn, ki
                                         gtsam.noiseModel.Isotropic.Sigma(3, 1e-4)))
     graph.add(gtsam.PoseTranslationPrior3D(X(1), np.array([end[0], 0.0, 0.0]),
                                            gtsam.noiseModel.Diagonal.Sigmas([1e-3, 1e3, 1e3])))
-    if kind == "measured":
-        graph.add(F.nonholonomic_factor(X(0), X(1), gtsam.Rot3.Rz(turn), distance=3.0, dt=0.5,
-                                        sigma_lateral=0.05, sigma_vertical=0.05))
-    else:
-        graph.add(F.outage_nonholonomic_factor(X(0), X(1), dt=0.5, sigma_lateral=0.05,
-                                               sigma_vertical=0.05))
+    graph.add(F.nonholonomic_factor(X(0), X(1), gtsam.Rot3.Rz(turn), distance=3.0, dt=0.5,
+                                    sigma_lateral=0.05, sigma_vertical=0.05))
     values = gtsam.Values()
     values.insert(X(0), gtsam.Pose3())
     values.insert(X(1), gtsam.Pose3(gtsam.Rot3.Rz(0.3), np.array([3.0, 2.0, 1.0])))
     p = _solve(graph, values).atPose3(X(1))
-    np.testing.assert_allclose(p.translation(), end, atol=1e-3)  # 0.4 rad: y = 0.7947 m, z = 0
-
-
-def test_outage_nonholonomic_error_is_the_offset_across_the_chord():
-    # 1 rad turn on a 10 m circle, then the end moved 0.3 m left across the chord and 0.1 m
-    # up: the error is (0.3, 0.1), whatever rotation a held sample would have claimed.
-    turn, radius = 1.0, 10.0
-    chord = 2 * radius * math.sin(turn / 2)
-    across = np.array([-math.sin(turn / 2), math.cos(turn / 2), 0.0])
-    end = np.array([chord * math.cos(turn / 2), chord * math.sin(turn / 2), 0.0])
-    f = F.outage_nonholonomic_factor(X(0), X(1), dt=1.0, sigma_lateral=1.0, sigma_vertical=1.0)
-    values = gtsam.Values()
-    values.insert(X(0), gtsam.Pose3())
-    values.insert(X(1), gtsam.Pose3(gtsam.Rot3.Rz(turn), end + 0.3 * across + [0, 0, 0.1]))
-    np.testing.assert_allclose(f.unwhitenedError(values), [0.3, 0.1], atol=1e-12)
+    np.testing.assert_allclose(p.translation(), end, atol=1e-3)  # y = 0.7947 m, z = 0
 
 
 def test_nonholonomic_factor_is_a_density_and_leaves_the_along_track_free():
@@ -305,11 +285,22 @@ def test_imu_sample_is_held_through_an_outage_with_the_outage_noise():
     assert pre.current is pre.outage and pre.dt == pytest.approx(1.97)
     assert pre.pim.deltaTij() == 0.0
     assert gtsam.Rot3.Logmap(pre.outage.deltaRij())[2] == pytest.approx(0.5 * 1.97)
-    # Rotation noise of a held rate: density^2 x 1.97 s (a small turn per step keeps the
-    # propagation's Jacobians orthogonal to ~1e-5); the turn mixes roll and pitch, not yaw.
-    cov = pre.outage.preintMeasCov()
-    assert np.trace(cov[:2, :2]) == pytest.approx(2 * 0.05**2 * 1.97, rel=1e-3)
-    assert cov[2, 2] == pytest.approx(0.2**2 * 1.97, rel=1e-3)
+    # Held in steps of the IMU period, not in one: the arc of 8 m/s at 0.5 rad/s to 2 cm
+    # (first order in the 0.01 s step); one 2 s step would put it at (16, 8), 2.6 m off.
+    straight = ImuPreintegrator(imu_params(noise, 9.81, None), held, max_hold=0.03)
+    straight.hold(0.0, np.array([0.0, 8.0 * 0.5, 9.81]), np.array([0.0, 0.0, 0.5]))
+    straight.integrate_to(2.0)
+    nav = straight.outage.predict(gtsam.NavState(gtsam.Pose3(), np.array([8.0, 0.0, 0.0])),
+                                  gtsam.imuBias.ConstantBias())
+    radius = 8.0 / 0.5
+    np.testing.assert_allclose(nav.pose().translation()[:2],
+                               [radius * math.sin(1.0), radius * (1 - math.cos(1.0))], atol=0.03)
+    # Rotation noise of a held sample that does not turn: density^2 x 2 s, per axis.
+    still = ImuPreintegrator(imu_params(noise, 9.81, None), held, max_hold=0.03)
+    still.hold(0.0, np.array([0.0, 0.0, 9.81]), np.zeros(3))
+    still.integrate_to(2.0)
+    np.testing.assert_allclose(np.diag(still.outage.preintMeasCov())[:3],
+                               np.array([0.05**2, 0.05**2, 0.2**2]) * 2.0, rtol=1e-6)
     pre.hold(2.0, np.array([0.0, 0.0, 9.81]), np.zeros(3))
     assert not pre.returns(2.02)
 

@@ -123,7 +123,7 @@ def test_alternate_fixes_smoothing_beats_filtering(alternate):
     assert smoothed < online / 2  # smoothing must clearly beat filtering
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.306 m online over all 234 fixes: 0.192 m "
+@pytest.mark.xfail(strict=True, reason="measured 0.305 m online over all 234 fixes: 0.187 m "
                    "over the 217 away from the IMU dropouts, 0.91 m over the 17 inside one or "
                    "less than 3 s after it (the heading it lost not yet re-observed); "
                    "target 0.25 m")
@@ -138,9 +138,10 @@ def test_alternate_fixes_smoothed_target(alternate):
 
 
 def _away_from_dropouts(run_, fixes):
-    """The fixes not inside an IMU dropout nor less than AFTER_DROPOUT after it: the heading
-    change a dropout did not measure is observed again by two used fixes after it, and
-    with one fix in two withheld the second comes up to 3 s after the dropout."""
+    """The fixes not inside an IMU dropout nor up to AFTER_DROPOUT after it. The heading
+    change a dropout did not measure is observed again by two used fixes after it, at
+    e + a and e + a + 2 s (dropout ending at e, 0 < a <= 2); a withheld fix is predicted
+    from the used fix 1 s before it, so the ones predicted before that lie within 3 s."""
     t0 = run_.fixes[0].t
     return [f for f in fixes
             if not any(a < f.t - t0 <= b + AFTER_DROPOUT for a, b in kitti_dropouts())]
@@ -181,18 +182,16 @@ def test_gap_smoothed_beats_online(gap):
 
 
 def _fixed_lag_online_no_worse(runs, withheld) -> None:
-    """Same online information, so the same error up to linearization: a dead-reckoned
-    minute through IMU dropouts is sensitive to it (isam2's own online error over the
-    200-260 s gap is 12.6 m as configured, 16.5 m relinearizing at 0.05 instead of 0.1)."""
+    """Same online information, so the same error up to linearization."""
     fl, _ = rmse_against(runs["fixed_lag"].online, withheld)
     isam, _ = rmse_against(runs["isam2"].online, withheld)
-    assert fl <= isam * 1.05 + 0.05
+    assert fl <= isam * 1.02 + 0.05
 
 
-@pytest.mark.xfail(strict=True, reason="measured 4.53 m (isam2), 4.24 m (batch): the gap "
+@pytest.mark.xfail(strict=True, reason="measured 3.76 m (isam2 and batch alike): the gap "
                    "holds three IMU dropouts (203.1-204.6 s mid-turn, 219.7-221.3 s at a "
                    "turn's entry, 236.3-237.9 s) whose heading changes only the fixes after "
-                   "the gap observe; 1.0-2.6 m over the other gaps tried; target 3 m")
+                   "the gap observe; 0.96-3.02 m over the 8 other 60 s gaps; target 3 m")
 @pytest.mark.parametrize("name", ["isam2", "batch"])
 def test_gap_smoothed_target(gap, name):
     _, smoothed = _gap_rmse(gap, name)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -112,10 +113,12 @@ def test_twist_only_dead_reckons_in_the_odom_frame():
     assert smoother.summary()["factors"]["odometry"] == len(final) - 1
 
 
-def _circle_imu_and_fixes(silent: tuple[float, float], turn_after: float | None = None):
+def _circle_imu_and_fixes(silent: tuple[float, float], turn_after: float | None = None,
+                          fixes_too: bool = False):
     """A car at 8 m/s turning 0.3 rad/s (0 rad/s from ``turn_after`` on), on flat ground:
     exact 100 Hz IMU samples in base_link (specific force v w left plus g up, gyro w) and
-    exact 1 Hz fixes of base_link. The IMU is silent over ``silent``."""
+    exact 1 Hz fixes of base_link. The IMU (and, ``fixes_too``, GNSS) is silent over
+    ``silent``."""
     v, dt = 8.0, 0.01
     x = y = yaw = 0.0
     truth, ms = [], []
@@ -126,7 +129,7 @@ def _circle_imu_and_fixes(silent: tuple[float, float], turn_after: float | None 
         if not silent[0] < t < silent[1]:
             ms.append(Imu(t, "imu", "base_link", None, None, np.array([0.0, 0.0, w]),
                           np.eye(3) * 1e-6, np.array([0.0, v * w, 9.81]), np.eye(3) * 1e-4))
-        if k % 100 == 50:
+        if k % 100 == 50 and not (fixes_too and silent[0] < t < silent[1]):
             ms.append(Gnss(t, "gps", "base_link", math.nan, math.nan, math.nan,
                            np.eye(3) * 1e-4, FixStatus.FIX, np.array([x, y, 0.0])))
         # Exact arc over dt (constant w in the step).
@@ -139,21 +142,34 @@ def _circle_imu_and_fixes(silent: tuple[float, float], turn_after: float | None 
     return truth, ms
 
 
-@pytest.mark.parametrize("silent,turn_after,cut", [
-    ((10.045, 11.6), None, 10.07), ((10.045, 11.6), 10.8, 10.07), ((20.045, 20.13), None, None)])
-def test_imu_dropout_holds_the_last_sample_loosely(silent, turn_after, cut):
+def _imu_factor_spans(smoother: GraphSmoother, stamps: np.ndarray) -> list[tuple[float, float]]:
+    """(preintegrated time, keyframe interval) of every IMU factor batch's log holds."""
+    spans = []
+    for k in range(smoother.backend.graph.size()):
+        f = smoother.backend.graph.at(k)
+        if isinstance(f, gtsam.CombinedImuFactor):
+            i, j = (gtsam.Symbol(f.keys()[n]).index() for n in (0, 2))
+            spans.append((f.preintegratedMeasurements().deltaTij(), stamps[j] - stamps[i]))
+    return spans
+
+
+@pytest.mark.parametrize("silent,turn_after,cut,fixes_too,bound", [
+    ((10.045, 11.6), None, 10.07, False, 0.01), ((10.045, 11.6), 10.8, 10.07, False, 0.05),
+    ((20.045, 20.13), None, None, False, 0.01), ((10.045, 13.6), None, 10.07, True, 0.02)])
+def test_imu_dropout_holds_the_last_sample_loosely(silent, turn_after, cut, fixes_too, bound):
     """Without IMU in a turn. Held, its last sample is the exact motion while the turn goes
-    on; when the car straightens inside the dropout it is 0.19 rad wrong, and the fixes must
+    on (also for 3.5 s without fixes: held in steps of the IMU period, the arc stays an arc);
+    when the car straightens inside the dropout it is 0.19 rad wrong, and the fixes must
     decide (the outage's noise lets them). A keyframe is cut where the IMU fell silent (3
     periods after its last sample) unless that is too close to the last one, as after the
-    20.03 s keyframe, and one is made at its first sample after: no factor spans a
-    different time than its interval."""
+    20.03 s keyframe, and one is made at its first sample after: every factor spans its
+    interval."""
     config = Config(sensors=(Sensor(name="imu", kind="imu", topic="/imu", imu_noise={
         "accel_noise_density": 0.01, "gyro_noise_density": 1e-4,
         "accel_bias_random_walk": 1e-4, "gyro_bias_random_walk": 1e-5}),
         Sensor(name="gps", kind="gnss", topic="/fix")), graph={"nonholonomic_sigma": 0.1})
     smoother = GraphSmoother(config, FrameTree(()), "batch")
-    truth, ms = _circle_imu_and_fixes(silent, turn_after)
+    truth, ms = _circle_imu_and_fixes(silent, turn_after, fixes_too)
     for m in ms:
         smoother.process(m)
     final = smoother.finish()
@@ -161,10 +177,14 @@ def test_imu_dropout_holds_the_last_sample_loosely(silent, turn_after, cut):
     err = np.hypot(final.position[:, 0] - np.interp(final.t, tt, tx),
                    final.position[:, 1] - np.interp(final.t, tt, ty))
     s = smoother.summary()
-    print(f"\nIMU silent {silent} s, turn ends at {turn_after}: max error {err.max():.4f} m; "
-          f"factors {s['factors']}")
+    print(f"\nIMU silent {silent} s, turn ends at {turn_after}, fixes too {fixes_too}: max "
+          f"error {err.max():.4f} m; factors {s['factors']}")
     assert np.any(np.isclose(final.t, silent[1]))
     if cut is not None:
         assert np.any(np.isclose(final.t, cut))
-    assert s["factors"]["imu_outage"] >= (2 if cut else 1) and s["recoveries"] == 0
-    assert err.max() < (0.01 if turn_after is None else 0.05)
+    assert s["factors"]["imu_outage"] >= 1 and s["recoveries"] == 0
+    assert s["factors"]["nonholonomic"] == s["factors"]["imu"]  # measured intervals only
+    spans = _imu_factor_spans(smoother, final.t)
+    assert len(spans) == len(final) - 1
+    np.testing.assert_allclose(*zip(*spans, strict=True), atol=1e-9)
+    assert err.max() < bound
