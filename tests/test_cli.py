@@ -55,6 +55,10 @@ def test_run_writes_files_other_tools_read(tmp_path):
     # 30 s of 1 Hz fixes withheld, counted as such in the run summary.
     assert summary["stream"]["gps"]["dropped"]["withheld"] == 30
     assert summary["online_states"] == len(tum)
+    # The IMU file's interpolated rows: counted in the summary and warned about, in one line
+    # per damage (the console wraps it).
+    assert summary["stream"]["imu"]["dropped"]["interpolated"] == 1257
+    assert "warning: KittiEquivBiasedImu.txt: 1257 samples in 8 stretches" in result.output
 
 
 def test_missing_log_is_one_line_and_exit_2(tmp_path, husky_rl_yaml):

@@ -74,7 +74,8 @@ def _load(path: Path, delimiter: str | None, columns: int) -> np.ndarray:
 
 def interpolated(rows: np.ndarray) -> np.ndarray:
     """Mask of the IMU rows that lie, with at least INTERPOLATED_RUN others in a row, on the
-    straight line through their neighbours (the stretch's two real ends are kept)."""
+    straight line through their neighbours (the stretch's two real ends are kept). For this
+    file only: a noiseless IMU at rest with exactly even stamps would look the same."""
     x = rows[:, [0, 2, 3, 4, 5, 6, 7]]  # stamp, acc, gyro (the dt column follows the stamp)
     inner = np.zeros(len(rows), bool)
     if len(rows) >= 3:

@@ -206,6 +206,8 @@ def test_compare_runs_each_estimator_and_writes_the_report(tmp_path):
         windows=[(20.0, 30.0)],
         out_dir=tmp_path,
         progress=lambda name, stamp: seen.append(name),
+        stream_report=lambda: {"gps": {"read": 601, "passed": len(fixes),
+                                       "dropped": {"late": 1}, "issues": {}}},
     )
     assert seen.count("isam2") == seen.count("other") == len(fixes)
     m = result.metrics()
@@ -214,6 +216,9 @@ def test_compare_runs_each_estimator_and_writes_the_report(tmp_path):
     assert m["isam2"].nees["mean"] == pytest.approx(3.0, rel=0.25)
     assert (tmp_path / "isam2.online.tum").exists() and (tmp_path / "isam2.smoothed.tum").exists()
     assert "| isam2 (smoothed) |" in (tmp_path / "report.md").read_text()
+    # The stream's counts reach each run's summary and the report.
+    assert result.runs["other"].summary["stream"]["gps"]["dropped"] == {"late": 1}
+    assert "Input not used: gps: 1 late.\n" in (tmp_path / "report.md").read_text()
 
 
 # --- references --------------------------------------------------------------------------
