@@ -109,7 +109,6 @@ class ImuPreintegrator:
                  outage_params: gtsam.PreintegrationCombinedParams,
                  rotation: np.ndarray | None = None, lever_arm: np.ndarray | None = None,
                  max_hold: float = math.inf, period: float = 0.01):
-        self.params = params
         self.pim = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
         self.outage = gtsam.PreintegratedCombinedMeasurements(outage_params,
                                                               gtsam.imuBias.ConstantBias())

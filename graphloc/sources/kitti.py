@@ -80,12 +80,17 @@ def interpolated(rows: np.ndarray) -> np.ndarray:
     inner = np.zeros(len(rows), bool)
     if len(rows) >= 3:
         inner[1:-1] = np.all(np.abs(np.diff(x, 2, axis=0)) <= ON_A_LINE, axis=1)
-    edges = np.flatnonzero(np.diff(np.r_[0, inner.astype(np.int8), 0]))
     mask = np.zeros(len(rows), bool)
-    for start, end in zip(edges[::2], edges[1::2], strict=True):
+    for start, end in stretches(inner):
         if end - start >= INTERPOLATED_RUN:
             mask[start:end] = True
     return mask
+
+
+def stretches(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of True in ``mask``, as index ranges [start, end)."""
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
 class KittiMetadata:
@@ -194,9 +199,8 @@ class KittiSource:
 
 
 def _describe_interpolated(name: str, rows: np.ndarray, mask: np.ndarray) -> str:
-    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
     t = rows[:, 0] - rows[0, 0]
-    spans = [(t[a - 1], t[b]) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    spans = [(t[a - 1], t[b]) for a, b in stretches(mask)]
     where = ", ".join(f"{a:.1f}-{b:.1f}" for a, b in spans)
     return (f"{name}: {int(mask.sum())} samples in {len(spans)} stretches ({where} s after "
             "its first) lie exactly on straight lines, interpolated across gaps in the "

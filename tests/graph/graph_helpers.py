@@ -82,9 +82,8 @@ def kitti_dropouts() -> list[tuple[float, float]]:
     d = kitti.data_dir()
     imu = np.loadtxt(d / kitti.IMU_FILE, skiprows=1)
     t0 = np.loadtxt(d / kitti.GPS_FILE, skiprows=1, delimiter=",")[0, 0]
-    edges = np.flatnonzero(np.diff(np.r_[0, kitti.interpolated(imu).astype(np.int8), 0]))
     return [(float(imu[a - 1, 0] - t0), float(imu[b, 0] - t0))
-            for a, b in zip(edges[::2], edges[1::2], strict=True)]
+            for a, b in kitti.stretches(kitti.interpolated(imu))]
 
 
 def kitti_turns(min_turn: float = 20.0) -> list[Turn]:
