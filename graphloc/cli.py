@@ -1,7 +1,8 @@
-"""graphloc's command line: inspect, run, simulate, compare, demo.
+"""graphloc's command line: inspect, run, simulate, compare, animate, demo, batch, node.
 
 Errors a user can cause print one line naming the file and the key, and exit with code 2;
-nothing prints a traceback.
+nothing prints a traceback. Long commands show a progress bar on a terminal (stderr), and
+nothing of it in a pipe or a file.
 """
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from graphloc.errors import GraphlocError
 from graphloc.estimator import ESTIMATORS
+from graphloc.terminal import print_batch, print_comparison, print_run, progress_bar
 
 app = typer.Typer(
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, pwsh)
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     help="Localize an Ackermann vehicle: factor-graph smoothing against a robot_localization EKF.",
@@ -48,6 +49,26 @@ DropOpt = Annotated[
 ]
 EstimatorOpt = Annotated[str, typer.Option("--estimator", "-e", help=" | ".join(ESTIMATORS))]
 OutOpt = Annotated[Path, typer.Option("--output", "-o", help="output folder")]
+SpeedOpt = Annotated[float, typer.Option(help="replay speed-up: s of log per s of video")]
+BagsOpt = Annotated[bool, typer.Option(
+    "--bags/--no-bags", help="also write each run's <estimator>.mcap (nav_msgs/Odometry) and "
+    "<estimator>.online.csv (with variances): the heavy outputs, at the IMU's rate")]
+
+
+def _version(value: bool) -> None:
+    if value:
+        from graphloc import __version__
+
+        out.print(f"graphloc {__version__}", highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="print the version and exit")] = False,
+) -> None:
+    """Localize an Ackermann vehicle: factor-graph smoothing against a robot_localization EKF."""
 
 
 def _cli_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -65,19 +86,6 @@ def _cli_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
             raise typer.Exit(130) from None
 
     return wrapper
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("{task.percentage:>5.1f}%"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=False,
-        disable=not console.is_terminal and not sys.stderr.isatty(),
-    )
 
 
 def _load(log: str, config: Path | None, transforms: Path | None, node: str | None):
@@ -124,6 +132,7 @@ def run(
     static_transforms: TransformsOpt = None,
     node: NodeOpt = None,
     drop: DropOpt = None,
+    bags: BagsOpt = True,
 ) -> None:
     """Run one estimator over a log and write its trajectories, odometry bag and summary."""
     from graphloc.estimator import make_estimator
@@ -138,7 +147,7 @@ def run(
     # Streaming: no state is kept in memory, the files are written as states come (an
     # hour-long log runs in flat memory with ekf and fixed_lag).
     est = make_estimator(estimator, cfg, stream.frames, keep_history=False)
-    with _progress() as bar:
+    with progress_bar(console) as bar:
         span = max(stream.end_time - stream.start_time, 1e-9) if stream.end_time else None
         task = bar.add_task(f"{estimator} on {Path(log).name}", total=span)
         t0 = stream.start_time
@@ -149,9 +158,9 @@ def run(
         result = run_estimator(
             stream, est, output, progress=tick,
             frames=(cfg.frames.world_frame, cfg.frames.base_link_frame),
-            stream_report=lambda: stream.report.to_dict(), keep_states=False,
+            stream_report=lambda: stream.report.to_dict(), keep_states=False, bags=bags,
         )
-    _print_run(result)
+    print_run(result, out)
     _warn_damage(stream)
 
 
@@ -190,7 +199,7 @@ def simulate(
         return
     if fmt not in ("mcap", "ros1", "sqlite3"):
         raise GraphlocError("choose mcap, ros1 or sqlite3", key="--format")
-    with _progress() as bar:
+    with progress_bar(console) as bar:
         task = bar.add_task(f"simulate {scenario}", total=1.0)
         result = simulate_log(
             scenario, output, seed=seed, duration=duration, fmt=fmt, overwrite=overwrite,
@@ -207,68 +216,45 @@ DEFAULT_COMPARE = "ekf,ekf_rts,isam2,fixed_lag,batch"
 
 
 def _compare(log: str, cfg, drops, names: list[str], reference: str | None, output: Path,
-             align: bool) -> None:
+             align: bool, bags: bool):
     """Read the log once, run every estimator on it, measure and write the report."""
-    from graphloc.estimator import make_estimator
-    from graphloc.evaluation import compare as compare_runs
-    from graphloc.evaluation import dropout_windows, gnss_lever_arm, load_reference
-    from graphloc.sources import open_stream
+    from graphloc.evaluation.compare import compare_log
 
-    unknown = [n for n in names if n not in ESTIMATORS]
-    if unknown:
-        raise GraphlocError(f"unknown estimator(s) {unknown}; choose from {', '.join(ESTIMATORS)}",
-                            key="--estimators")
-    stream = open_stream(log, cfg, drops=drops)
-    with _progress() as bar:
+    with progress_bar(console) as bar:
         read = bar.add_task(f"read {Path(log).name}", total=None)
-        measurements = list(stream)
-        bar.update(read, total=len(measurements), completed=len(measurements))
-        t0 = measurements[0].t if measurements else 0.0
-        span = max(measurements[-1].t - t0, 1e-9) if measurements else 1.0
-        tasks = {n: bar.add_task(n, total=span) for n in names}
-        windows = dropout_windows(stream.drops, stream.start_time)
-        ref = (load_reference(reference, log, stream.withheld, measurements)
-               if reference else None)
-        kind, _, sensor = (reference or "").partition(":")
-        body = (gnss_lever_arm(list(stream.withheld) + measurements, stream.frames,
-                               cfg.frames.base_link_frame, sensor or None)
-                if kind in ("withheld", "gnss") else None)
-        result = compare_runs(
-            measurements,
-            {n: (lambda n=n: make_estimator(n, cfg, stream.frames)) for n in names},
-            ref, windows, output,
-            progress=lambda name, t: bar.update(tasks[name], completed=t - t0),
-            align=align, body_point=body,
-            frames=(cfg.frames.world_frame, cfg.frames.base_link_frame),
-            stream_report=lambda: stream.report.to_dict(),
-        )
-    _print_comparison(result, output)
+        tasks: dict[str, Any] = {}
+
+        def on_read(span: float) -> None:
+            bar.update(read, total=1, completed=1)
+            tasks.update({n: bar.add_task(n, total=span) for n in names})
+
+        result, stream = compare_log(
+            log, cfg, names, reference, output, drops=drops, align=align, bags=bags,
+            on_read=on_read, progress=lambda name, s: bar.update(tasks[name], completed=s))
+    if result.reference_why:
+        out.print(f"reference: {result.reference_why}; --reference to choose",
+                  highlight=False)
+    print_comparison(result, output, out)
     _warn_damage(stream)
+    return result
 
 
-def _print_comparison(result, output: Path) -> None:
-    from rich.table import Table
+def _animate(replay, output: Path, speed: float, span: str | None, gif: bool = True) -> None:
+    """The replay's MP4 (and GIF) into ``output``, with a progress bar."""
+    from graphloc.evaluation.animate import write_video
+    from graphloc.evaluation.replay import parse_span
 
-    table = Table(title="against the reference" if result.reference is not None else "runs")
-    for col in ("estimate", "ATE RMSE (m)", "max (m)", "in dropouts (m)", "final (m)",
-                "RTF", "p99 (ms)"):
-        table.add_column(col, justify="right" if col != "estimate" else "left")
-    for ev in result.evaluated:
-        m = ev.metrics
-        run = result.runs[ev.estimator]
-        p99 = run.summary["timing"]["update_latency_ms_p99"]
-        if m is None:
-            table.add_row(ev.label, ev.error or "-", "", "", "", f"{run.real_time_factor:.0f}x",
-                          "" if p99 is None else f"{p99:.2f}")
-            continue
-        inside = ((m.dropouts or {}).get("inside") or {}).get("rmse")
-        table.add_row(
-            ev.label, f"{m.ate['rmse']:.3f}", f"{m.ate['max']:.3f}",
-            "-" if inside is None else f"{inside:.3f}", f"{m.final_drift:.3f}",
-            f"{run.real_time_factor:.0f}x", "" if p99 is None else f"{p99:.2f}",
-        )
-    out.print(table)
-    out.print(f"report: {output / 'report.md'}")
+    window = parse_span(span, replay.t0) if span else None
+    with progress_bar(console) as bar:
+        task = bar.add_task("replay", total=None)
+        video = write_video(replay, output / "replay.mp4", output / "replay.gif" if gif else None,
+                            speedup=speed, span=window,
+                            progress=lambda k, n: bar.update(task, completed=k, total=n))
+    a, b = (v - replay.t0 for v in video.span)
+    out.print(f"replay: {video.mp4} ({video.frames} frames, {video.seconds:.1f} s at "
+              f"{video.fps:g} fps, {video.size[0]}x{video.size[1]}; log {a:.0f}-{b:.0f} s "
+              f"at {video.speedup:g}x)" + (f", {video.gif}" if video.gif else ""),
+              highlight=False)
 
 
 @app.command()
@@ -280,31 +266,75 @@ def compare(
     reference: Annotated[
         str | None,
         typer.Option(help="TUM/CSV file, a topic of the log, 'withheld[:SENSOR]' or "
-                          "'gnss[:SENSOR]'"),
+                          "'gnss[:SENSOR]' (default: the log's ground-truth topic, else the "
+                          "withheld fixes, else every fix)"),
     ] = None,
     output: OutOpt = Path("compare"),
     static_transforms: TransformsOpt = None,
     node: NodeOpt = None,
     drop: DropOpt = None,
     align: Annotated[bool, typer.Option(help="SE(3)-align before measuring")] = False,
+    bags: BagsOpt = False,
+    animate: Annotated[bool, typer.Option(help="also write the replay, replay.mp4 and "
+                                               ".gif (see `graphloc animate`)")] = False,
+    speed: SpeedOpt = 10.0,
 ) -> None:
     """Run several estimators on the same stream; metrics, plots and report.md."""
     cfg = _load(log, config, static_transforms, node)
     names = [n.strip() for n in estimators.split(",") if n.strip()]
-    _compare(log, cfg, _drops(drop), names, reference, output, align)
+    if animate:
+        from graphloc.evaluation.animate import ffmpeg_exe
+
+        ffmpeg_exe()  # missing: say so now, not after the runs
+    _compare(log, cfg, _drops(drop), names, reference, output, align, bags)
+    if animate:
+        from graphloc.evaluation.replay import Replay
+
+        _animate(Replay.load(output / "replay.npz"), output, speed, None)
+
+
+@app.command(name="animate")
+@_cli_errors
+def animate_(
+    folder: Annotated[Path, typer.Argument(help="a folder `graphloc compare` wrote")],
+    speed: SpeedOpt = 10.0,
+    span: Annotated[str | None, typer.Option(
+        help="START-END s from the log's start (default: the dropouts +-30 s, or the whole "
+             "log without any)")] = None,
+    gif: Annotated[bool, typer.Option(help="also write replay.gif (640 px, 12.5 fps)")] = True,
+) -> None:
+    """Replay a comparison: every estimate moving over the reference with its 3-sigma
+    ellipse, the error panel filling in, the dropouts on a time bar (MP4 and GIF)."""
+    from graphloc.evaluation.replay import Replay
+
+    _animate(Replay.load(folder / "replay.npz"), folder, speed, span, gif)
 
 
 DEMO_OUTAGE = "gps:200-260"
+DEMO_SPEED = 5.0  # the replay of the outage +-30 s: 120 s of log in 24 s of video
 
 
 @app.command()
 @_cli_errors
-def demo(output: OutOpt = Path("demo-output")) -> None:
+def demo(
+    output: OutOpt = Path("demo-output"),
+    bags: BagsOpt = False,
+    animate: Annotated[bool, typer.Option(help="the replay of the outage, at 5x")] = True,
+) -> None:
     """The KITTI drive shipped with gtsam, GPS withheld for 60 s: every estimator compared."""
     cfg = _load("kitti", None, None, None)
     out.print(f"KITTI drive with GNSS withheld over {DEMO_OUTAGE} s; reference: every fix")
     _compare("kitti", cfg, _drops([DEMO_OUTAGE]), DEFAULT_COMPARE.split(","), "gnss", output,
-             align=False)
+             align=False, bags=bags)
+    if animate:
+        import importlib.util
+
+        if importlib.util.find_spec("imageio_ffmpeg") is None:  # the report is the point
+            console.print("[yellow]warning:[/] no replay: pip install 'graphloc[animate]'")
+            return
+        from graphloc.evaluation.replay import Replay
+
+        _animate(Replay.load(output / "replay.npz"), output, DEMO_SPEED, None)
 
 
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
@@ -316,14 +346,35 @@ def node(
     = "ekf",
     static_transforms: TransformsOpt = None,
     node_name: Annotated[
-        str | None, typer.Option("--node-name", help="read this node's parameters from the "
-                                 "parameter server (a robot_localization launch file's)")
+        str | None, typer.Option("--node-name", help="the node's name; ROS 1: read its "
+                                 "parameters from the parameter server (a robot_localization "
+                                 "launch file's); ROS 2: its block of --params-file")
     ] = None,
     publish_tf: Annotated[bool, typer.Option("--publish-tf/--no-publish-tf")] = True,
     reorder_window: Annotated[float | None, typer.Option(help="s to hold messages")] = None,
+    ros2: Annotated[bool, typer.Option("--ros2", help="speak ROS 2 (DDS, Cyclone DDS; "
+                                       "pip install graphloc[ros2]) instead of ROS 1")] = False,
+    params_file: Annotated[
+        Path | None, typer.Option("--params-file", help="ROS 2: a ros__parameters file "
+                                  "(robot_localization's, as it is)")
+    ] = None,
+    localhost: Annotated[bool, typer.Option("--localhost", help="ROS 2: DDS on the loopback "
+                                            "interface only (also ROS_LOCALHOST_ONLY=1)")] = False,
 ) -> None:
-    """Run as a ROS 1 node in place of robot_localization's ekf_node (ROS name:=value
-    remappings pass through)."""
+    """Run as a ROS 1 or ROS 2 node in place of robot_localization's ekf_node (ROS 1
+    name:=value remappings and ROS 2 --ros-args -r/-p pass through)."""
+    if ros2:
+        import importlib.util
+
+        if importlib.util.find_spec("cyclonedds") is None:  # the optional extra
+            raise GraphlocError("ROS 2 support needs the cyclonedds package: pip install "
+                                "'graphloc[ros2]'", key="--ros2")
+        from graphloc.ros.ros2 import run_node2
+
+        run_node2(config, estimator, static_transforms, node_name, params_file,
+                  publish_tf=publish_tf, reorder_window=reorder_window, ros_args=ctx.args,
+                  localhost=localhost or None)
+        return
     from graphloc.ros.node import run_node  # raises GraphlocError when ROS is missing
 
     run_node(config, estimator, static_transforms, node_name, publish_tf=publish_tf,
@@ -371,7 +422,7 @@ def batch(
     grid_map = dict(parse_grid_option(g) for g in grid or [])
     total = len(logs) * len(expand_grid(grid_map)) * len(names)
     failed = 0
-    with _progress() as bar:
+    with progress_bar(console) as bar:
         task = bar.add_task(f"{total} runs", total=total)
 
         def done(t, r) -> None:
@@ -385,56 +436,9 @@ def batch(
         result = run_batch(logs, config, names, grid_map or None, output, scheduler=scheduler,
                            workers=workers, reference=reference, drops=drop or (),
                            progress=done)
-    _print_batch(result)
+    print_batch(result, out)
     if result.failures:
         raise typer.Exit(1)
-
-
-def _print_batch(result) -> None:
-    from rich.table import Table
-
-    table = Table(title=f"{len(result.results)} runs in {result.seconds:.1f} s "
-                        f"on {result.scheduler}")
-    for col in ("log", "params", "estimate", "ATE RMSE (m)", "final (m)", "RTF"):
-        table.add_column(col, justify="left" if col in ("log", "params", "estimate")
-                         else "right")
-    for row in result.rows:
-        if row["status"] != "ok":
-            continue
-        label = row["estimator"] + (" (smoothed)" if row["trajectory"] == "smoothed" else "")
-        ate, drift = row.get("ate_rmse_m"), row.get("final_drift_m")
-        table.add_row(Path(row["log"]).name, row["params_id"], label,
-                      "-" if ate is None else f"{ate:.3f}",
-                      "-" if drift is None else f"{drift:.3f}",
-                      f"{row['real_time_factor']:.0f}x")
-    out.print(table)
-    if result.failures:
-        out.print(f"[red]{len(result.failures)} failed[/] (listed in the report)")
-    for key, path in result.files.items():
-        out.print(f"  {key:8s} {path}")
-
-
-def _print_run(result) -> None:
-    from rich.table import Table
-
-    t = result.summary["timing"]
-    table = Table(title=f"{result.name}: {result.summary['log_duration_s']:.1f} s of log")
-    table.add_column("what")
-    table.add_column("value", justify="right")
-    table.add_row("online states", str(result.summary["online_states"]))
-    if result.summary["smoothed_states"] is not None:
-        table.add_row("smoothed states", str(result.summary["smoothed_states"]))
-    p = result.summary["final_position"]  # (the trajectories stay on disk, unread)
-    if p is not None:
-        table.add_row("final position (m)", f"{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}")
-    rtf = t["real_time_factor"]
-    table.add_row("real-time factor", "n/a" if rtf is None else f"{rtf:.0f}x")
-    if t["update_latency_ms_p50"] is not None:
-        table.add_row("update p50 / p99 (ms)",
-                      f"{t['update_latency_ms_p50']:.3f} / {t['update_latency_ms_p99']:.3f}")
-    out.print(table)
-    for key, path in result.files.items():
-        out.print(f"  {key:13s} {path}")
 
 
 def main() -> None:  # pragma: no cover

@@ -7,6 +7,10 @@ every estimator writes the same files into the output folder:
     <estimator>.smoothed.tum / .smoothed.csv  after the stream, for offline estimators
     <estimator>.mcap (ROS 2 MCAP)             nav_msgs/Odometry on /odometry/filtered
     <estimator>.summary.json                  counts per sensor, drops and why, timing
+
+The MCAP and the online CSV are the heavy ones (at IMU rate: 35 MB and 13 MB for the KITTI
+drive's smoothers against 4 MB of TUM); ``bags=False`` leaves both out, as ``compare`` and
+``demo`` do unless asked (``--bags``).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import numpy as np
 from graphloc.bagwriter import ODOMETRY, BagWriter
 from graphloc.estimator import OFFLINE, Estimator
 from graphloc.measurements import Measurement
-from graphloc.trajectory import State, Trajectory, TrajectoryFile, TrajectoryWriter
+from graphloc.trajectory import State, Trajectory, TrajectoryFile, TrajectoryWriter, read_tum
 
 ODOMETRY_TOPIC = "/odometry/filtered"
 
@@ -53,20 +57,22 @@ class RunResult:
 class _Outputs:
     """The files one estimator writes while it runs; each state is written as it arrives."""
 
-    def __init__(self, out_dir: Path, name: str, frames: tuple[str, str]):
+    def __init__(self, out_dir: Path, name: str, frames: tuple[str, str], bags: bool = True):
         out_dir.mkdir(parents=True, exist_ok=True)
         self.dir, self.name, self.frames = out_dir, name, frames
-        self.files = {
-            "online_tum": str(out_dir / f"{name}.online.tum"),
-            "online_csv": str(out_dir / f"{name}.online.csv"),
-        }
+        self.files = {"online_tum": str(out_dir / f"{name}.online.tum")}
+        # A re-run replaces its own outputs: a heavy file left out this time goes too, or
+        # it would sit beside the new run's files as if it were one of them.
+        for stale in (out_dir / f"{name}.online.csv", out_dir / f"{name}.mcap"):
+            stale.unlink(missing_ok=True)
+        if bags:
+            self.files["online_csv"] = str(out_dir / f"{name}.online.csv")
         self.online = TrajectoryWriter(Path(self.files["online_tum"]),
-                                       Path(self.files["online_csv"]))
-        # A single MCAP file: Foxglove opens it, `ros2 bag play` plays it for RViz.
-        self.files["bag"] = str(out_dir / f"{name}.mcap")
-        if Path(self.files["bag"]).exists():
-            Path(self.files["bag"]).unlink()  # a re-run replaces its own outputs
-        self.bag = BagWriter(self.files["bag"], "mcap")
+                                       Path(self.files["online_csv"]) if bags else None)
+        self.bag: BagWriter | None = None
+        if bags:  # a single MCAP file: Foxglove opens it, `ros2 bag play` plays it for RViz
+            self.files["bag"] = str(out_dir / f"{name}.mcap")
+            self.bag = BagWriter(self.files["bag"], "mcap")
         self.smoothed: TrajectoryWriter | None = None  # opened by the first streamed state
 
     def _open_smoothed(self) -> TrajectoryWriter:
@@ -83,12 +89,21 @@ class _Outputs:
 
     def write(self, state: State) -> None:
         self.online.write(state)
-        msg = self.bag.msg.odometry_from_state(state, *self.frames)
-        self.bag.write(ODOMETRY_TOPIC, ODOMETRY, msg, state.t)
+        if self.bag is not None:
+            msg = self.bag.msg.odometry_from_state(state, *self.frames)
+            self.bag.write(ODOMETRY_TOPIC, ODOMETRY, msg, state.t)
+
+    def read_back_online(self) -> Trajectory:
+        """The online states from disk, read when first used: the CSV (with variances) or,
+        without it, the TUM file (no covariances)."""
+        if "online_csv" in self.files:
+            return TrajectoryFile(self.files["online_csv"])
+        return _TumFile(self.files["online_tum"])
 
     def close(self, smoothed: Trajectory | None, summary: dict[str, Any]) -> None:
         self.online.close()
-        self.bag.close()
+        if self.bag is not None:
+            self.bag.close()
         if self.smoothed is None and smoothed is not None:  # not streamed: written now
             w = self._open_smoothed()
             for i in range(len(smoothed)):
@@ -98,6 +113,20 @@ class _Outputs:
         path = self.dir / f"{self.name}.summary.json"
         self.files["summary"] = str(path)
         path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+
+
+class _TumFile(TrajectoryFile):
+    """A TUM file read when first used (TrajectoryFile reads a CSV)."""
+
+    __slots__ = ()
+
+    def __getattr__(self, name: str) -> object:
+        if name not in Trajectory.__slots__:
+            raise AttributeError(name)
+        loaded = read_tum(self.path)
+        for f in Trajectory.__slots__:
+            object.__setattr__(self, f, getattr(loaded, f))
+        return getattr(self, name)
 
 
 def _json_default(o: object) -> object:
@@ -116,6 +145,7 @@ def run_estimator(
     frames: tuple[str, str] = ("odom", "base_link"),
     stream_report: Callable[[], dict[str, Any]] | None = None,
     keep_states: bool = True,
+    bags: bool = True,
 ) -> RunResult:
     """Feed every measurement to ``estimator``; collect (and write) what it produces.
 
@@ -125,11 +155,13 @@ def run_estimator(
     ``keep_states=False`` keeps no online state in memory (a long log: they come at IMU
     rate); the result's ``online`` is then the online CSV, read back when first used, and
     a fixed-lag smoother's smoothed states are written as they leave its window (the
-    result's ``smoothed`` is then the smoothed CSV).
+    result's ``smoothed`` is then the smoothed CSV). ``bags=False`` writes no MCAP and no
+    online CSV (then ``keep_states=False`` reads the online states back from the TUM file).
     """
     if not keep_states and out_dir is None:
         raise ValueError("keep_states=False needs out_dir: the states are read back from it")
-    outputs = _Outputs(out_dir, estimator.name, frames) if out_dir is not None else None
+    outputs = (_Outputs(out_dir, estimator.name, frames, bags) if out_dir is not None
+               else None)
     states: list[State] = []
     produced = 0
     latencies = array("d")  # 8 bytes per update (a list holds a 24-byte float object each)
@@ -198,7 +230,7 @@ def run_estimator(
     result = RunResult(
         name=estimator.name,
         online=(Trajectory.from_states(states) if keep_states
-                else TrajectoryFile(outputs.files["online_csv"])),  # type: ignore[union-attr]
+                else outputs.read_back_online()),  # type: ignore[union-attr]
         smoothed=smoothed,
         summary=summary,
         latencies=lat,

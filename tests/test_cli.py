@@ -85,3 +85,138 @@ def test_unknown_estimator_and_bad_drop_are_usage_errors(husky_bag, husky_rl_yam
         app, ["run", str(husky_bag), "-c", str(husky_rl_yaml), "--drop", "imu0:50"]
     )
     assert result.exit_code == 2 and "--drop" in result.output
+
+
+def test_version_is_the_installed_distributions():
+    from importlib.metadata import version
+
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0
+    assert result.output.strip() == f"graphloc {version('graphloc')}"
+
+
+def _simulated(tmp_path, duration: str = "20"):
+    """A short simulated log (chassis, /ground_truth), its configuration beside it."""
+    log = tmp_path / "basic.mcap"
+    result = runner.invoke(app, ["simulate", "01_basic_motion", "--duration", duration,
+                                 "-o", str(log)])
+    assert result.exit_code == 0, result.output
+    return log, tmp_path / "basic.yaml"
+
+
+def test_compare_without_reference_takes_the_ground_truth_and_leaves_out_the_bags(tmp_path):
+    log, config = _simulated(tmp_path)
+    out = tmp_path / "cmp"
+    result = runner.invoke(app, ["compare", str(log), "-c", str(config), "--estimators", "ekf",
+                                 "-o", str(out), "--animate", "--speed", "20"])
+    assert result.exit_code == 0, result.output
+    assert "reference: the log's ground-truth topic /ground_truth" in result.output
+    # Measured against it: the table has numbers, not dashes, equal to metrics.json's.
+    metrics = json.loads((out / "metrics.json").read_text())
+    rmse = metrics["trajectories"]["ekf"]["metrics"]["ate"]["rmse"]
+    assert 0 < rmse < 5 and f"{rmse:.3f}" in result.output
+    # The reference written beside the report is the simulator's own truth file.
+    truth, ref = read_tum(tmp_path / "basic.truth.tum"), read_tum(out / "reference.tum")
+    assert len(ref) == len(truth)
+    np.testing.assert_allclose(ref.position, truth.position, atol=1e-5)
+    # No heavy outputs unless asked; the TUM, the summary and the replay's data are there.
+    assert not list(out.glob("*.mcap")) and not list(out.glob("*.online.csv"))
+    assert (out / "ekf.online.tum").is_file() and (out / "replay.npz").is_file()
+    # --animate, no dropouts: the whole run at 20x and 25 fps, a frame every 0.8 s of log.
+    t = read_tum(out / "ekf.online.tum").t
+    frames = int(np.floor((t[-1] - t[0]) / 0.8)) + 1
+    assert f"replay: {out / 'replay.mp4'} ({frames} frames" in " ".join(result.output.split())
+    assert (out / "replay.mp4").stat().st_size > 0 and (out / "replay.gif").is_file()
+    # --bags writes them, as `run` does by default.
+    result = runner.invoke(app, ["compare", str(log), "-c", str(config), "--estimators", "ekf",
+                                 "-o", str(out), "--bags"])
+    assert result.exit_code == 0, result.output
+    assert read_csv(out / "ekf.online.csv").position.shape == read_tum(
+        out / "ekf.online.tum").position.shape
+    with AnyReader([out / "ekf.mcap"]) as reader:
+        assert reader.connections[0].msgcount == len(read_tum(out / "ekf.online.tum"))
+
+
+def test_default_reference_order_withheld_then_every_fix(husky_bag):
+    from graphloc.evaluation.compare import default_reference
+    from graphloc.measurements import FixStatus, Gnss
+
+    def fix(t):
+        return Gnss(t, "gps", "gps", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX,
+                    np.array([t, 0.0, 0.0]))
+
+    no_fix = Gnss(9.0, "gps", "gps", np.nan, np.nan, np.nan, np.eye(3), FixStatus.NO_FIX,
+                  np.zeros(3))
+    fused, withheld = [fix(1.0), fix(2.0), no_fix], [fix(5.0), fix(6.0), fix(7.0)]
+    # The husky bag has no ground-truth topic (only /imu/data, /odom, /fix).
+    spec, why = default_reference(husky_bag, withheld, fused)
+    assert spec == "withheld" and "3 GNSS fixes the drops withheld" in why
+    spec, why = default_reference("kitti", [], fused)
+    assert spec == "gnss" and "every GNSS fix, 2" in why  # the NO_FIX one is not counted
+
+
+def test_compare_with_nothing_to_measure_against_is_one_line_and_exit_2(
+        tmp_path, husky_bag, husky_rl_yaml):
+    # robot_localization's own file fuses the IMU and the wheel odometry only: no GNSS, and
+    # the bag has no ground truth.
+    proc = _graphloc("compare", str(husky_bag), "-c", str(husky_rl_yaml), "--estimators", "ekf",
+                     "-o", str(tmp_path / "cmp"))
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert proc.stderr.startswith("error: --reference: nothing to measure against")
+    assert not (tmp_path / "cmp").exists()  # said before any estimator ran
+
+
+def test_run_no_bags_writes_the_tum_and_summary_only(tmp_path):
+    log, config = _simulated(tmp_path, "10")
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["run", str(log), "-c", str(config), "-o", str(out),
+                                 "--no-bags"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.iterdir()) == ["ekf.online.tum", "ekf.summary.json"]
+    summary = json.loads((out / "ekf.summary.json").read_text())
+    tum = read_tum(out / "ekf.online.tum")
+    assert summary["online_states"] == len(tum) > 100
+    np.testing.assert_allclose(summary["final_position"], tum.position[-1], atol=1e-5)
+
+
+def test_animate_on_a_folder_without_a_comparison_is_one_line_and_exit_2(tmp_path):
+    proc = _graphloc("animate", str(tmp_path))
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert "replay.npz" in proc.stderr and len(proc.stderr.strip().splitlines()) <= 2
+
+
+def test_progress_bar_on_a_terminal_and_none_in_a_pipe(tmp_path):
+    import os
+    import pty
+
+    args = [sys.executable, "-m", "graphloc.cli", "simulate", "01_basic_motion",
+            "--duration", "5", "--overwrite"]
+    # Without the variables that tell rich to draw as on a terminal whatever the output is.
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("FORCE_COLOR", "TTY_COMPATIBLE", "TTY_INTERACTIVE")}
+    piped = subprocess.run([*args, "-o", str(tmp_path / "a.mcap")], capture_output=True,
+                           text=True, timeout=120, env=env)
+    assert piped.returncode == 0, piped.stderr
+    assert "simulate 01_basic_motion" not in piped.stderr + piped.stdout
+    assert "━" not in piped.stderr + piped.stdout and "%" not in piped.stderr
+    # The same with stderr on a pseudo-terminal: the bar is drawn there, to 100 %.
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen([*args, "-o", str(tmp_path / "b.mcap")], stdout=subprocess.PIPE,
+                            stderr=follower, env={**env, "COLUMNS": "120"})
+    os.close(follower)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(leader, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        seen += chunk
+    proc.wait(timeout=120)
+    os.close(leader)
+    assert proc.returncode == 0
+    text = seen.decode("utf-8", "replace")
+    assert "simulate 01_basic_motion" in text and "100.0%" in text

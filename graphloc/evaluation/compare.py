@@ -8,6 +8,8 @@ does), measures the online trajectory and, for offline estimators, the smoothed 
 The reference comes from ``load_reference``: a TUM or graphloc CSV file, a topic of the
 log (nav_msgs/Odometry, geometry_msgs/PoseStamped or PoseWithCovarianceStamped, e.g. a
 simulator's ``/ground_truth``), or the GNSS fixes the stream withheld in ``--drop`` windows.
+Without one named, ``default_reference`` picks the best the log has (see there), and
+``compare_log`` is the whole experiment as ``graphloc compare`` runs it.
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ __all__ = [
     "ComparisonResult",
     "Evaluated",
     "compare",
+    "compare_log",
+    "default_reference",
     "dropout_windows",
     "evaluate_runs",
     "gnss_lever_arm",
@@ -74,6 +78,8 @@ class ComparisonResult:
     align: bool
     t0: float  # the time the plots and the report count from (s)
     files: dict[str, str] = field(default_factory=dict)
+    reference_spec: str | None = None  # as --reference takes it: "withheld:gps", a file, ...
+    reference_why: str | None = None  # why that one, when it was picked for the user
 
     def metrics(self) -> dict[str, Metrics]:
         """label -> metrics, for the trajectories that could be measured."""
@@ -129,13 +135,16 @@ def compare(
     deltas: Sequence[float] = DEFAULT_DELTAS,
     max_gap: float = 2.0,
     body_point: np.ndarray | None = None,
+    log_start: float | None = None,
     **run_kwargs: Any,
 ) -> ComparisonResult:
     """Run each estimator on ``measurements``, measure, and write the report to ``out_dir``.
 
     ``estimators`` maps a name to a factory building a fresh estimator. ``windows`` are the
     dropout windows as (start, end) absolute stamps (s). ``progress(name, stamp)`` is called
-    per measurement. ``run_kwargs`` go to ``run_estimator`` (``frames``, ``stream_report``).
+    per measurement. ``log_start`` (s, the log's first stamp) is where the replay's clock
+    starts (default: the result's t0). ``run_kwargs`` go to ``run_estimator`` (``frames``,
+    ``stream_report``, ``bags``).
     """
     from graphloc.evaluation.report import write_report
 
@@ -148,8 +157,69 @@ def compare(
         runs[name] = run_estimator(measurements, make(), out, progress=callback, **run_kwargs)
     result = evaluate_runs(runs, reference, windows, align, deltas, max_gap, body_point)
     if out is not None:
+        from graphloc.evaluation.replay import replay_from_comparison
+
         write_report(result, out)
+        # Small (10 Hz, float32): what `graphloc animate DIR` draws, covariances included,
+        # which the TUM files lack and the online CSV (opt-in) would hold at 100 Hz.
+        result.files["replay_npz"] = str(
+            replay_from_comparison(result, log_start).save(out / "replay.npz"))
     return result
+
+
+def compare_log(
+    log: str,
+    config: Any,
+    names: Sequence[str],
+    reference: str | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    drops: Iterable[Any] = (),
+    align: bool = False,
+    bags: bool = False,
+    on_read: Callable[[float], None] | None = None,
+    progress: Callable[[str, float], None] | None = None,
+) -> tuple[ComparisonResult, Any]:
+    """The experiment ``graphloc compare`` runs: read ``log`` once, run each estimator of
+    ``names`` on that stream, measure against ``reference`` (``--reference``; None: the
+    ``default_reference``), write the report. Returns the result and the spent stream.
+
+    ``on_read(span)`` is called once the log is read (its span in s); ``progress(name, s)``
+    per measurement, with the seconds since the first. ``bags``: also write each run's MCAP
+    and online CSV.
+    """
+    from graphloc.errors import GraphlocError
+    from graphloc.estimator import ESTIMATORS, make_estimator
+    from graphloc.sources import open_stream
+
+    unknown = [n for n in names if n not in ESTIMATORS]
+    if unknown:
+        raise GraphlocError(f"unknown estimator(s) {unknown}; choose from {', '.join(ESTIMATORS)}",
+                            key="--estimators")
+    stream = open_stream(log, config, drops=drops)
+    measurements = list(stream)
+    t0 = measurements[0].t if measurements else 0.0
+    if on_read is not None:
+        on_read(max(measurements[-1].t - t0, 1e-9) if measurements else 1.0)
+    why = None
+    if reference is None:
+        reference, why = default_reference(log, stream.withheld, measurements)
+    ref = load_reference(reference, log, stream.withheld, measurements)
+    kind, _, sensor = reference.partition(":")
+    body = (gnss_lever_arm(list(stream.withheld) + measurements, stream.frames,
+                           config.frames.base_link_frame, sensor or None)
+            if kind in ("withheld", "gnss") else None)
+    result = compare(
+        measurements,
+        {n: (lambda n=n: make_estimator(n, config, stream.frames)) for n in names},
+        ref, dropout_windows(stream.drops, stream.start_time), out_dir,
+        progress=None if progress is None else (lambda n, t: progress(n, t - t0)),
+        align=align, body_point=body, log_start=stream.start_time, bags=bags,
+        frames=(config.frames.world_frame, config.frames.base_link_frame),
+        stream_report=lambda: stream.report.to_dict(),
+    )
+    result.reference_spec, result.reference_why = reference, why
+    return result, stream
 
 
 # --- references --------------------------------------------------------------------------
@@ -246,6 +316,55 @@ def load_reference(
             raise LogError(f"a reference topic ({spec}) needs a log", key="--reference")
         return reference_from_topic(log, spec)
     raise LogError("reference trajectory file not found", path)
+
+
+def ground_truth_topic(log: str | Path) -> str | None:
+    """The log's ground-truth topic: a pose topic (``REFERENCE_TYPES``) named ground_truth
+    or groundtruth (``/ground_truth`` first, as the simulator writes it); None without one,
+    and for a source that is not a bag (``kitti``)."""
+    from rosbags.highlevel import AnyReader
+
+    from graphloc.sources.msgtypes import typestore
+
+    path = Path(log)
+    if not path.exists():
+        return None
+    try:
+        with AnyReader([path], default_typestore=typestore(_ros_version(path))) as reader:
+            topics = sorted({c.topic for c in reader.connections
+                             if c.msgtype in REFERENCE_TYPES
+                             and "groundtruth" in c.topic.lower().replace("_", "")})
+    except Exception:  # not a bag rosbags reads: the stream has said so already, or will
+        return None
+    if "/ground_truth" in topics:
+        return "/ground_truth"
+    return topics[0] if topics else None
+
+
+def default_reference(
+    log: str | Path, withheld: Sequence[Measurement], measurements: Sequence[Measurement]
+) -> tuple[str, str]:
+    """The reference ``compare`` uses when none is named, and why, in this order:
+
+    1. the log's ground-truth topic (``ground_truth_topic``): independent of every sensor;
+    2. the GNSS fixes the drops withheld: independent of the estimates, inside the windows;
+    3. every GNSS fix: along the whole log, but the estimators fused them (not independent).
+
+    None of them: a LogError (keyed ``--reference``) saying what to pass.
+    """
+    topic = ground_truth_topic(log)
+    if topic is not None:
+        return topic, f"the log's ground-truth topic {topic}"
+    # Counted as load_reference will keep them: a fix with a position (no NO_FIX).
+    n_withheld = len(reference_from_gnss(withheld))
+    if n_withheld:
+        return "withheld", f"the {n_withheld} GNSS fixes the drops withheld (withheld)"
+    n_fixes = len(reference_from_gnss(list(withheld) + list(measurements)))
+    if n_fixes:
+        return "gnss", (f"every GNSS fix, {n_fixes} (gnss; fused by the estimators, so not "
+                        "independent of them)")
+    raise LogError("nothing to measure against: the log has no ground-truth topic and no GNSS "
+                   "fix; pass --reference FILE or TOPIC", key="--reference")
 
 
 def dropout_windows(drops: Iterable[Any], start_time: float) -> list[Window]:

@@ -43,7 +43,7 @@ import numpy as np
 
 from graphloc.config import Config
 from graphloc.errors import ConfigError
-from graphloc.estimator import Estimator
+from graphloc.estimator import Estimator, make_estimator
 from graphloc.frames import FrameTree, Transform
 from graphloc.measurements import Measurement
 from graphloc.ros.convert import sensor_frames
@@ -54,6 +54,15 @@ EstimatorFactory = Callable[[Config, FrameTree], Estimator]
 TransformLookup = Callable[[str, str], Transform | None]  # (target, source) -> target<-source
 
 DEFAULT_SENSOR_TIMEOUT = 1.0  # s without a message before a sensor is reported timed out
+
+# What the live nodes (ROS 1 and ROS 2 alike) run; the ROS 2 node takes these from here.
+NODE_ESTIMATORS = ("ekf", "isam2", "fixed_lag")
+# Estimators that take a measurement older than one already fused the way ekf_node does
+# (a correction without prediction); the smoothers need stamp order, late ones are dropped.
+FUSES_LATE = ("ekf",)
+# Stamp order the smoothers need: hold a measurement this long (s of stamps) so that a
+# message arriving late (the husky IMU: 20-36 ms after its stamp) still comes in order.
+SMOOTHER_REORDER_WINDOW = 0.05
 
 
 @dataclasses.dataclass(order=True)
@@ -258,3 +267,20 @@ class LiveFilter:
             "latency_ms": self.latency_ms(),
             "datum": None if self.checks.datum is None else self.checks.datum.model_dump(),
         }
+
+
+def live_filter_for(config: Config, estimator: str, reorder_window: float | None = None,
+                    tf_wait: float = 1.0, factory: EstimatorFactory | None = None) -> LiveFilter:
+    """The LiveFilter a node runs for ``estimator``: late measurements fused (EKF) or held
+    ``SMOOTHER_REORDER_WINDOW`` and dropped when still late (smoothers)."""
+    if estimator not in NODE_ESTIMATORS and factory is None:
+        raise ValueError(f"unknown live estimator '{estimator}'; choose from "
+                         f"{', '.join(NODE_ESTIMATORS)}")
+    if factory is None:
+        def factory(cfg: Config, frames: FrameTree) -> Estimator:
+            return make_estimator(estimator, cfg, frames)
+    late = "fuse" if estimator in FUSES_LATE else "drop"
+    if reorder_window is None:
+        reorder_window = 0.0 if late == "fuse" else SMOOTHER_REORDER_WINDOW
+    return LiveFilter(config, factory, reorder_window=reorder_window, late=late,
+                      tf_wait=tf_wait)
