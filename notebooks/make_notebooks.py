@@ -134,6 +134,51 @@ NOTEBOOKS = {
             "          f\"robot_localization (tolerance {expected['tolerance']} m), \"\n"
             "          f'{run.real_time_factor:.0f}x real time')"
         ),
+        new_markdown_cell(
+            "## With the GNSS receiver: the IMU's heading reference aligned\n\n"
+            "config/husky.yaml is the same file plus /fix (SBAS, 2.5 Hz). The IMU's yaw is "
+            "not referenced to ENU: the fixes' direction of travel minus it is 90-130 deg and "
+            "wanders. Both families estimate that offset (the graph: a variable per keyframe, "
+            "a random walk; the EKF: a filter beside its 15 states fed by the fixes' track). "
+            "Before the alignment, with GNSS withheld over 60-90, 200-230 and 300-330 s: ekf "
+            "29.3 m online, isam2 51.1 m online and 36.5 m smoothed against the withheld "
+            "fixes (benchmarks/bench_husky_gnss.py has today's figures for every estimator)."
+        ),
+        new_code_cell(
+            "from graphloc.measurements import Gnss\n\n"
+            "gaps = ['gps:60-90', 'gps:200-230', 'gps:300-330']\n"
+            "gconfig = load_config(Path('..') / 'config' / 'husky.yaml')\n"
+            "gstream = open_stream(data / 'husky_bag1.bag', gconfig, drops=gaps)\n"
+            "gms = list(gstream)\n"
+            "withheld = [m for m in gstream.withheld if isinstance(m, Gnss)]\n\n"
+            "def rmse(traj, fixes):\n"
+            "    t = np.array([f.t for f in fixes])\n"
+            "    p = np.array([f.position[:2] for f in fixes])\n"
+            "    e = [np.interp(t, traj.t, traj.position[:, k]) - p[:, k] for k in range(2)]\n"
+            "    return float(np.sqrt(np.mean(np.square(e).sum(0))))\n\n"
+            "offsets = {}\n"
+            "for name in ('ekf', 'fixed_lag'):\n"
+            "    run = run_estimator(gms, make_estimator(name, gconfig, gstream.frames))\n"
+            "    offsets[name] = run.summary['estimator_summary']['alignment']['imu0']\n"
+            "    print(f'{name:10s} online {rmse(run.online, withheld):.2f} m, final '\n"
+            "          f'{rmse(run.final, withheld):.2f} m against the {len(withheld)} '\n"
+            "          f\"withheld fixes; IMU yaw offset {offsets[name]['yaw_offset_deg']:.1f} \"\n"
+            "          f\"+/- {offsets[name]['yaw_offset_sigma_deg']:.1f} deg at the end\")"
+        ),
+        new_code_cell(
+            "import matplotlib.pyplot as plt\n\n"
+            "fig, ax = plt.subplots(figsize=(8, 3))\n"
+            "t0 = gms[0].t\n"
+            "for name, entry in offsets.items():\n"
+            "    h = np.array(entry['history'])\n"
+            "    ax.plot(h[:, 0] - t0, h[:, 1], label=name)\n"
+            "    ax.fill_between(h[:, 0] - t0, h[:, 1] - 3 * h[:, 2], h[:, 1] + 3 * h[:, 2],\n"
+            "                    alpha=0.2)\n"
+            "ax.set_xlabel('s')\n"
+            "ax.set_ylabel('IMU yaw offset to ENU (deg), +/-3 sigma')\n"
+            "ax.legend()\n"
+            "plt.show()"
+        ),
     ],
 }
 

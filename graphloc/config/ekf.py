@@ -40,6 +40,10 @@ class EkfConfig(Model):
     )
     dynamic_process_noise_covariance: bool = False
     initial_state: tuple[float, ...] | None = None  # 15 values; None: zeros
+    # graphloc, not ekf_node: a GNSS gate that has rejected every fix for this long (s)
+    # lets the next one in, as the smoother's does (a drifted filter must not lock GNSS
+    # out for good; ekf_node would). None: never.
+    gnss_gate_reacquire: float | None = 10.0
 
     @field_validator("initial_state")
     @classmethod

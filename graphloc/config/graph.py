@@ -20,6 +20,10 @@ class GraphConfig(Model):
     lag: float = 5.0  # s, fixed-lag window (also the window kept for recovery)
     factorization: Literal["QR", "CHOLESKY"] = "QR"  # CHOLESKY fails on IMU graphs (notes)
     relinearize_threshold: float = 0.1
+    # Poses: their translation's own threshold (m; None: relinearize_threshold for all).
+    # A per-dimension threshold names every key type of graphloc's graphs (backends.py):
+    # set None for a graph of other keys (landmarks).
+    relinearize_translation_threshold: float | None = None
     relinearize_skip: int = 10
     # Only look for relinearization along the path the new factors touch (cheaper updates).
     partial_relinearization_check: bool = True
@@ -32,6 +36,10 @@ class GraphConfig(Model):
     # An IMU whose sensor entry sets no imu_noise: densities from the message variances,
     # and those and the bias random walks multiplied by this (unmodelled errors).
     message_imu_noise_scale: float = 10.0
+    # When the samples before start-up show their own scatter (20 or more): the white
+    # densities from the larger of it and the message's sigma, times this (None: the
+    # message's times message_imu_noise_scale, as before).
+    measured_imu_noise_scale: float | None = 2.0
     # Earth's rotation seen by the gyroscope (deg latitude); None: the datum's, if any.
     earth_rotation_latitude: float | None = None
     # An IMU sample is a measurement for this many nominal sample periods; an IMU silent for
@@ -62,11 +70,22 @@ class GraphConfig(Model):
     init_velocity_sigma: float = 1.0  # m/s
     init_accel_bias_sigma: float = 0.2  # m/s^2
     init_gyro_bias_sigma: float = 0.01  # rad/s
+    # A heading source's alignment to ENU (graphloc.alignment): the prior of an unknown
+    # offset where the source's first factor puts it (yaw rad, position m), the sigma
+    # holding what it cannot move (roll, pitch, height, and an orientation-only source's
+    # position), and how often its marginal joins the summary's history (s).
+    init_alignment_yaw_sigma: float = 3.0
+    init_alignment_position_sigma: float = 100.0
+    alignment_fixed_sigma: float = 1e-4
+    alignment_record_period: float = 1.0
     # Odometry between-factors: directions a twist sensor does not fuse, and the
     # out-of-plane directions of the Ackermann increment (z, roll, pitch), get these rates.
     unfused_twist_sigma: float = 10.0  # m/s or rad/s
     ackermann_out_of_plane_sigma: float = 0.2  # m/s or rad/s
     twist_min_sigma: float = 1e-3  # floor on twist standard deviations
+    # Wheel odometry (nav_msgs/Odometry twists): a sigma of this fraction of the speed is
+    # added to each fused linear axis (slip, tyre radius; 0: the message's alone).
+    odometry_slip_fraction: float = 0.0
     # Wheeled vehicles: base_link moves along the chord of its path, neither sideways
     # (nonholonomic_sigma) nor vertically: a factor between consecutive keyframes (IMU
     # only). Densities of white side-slip and vertical velocity, m/s per sqrt(Hz): the

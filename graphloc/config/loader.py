@@ -13,7 +13,11 @@ import yaml
 from pydantic import ValidationError
 
 from graphloc.config.models import Config, StaticTransform
-from graphloc.config.robot_localization import is_robot_localization, read_robot_localization
+from graphloc.config.robot_localization import (
+    is_robot_localization,
+    read_navsat_transform,
+    read_robot_localization,
+)
 from graphloc.errors import ConfigError
 
 
@@ -95,6 +99,10 @@ def load_config(
         raw = read_robot_localization(data, path, node)
     else:
         raw = _graphloc_dict(dict(data), path, node)
+    navsat_file = raw.pop("navsat_transform", None)
+    if navsat_file is not None:
+        navsat_path = (path.parent / str(navsat_file)).resolve()
+        raw = _with_navsat(raw, read_navsat_transform(read_yaml(navsat_path), navsat_path))
     transforms_file = raw.pop("static_transforms_file", None)
     extra: list[StaticTransform] = []
     if transforms_file is not None:
@@ -109,3 +117,21 @@ def load_config(
         config = config.model_copy(update={"static_transforms": config.static_transforms
                                            + tuple(extra)})
     return config
+
+
+def _with_navsat(raw: dict[str, Any], navsat: dict[str, Any]) -> dict[str, Any]:
+    """navsat_transform's word on the world frame: its yaw offset is the prior of every
+    IMU's heading reference that the configuration gives none; zero_altitude leaves the
+    fixes' height unfused; its datum, when it waits for one, is the world's origin."""
+    sensors = []
+    for s in raw.get("sensors", []):
+        s = dict(s)
+        if s.get("kind") == "imu" and "yaw_offset" not in s:
+            s["yaw_offset"] = navsat["yaw_offset"]
+        if s.get("kind") == "gnss" and navsat["zero_altitude"] and "fuse" not in s:
+            s["fuse"] = ["x", "y"]
+        sensors.append(s)
+    out = {**raw, "sensors": sensors}
+    if "datum" in navsat and raw.get("datum") is None:
+        out["datum"] = navsat["datum"]
+    return out

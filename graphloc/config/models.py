@@ -79,6 +79,20 @@ class Sensor(Model):
     min_fix_status: int = 0  # NavSatStatus: fixes below this are not fused
     robust_kernel: Literal["none", "huber", "cauchy"] = "none"
     robust_kernel_width: float = 1.345
+    # Heading reference of an absolute yaw (an IMU's orientation, a pose's or an odometry
+    # pose's yaw). When a GNSS receiver makes the world ENU, the source's reference is
+    # aligned to it by an estimated offset, ENU yaw = source yaw + offset (graphloc.alignment).
+    # navsat_transform's magnetic_declination_radians + yaw_offset give its prior mean;
+    # without one it is found from the direction of travel the fixes trace.
+    yaw_offset: float | None = None  # rad; None: unknown
+    yaw_offset_sigma: float = 0.05  # rad, the prior's sigma when yaw_offset is given
+    # How far the offset wanders (rad/sqrt(s); 0: constant). A magnetometer's reference
+    # moves by tens of degrees near steel and motors (husky_bag1's IMU: ~25 deg within
+    # 50 s); an odometry frame's heading drifts with wheel slip.
+    yaw_offset_random_walk: float = 0.02
+    # The same for an odometry or pose source's position: its frame's origin drifts from
+    # the world (m/sqrt(s)); the offset starts where the first measurement puts it.
+    position_offset_random_walk: float = 0.05
 
     @field_validator("fuse", mode="before")
     @classmethod

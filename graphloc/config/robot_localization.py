@@ -156,3 +156,55 @@ def read_robot_localization(
     if not out["sensors"]:
         raise ConfigError("no sensors (odomN, imuN, poseN, twistN) configured", path)
     return out
+
+
+# navsat_transform_node's parameters: those that decide how a fix and a heading meet the
+# world frame. The rest (rates, tf broadcasting, filtered-GPS output) change no estimate.
+_NAVSAT_KEYS = {"magnetic_declination_radians", "yaw_offset", "zero_altitude", "datum",
+                "wait_for_datum", "use_odometry_yaw"}
+_NAVSAT_IGNORED = {
+    "use_sim_time", "frequency", "delay", "transform_timeout", "broadcast_utm_transform",
+    "broadcast_utm_transform_as_parent_frame", "broadcast_cartesian_transform",
+    "broadcast_cartesian_transform_as_parent_frame", "publish_filtered_gps",
+    "use_local_cartesian", "cartesian_frame_id", "use_manual_datum",
+}
+
+
+def read_navsat_transform(data: dict[str, Any], path: Path) -> dict[str, Any]:
+    """navsat_transform parameters (ROS 2 ``ros__parameters`` or ROS 1) -> what graphloc
+    takes from them: ``yaw_offset`` (declination + yaw_offset, rad: ENU yaw = IMU yaw +
+    it), ``zero_altitude`` and ``datum`` (latitude, longitude, altitude in degrees and m;
+    navsat_transform's datum parameter lists latitude, longitude, heading)."""
+    params = None
+    if any(k in data for k in _NAVSAT_KEYS):
+        params, prefix = data, ""
+    else:
+        for name, block in data.items():
+            if isinstance(block, dict) and isinstance(block.get("ros__parameters"), dict):
+                block = block["ros__parameters"]
+            if isinstance(block, dict) and any(k in block for k in _NAVSAT_KEYS):
+                params, prefix = block, f"{name}.ros__parameters."
+                break
+    if params is None:
+        raise ConfigError("no navsat_transform parameters (magnetic_declination_radians, "
+                          "yaw_offset, zero_altitude, datum) found", path)
+    out: dict[str, Any] = {}
+    known = sorted(_NAVSAT_KEYS | _NAVSAT_IGNORED)
+    for key in params:
+        if key not in _NAVSAT_KEYS and key not in _NAVSAT_IGNORED:
+            raise ConfigError(f"unknown navsat_transform parameter{_suggest(key, known)}",
+                              path, prefix + key)
+    try:
+        out["yaw_offset"] = float(params.get("magnetic_declination_radians", 0.0)) + float(
+            params.get("yaw_offset", 0.0))
+    except (TypeError, ValueError):
+        raise ConfigError("must be a number (radians)", path,
+                          prefix + "magnetic_declination_radians") from None
+    out["zero_altitude"] = bool(params.get("zero_altitude", False))
+    datum = params.get("datum")
+    if params.get("wait_for_datum", False) and datum is not None:
+        if not (isinstance(datum, list) and len(datum) >= 2):
+            raise ConfigError("datum must list latitude, longitude[, heading]", path,
+                              prefix + "datum")
+        out["datum"] = {"latitude": float(datum[0]), "longitude": float(datum[1])}
+    return out

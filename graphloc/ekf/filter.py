@@ -224,6 +224,7 @@ class Filter:
         # R for a repeated covariance, and nothing writes into an R): saves re-checking it.
         self._rm_ok: np.ndarray | None = None
         self._corrections = 0  # for the flush of negligible covariances (NEGLIGIBLE)
+        self.last_nis = math.nan  # of the last correct(nis=True)
 
     def process_noise(self) -> tuple[np.ndarray, float]:
         """Q, and the factor its pose block was scaled by (dynamic_process_noise_covariance:
@@ -278,9 +279,11 @@ class Filter:
 
     def correct(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray, threshold: float,
                 angle_pos: tuple[int, ...] | None = None,
-                lever: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
+                lever: tuple[np.ndarray, np.ndarray] | None = None,
+                nis: bool = False) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
-        threshold^2. Returns whether it was fused."""
+        threshold^2. Returns whether it was fused. ``nis``: keep that distance in
+        ``last_nis`` (the normalized innovation squared), gated or not."""
         if rm is not self._rm_ok:
             if min(rm.diagonal().tolist()) < FLOOR:  # negative variances flip, tiny ones floor
                 rm = rm.copy()
@@ -296,6 +299,8 @@ class Filter:
             pht = p.dot(h.T)
             s = h.dot(pht) + rm
         s_inv = inverse(s)
+        if nis:
+            self.last_nis = float(y.dot(s_inv.dot(y)))
         # (an infinite threshold passes everything, NaN distances included: no need to ask)
         if threshold != math.inf and float(y.dot(s_inv.dot(y))) >= threshold * threshold:
             return False
@@ -339,3 +344,15 @@ class Filter:
         p[np.ix_(idx, idx)] = rm
         self.P = p
         self.initialized = True
+
+    def reset_state(self, i: int, value: float, variance: float) -> None:
+        """One state entry set from outside: its value, its variance, its correlations
+        cleared (an initialization no measurement model gives, such as the heading from
+        GNSS motion: ekf.heading)."""
+        x = self.x.copy()
+        x[i] = wrap(value) if i in ANGLES else value
+        p = self.P.copy()
+        p[i, :] = 0.0
+        p[:, i] = 0.0
+        p[i, i] = variance
+        self.x, self.P = x, p

@@ -30,11 +30,13 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import Config
-from graphloc.ekf.filter import ROLL, VX, Filter
+from graphloc.diagnostics import NisStats
+from graphloc.ekf.filter import ROLL, VX, YAW, Filter
+from graphloc.ekf.heading import HeadingAligner
 from graphloc.ekf.rts import RtsHistory
 from graphloc.ekf.sensors import Part, SensorModels, stack
 from graphloc.frames import FrameTree
-from graphloc.measurements import Measurement
+from graphloc.measurements import Gnss, Imu, Measurement
 from graphloc.trajectory import State, Trajectory
 
 _MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
@@ -69,6 +71,9 @@ class SensorStats:
     longest_silence: float = 0.0
     last_stamp: float | None = None
     by_part: dict[str, int] = field(default_factory=dict)
+    innovations: NisStats | None = None  # GNSS fixes' NIS (diagnostics)
+    rejecting_since: float | None = None  # the gate's first rejection of a run of them
+    reacquired: int = 0  # fixes let in after the gate rejected all for too long
 
 
 class Ekf:
@@ -86,6 +91,10 @@ class Ekf:
         self.filter = Filter(ekf.Q, ekf.P0, None if initial is None else np.array(initial),
                              ekf.dynamic_process_noise_covariance)
         self.models = SensorModels(config, frames)
+        self.heading = HeadingAligner(config, config.graph.heading_baseline)
+        for name in self.heading.filters:
+            self.models.yaw_offsets[name] = None
+        self.withheld_before_heading = 0  # published states held back: heading unknown
         self.period = 1.0 / ekf.frequency
         self.sensor_timeout = ekf.timeout
         self._queue: list[tuple[float, int, list[_Update]]] = []  # (stamp, seq, updates)
@@ -132,6 +141,8 @@ class Ekf:
             if t > last:
                 st.last_stamp = t
         self._messages += 1
+        if self.heading.active:
+            self._align(m)
         # all parts of a message carry its stamp: one queue entry for them all
         stacked = self.models.stacked_imu(m, self.filter.x) if self.filter.initialized else None
         if stacked is not None:
@@ -195,14 +206,84 @@ class Ekf:
                 "fused_by_part": dict(st.by_part),
                 "skipped": dict(self.models.skipped.get(name, {})),
             }
+            if st.innovations is not None:
+                sensors[name]["innovations"] = st.innovations.to_dict()
+                sensors[name]["let_in_after_gate_rejected_all"] = st.reacquired
         return {
             "estimator": self.name,
             "ticks": self.ticks,
             "published": self._published,
             "timeout_predictions": self.timeout_predictions,
             "smoother_nodes": 0 if self._history is None else len(self._history),
+            "alignment": self.heading.summary(),
+            "warnings": [w for name, st in self.stats.items() if st.innovations is not None
+                         and (w := st.innovations.warning(name))],
+            "withheld_before_heading": self.withheld_before_heading,
             "sensors": sensors,
         }
+
+    def _align(self, m: Measurement) -> None:
+        """Heading alignment (ekf.heading): an aligned IMU's yaw goes in offset by the
+        current estimate; a fix feeds the track, which sets the yaw the first time."""
+        h = self.heading
+        if type(m) is Imu and m.sensor in h.filters:
+            self.models.yaw_offsets[m.sensor] = h.offset(m.sensor, m.t)
+        elif type(m) is Gnss and m.position is not None:
+            f = self.filter
+            if f.initialized and not self._passes_gate(m):
+                return  # the gate will reject it: no track through a jump
+            arm = self._antenna_arm(m)
+            w, c, s = f.x[VX + 5], math.cos(f.x[YAW]), math.sin(f.x[YAW])
+            lever = (-w * arm[1], w * arm[0])  # w x arm (yaw rate only), base_link
+            track = h.on_fix(m.t, m.position, m.covariance, bool(f.x[VX] < 0.0),
+                             self.models.source_yaw, np.array([c * lever[0] - s * lever[1],
+                                                               s * lever[0] + c * lever[1]]))
+            if track is not None and not h.heading_known and f.initialized:
+                # The heading is known at last: yaw, and the horizontal position the filter
+                # reached with a made-up one, start again from the track (its newest fix,
+                # smoothed; base_link a lever arm behind the antenna).
+                f.reset_state(YAW, track.yaw, max(track.yaw_sigma, 0.05) ** 2)
+                arm = self._antenna_arm(m)
+                c, s = math.cos(track.yaw), math.sin(track.yaw)
+                base = track.position[:2] - np.array([c * arm[0] - s * arm[1],
+                                                      s * arm[0] + c * arm[1]])
+                for i in (0, 1):
+                    f.reset_state(i, float(base[i]), float(m.covariance[i, i]))
+                h.heading_known = True
+
+    def _antenna_arm(self, m: Gnss) -> np.ndarray:
+        frame = (self.config.sensor(m.sensor).frame or m.frame_id).lstrip("/")
+        return self.models.mount(self.models.base, frame or self.models.base).translation
+
+    def _reacquire(self, update: Part, st: SensorStats) -> bool:
+        """After the gate rejected every fix for gnss_gate_reacquire s, the next goes in."""
+        wait = self.config.ekf.gnss_gate_reacquire
+        if wait is None:
+            return False
+        if st.rejecting_since is None:
+            st.rejecting_since = update.t
+            return False
+        if update.t - st.rejecting_since < wait:
+            return False
+        self.filter.correct(update.idx, update.z, update.R, math.inf, update.angle_pos,
+                            update.lever)
+        st.reacquired += 1
+        st.rejecting_since = None
+        return True
+
+    def _passes_gate(self, m: Gnss) -> bool:
+        """The fix's horizontal position against the filter's, moved on to its stamp, as the
+        sensor's gate will judge it at the tick (lever arm left out: a heading aid)."""
+        threshold = self.config.sensor(m.sensor).pose_rejection_threshold
+        if not math.isfinite(threshold):
+            return True
+        x, p = self.filter.x, self.filter.P
+        dt = max(m.t - self.filter.time, 0.0)
+        c, s = math.cos(x[YAW]), math.sin(x[YAW])
+        vx, vy = x[VX], x[VX + 1]
+        d = m.position[:2] - (x[:2] + dt * np.array([c * vx - s * vy, s * vx + c * vy]))
+        cov = p[:2, :2] + m.covariance[:2, :2]
+        return float(d @ np.linalg.solve(cov, d)) <= threshold * threshold
 
     # -- ekf_node's timer -------------------------------------------------------------------------
     def _tick_time(self) -> float:
@@ -229,7 +310,10 @@ class Ekf:
                 st.timeout_ticks += 1
                 st.longest_silence = max(st.longest_silence, now - last)  # type: ignore[operator]
         # ekf_node does not republish a stamp it has already published.
-        if f.initialized and f.time > self._last_published:
+        if f.initialized and f.time > self._last_published and not self.heading.heading_known:
+            self.withheld_before_heading += 1  # no made-up heading goes out
+            self._last_published = f.time
+        elif f.initialized and f.time > self._last_published:
             state = self._state()
             self._last_published = f.time
             self._published += 1
@@ -296,8 +380,19 @@ class Ekf:
             self._predict(dt)
         elif dt < 0:
             self.stats[update.sensor].older_than_filter += len(update.groups)
-        if f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
-                     update.lever):
+        gnss = update.groups == ("gnss",)  # its innovations are kept (diagnostics)
+        fused = f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
+                          update.lever, gnss)
+        if gnss:
+            st = self.stats[update.sensor]
+            if st.innovations is None:
+                st.innovations = NisStats(len(update.idx))
+            st.innovations.add(f.last_nis)
+            if fused:
+                st.rejecting_since = None
+            else:
+                fused = self._reacquire(update, st)
+        if fused:
             self._count(update)
         else:
             self.stats[update.sensor].rejected += len(update.groups)

@@ -280,6 +280,11 @@ class SensorModels:
             and s.angular_velocity_rejection_threshold == math.inf
             and s.linear_acceleration_rejection_threshold == math.inf}
         self._stacks: dict[tuple, tuple[Part, tuple, tuple]] = {}
+        # Heading alignment (ekf.heading): the IMUs whose yaw reference is aligned to ENU,
+        # each with its offset (mean, variance; None: unknown, its yaw is not fused yet),
+        # and the base_link yaw each reported, before the offset, for the aligner.
+        self.yaw_offsets: dict[str, tuple[float, float] | None] = {}
+        self.source_yaw: dict[str, tuple[float, float]] = {}
 
     # -- helpers -------------------------------------------------------------------------
     def mount(self, target: str, frame: str) -> Mount:
@@ -429,8 +434,14 @@ class SensorModels:
             if m.orientation is None or m.orientation_covariance is None:
                 self._skip(s.name, "orientation_missing")
             elif self._newer(s.name, "pose", m.t):
+                mask6, offset = g.imu_orientation, None
+                if s.name in self.yaw_offsets:
+                    offset = self.yaw_offsets[s.name]
+                    if offset is None:  # the reference is not aligned yet: no yaw
+                        mask6 = (*mask6[:5], False)
+                        self._skip(s.name, "yaw_before_alignment")
                 self._pose(s, m.t, frame, None, m.orientation, m.orientation_covariance,
-                           g.imu_orientation, True, x, out)
+                           mask6, True, x, out, offset)
         if g.angular:
             if m.angular_velocity is None or m.angular_velocity_covariance is None:
                 self._skip(s.name, "angular_velocity_missing")
@@ -493,13 +504,14 @@ class SensorModels:
     # -- pose (odometry pose, PoseWithCovariance, IMU orientation) --------------------------
     def _pose(self, s: Sensor, t: float, frame: str, position: np.ndarray | None,
               orientation: np.ndarray, cov: np.ndarray, mask6: tuple[bool, ...], imu: bool,
-              x: np.ndarray, out: list[Part]) -> None:
+              x: np.ndarray, out: list[Part],
+              yaw_offset: tuple[float, float] | None = None) -> None:
         differential = s.differential
         relative = s.relative and not differential  # differential wins
         # cov: 6x6 over the pose, or (an IMU's) 3x3 over the orientation alone
         start = 0 if cov.shape[0] == 6 else ROLL
         key = (s.name, "pose", frame)
-        lay_key = key + (differential,)
+        lay_key = key + (differential, mask6)
         lay = self._layouts.get(lay_key)
         if imu:
             mount = self.mount(self.base, frame)
@@ -525,7 +537,16 @@ class SensorModels:
             ro, po, yo = mount.rpy  # type: ignore[union-attr]
             a = (wrap(r - ro), wrap(p - po), wrap(y - yo))
             cy, sy = math.cos(yo), math.sin(yo)
-            rot = rpy_rows(cy * a[0] - sy * a[1], sy * a[0] + cy * a[1], a[2])
+            if s.name in self.yaw_offsets:
+                self.source_yaw[s.name] = (t, a[2])
+            yaw = a[2]
+            if yaw_offset is not None:
+                # ENU yaw = the reference's + the offset; its uncertainty joins the yaw's
+                # (the mount's yaw turn leaves the yaw-yaw entry as it is).
+                yaw = wrap(yaw + yaw_offset[0])
+                cov = cov.copy()
+                cov[2, 2] += yaw_offset[1]
+            rot = rpy_rows(cy * a[0] - sy * a[1], sy * a[0] + cy * a[1], yaw)
             pos: tuple[float, ...] = (0.0, 0.0, 0.0)
         else:
             rot = quat_rows(orientation)

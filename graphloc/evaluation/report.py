@@ -204,6 +204,36 @@ def _input_notes(result: ComparisonResult) -> list[str]:
     return parts
 
 
+def _alignment_section(result: ComparisonResult) -> list[str]:
+    """Each run's estimated heading offsets (IMU yaw reference to ENU), the fixes'
+    innovation statistics, and the warnings the estimators raised."""
+    rows, notes = [], []
+    for name, run in result.runs.items():
+        est = run.summary.get("estimator_summary", {})
+        for sensor, a in est.get("alignment", {}).items():
+            if "yaw_offset_deg" in a:
+                rows.append([name, sensor, _f(a["yaw_offset_deg"], 2),
+                             _f(a.get("yaw_offset_sigma_deg"), 2)])
+        innovations = dict(est.get("innovations", {}))
+        for sensor, st in est.get("sensors", {}).items():
+            if isinstance(st, dict) and "innovations" in st:
+                innovations[sensor] = st["innovations"]
+        for sensor, n in innovations.items():
+            notes.append(f"- {name}, {sensor}: NIS mean {_f(n['nis_mean'], 2)} over "
+                         f"{n['count']} fixes (expected {n['expected']})")
+        notes.extend(f"- {name}: **{w}**" for w in est.get("warnings", []))
+    if not rows and not notes:
+        return []
+    parts = ["\n## Alignment and innovations\n"]
+    if rows:
+        parts.append("Heading offsets estimated at the end of each run (ENU yaw = source "
+                     "yaw + offset); the history is in each run's summary.json.\n")
+        parts.append(_table(["estimator", "sensor", "yaw offset (deg)", "sigma (deg)"], rows))
+    if notes:
+        parts.append("\n" + "\n".join(notes) + "\n")
+    return parts
+
+
 def markdown(result: ComparisonResult) -> str:
     """report.md: what was compared, the tables, the plots."""
     measured = result.metrics()
@@ -246,6 +276,7 @@ def markdown(result: ComparisonResult) -> str:
         notes = [f"- {label}: {n}" for label, m in measured.items() for n in m.notes]
         if notes:
             parts.append("\nNotes:\n\n" + "\n".join(notes) + "\n")
+    parts.extend(_alignment_section(result))
     parts.append("\n## Run time\n")
     parts.append("Real-time factor: log seconds per second spent in the estimator.\n")
     parts.append(_timing_table(result))

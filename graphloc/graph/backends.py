@@ -20,12 +20,34 @@ import gtsam
 import numpy as np
 
 from graphloc.config import GraphConfig
+from graphloc.graph.factors import ALIGNMENT_CHARS
+
+# Every symbol a graph here may hold, by its value type: a threshold map must name each
+# (GTSAM looks the key's character up without a check).
+_POSE_CHARS = "x" + ALIGNMENT_CHARS + "z"  # poses, alignments, the fault hook's
+
+
+def relinearize_thresholds(cfg: GraphConfig) -> float | gtsam.ISAM2ThresholdMap:
+    """One threshold, or per dimension: a pose relinearizes when its rotation moves by
+    ``relinearize_threshold`` rad or its translation by ``relinearize_translation_threshold``
+    m. Positions enter GNSS and odometry factors almost linearly: relinearizing every
+    keyframe a fix moves by 0.1 m (SBAS fixes at 2.5 Hz) spent 5 ms an update on
+    husky_bag1 for nothing the answer needed."""
+    if cfg.relinearize_translation_threshold is None:
+        return cfg.relinearize_threshold
+    r, t = cfg.relinearize_threshold, cfg.relinearize_translation_threshold
+    m = gtsam.ISAM2ThresholdMap()
+    for c in _POSE_CHARS:
+        m.insert((c, np.array([r, r, r, t, t, t])))
+    m.insert(("v", np.full(3, r)))
+    m.insert(("b", np.full(6, r)))
+    return m
 
 
 def isam2_params(cfg: GraphConfig) -> gtsam.ISAM2Params:
     p = gtsam.ISAM2Params()
     p.setFactorization(cfg.factorization)
-    p.setRelinearizeThreshold(cfg.relinearize_threshold)
+    p.setRelinearizeThreshold(relinearize_thresholds(cfg))
     p.relinearizeSkip = cfg.relinearize_skip
     p.enablePartialRelinearizationCheck = cfg.partial_relinearization_check
     gn = gtsam.ISAM2GaussNewtonParams()
@@ -326,6 +348,10 @@ class Batch(Backend):
 
     def pose(self, key):
         return self.online.pose(key) if self.result is None else self.result.atPose3(key)
+
+    def covariance(self, key):
+        """The online iSAM2's marginal (for the gate: batch keeps no running covariance)."""
+        return self.online.covariance(key)
 
     def velocity(self, key):
         return (self.online.velocity(key) if self.result is None

@@ -1,7 +1,7 @@
 """Measurements -> native GTSAM factors (no Python CustomFactor: 24 us vs 2 us each).
 
 Key layout: X(i) pose of base_link at keyframe i, V(i) its world-frame velocity, B(i) the
-IMU bias.
+IMU bias, A(j, i) the world-from-reference alignment of heading source j at keyframe i.
 """
 
 from __future__ import annotations
@@ -14,7 +14,16 @@ from gtsam.symbol_shorthand import B, V, X
 
 from graphloc.graph.conversions import rpy_covariance_to_body
 
-__all__ = ["B", "V", "X"]
+__all__ = ["A", "B", "V", "X"]
+
+
+def A(source: int, index: int) -> int:
+    """The alignment key of heading source ``source`` (0, 1, ...) at keyframe ``index``:
+    upper-case symbols 'A', 'C', 'D', ... (X, V, B are lower case)."""
+    return gtsam.symbol(ALIGNMENT_CHARS[source], index)
+
+
+ALIGNMENT_CHARS = "ACDEFGHIJKLMNOPQRSTUVWY"
 
 BIG_VARIANCE = 1e6  # "not measured": a direction the factor leaves practically free
 
@@ -144,3 +153,32 @@ def nonholonomic_factor(key_from: int, key_to: int, rotation: gtsam.Rot3, distan
     measured = gtsam.Pose3(rotation, distance * half[:, 0])
     return gtsam.BetweenFactorPose3(key_from, key_to, measured,
                                     gtsam.noiseModel.Gaussian.Information(info))
+
+
+def aligned_pose_factor(
+    align_key: int, key: int, measured: gtsam.Pose3, cov_rpy: np.ndarray,
+    rot_fused: tuple[bool, bool, bool], cov_xyz: np.ndarray | None = None,
+    pos_fused: tuple[bool, bool, bool] = (False, False, False),
+    guess: gtsam.Pose3 | None = None,
+) -> gtsam.NonlinearFactor:
+    """A source's pose of base_link in its own reference frame, A^-1 X = measured, where A
+    is the world-from-reference alignment: a native BetweenFactorPose3(A, X).
+
+    Unfused angles and axes take the guess's (A^-1 X at the current estimate) and a huge
+    variance, as rotation_prior does. The error is in the measured pose's body tangent:
+    the roll/pitch/yaw covariance is mapped there, the reference-frame position covariance
+    turned into it."""
+    rot, pos = measured.rotation(), np.asarray(measured.translation(), float)
+    if guess is not None:
+        if not all(rot_fused):
+            m, g = rot.rpy(), guess.rotation().rpy()
+            r, p, y = (m[i] if rot_fused[i] else g[i] for i in range(3))
+            rot = gtsam.Rot3.Ypr(y, p, r)
+        gp = np.asarray(guess.translation(), float)
+        pos = np.where(np.array(pos_fused), pos, gp)
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = rpy_covariance_to_body(rot, _unfused_free(cov_rpy, rot_fused))
+    c = _unfused_free(np.zeros((3, 3)) if cov_xyz is None else cov_xyz, pos_fused)
+    r = rot.matrix()
+    cov[3:, 3:] = r.T @ c @ r
+    return gtsam.BetweenFactorPose3(align_key, key, gtsam.Pose3(rot, pos), gaussian(cov))

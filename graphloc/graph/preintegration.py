@@ -21,6 +21,14 @@ from graphloc.config import ImuNoise
 EARTH_RATE = 7.2921150e-5  # rad/s
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors, as np.cross computes it (the same products, the same
+    order), without its ~15 us of axis handling: three calls a sample at IMU rate."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def imu_params(
     noise: ImuNoise, gravity: float, body_p_sensor: gtsam.Pose3 | None,
     latitude: float | None = None,
@@ -58,13 +66,21 @@ def outage_params(
 
 def noise_from_messages(
     noise: ImuNoise, gyro_cov: np.ndarray | None, accel_cov: np.ndarray | None, rate: float,
-    scale: float = 1.0,
+    scale: float = 1.0, scatter: tuple[float, float] | None = None,
+    white_scale: float | None = None,
 ) -> ImuNoise:
     """Noise densities from per-sample message variances: density = sigma / sqrt(rate).
 
     ``scale`` multiplies densities and bias random walks alike: a message's variance is the
     white noise only, and an IMU whose configuration gives no noise is rarely a good one
     (vibration, misalignment, scale errors are not in it).
+
+    ``scatter``: the per-sample sigmas (gyro rad/s, accel m/s^2) the samples themselves
+    show (imu_scatter). Given, each white density is the larger of the message's and the
+    measured sigma, times ``white_scale`` instead of ``scale``: a message's variance can
+    be far from the sensor's (husky_bag1: the gyro's yaw axis scatters 0.008 rad/s where
+    the message says 0.02, the accelerometer 0.35-0.57 m/s^2 where it says 0.098), and a
+    blanket factor of ten on the gyro made its heading worthless through a GNSS gap.
     """
     update = {
         "accel_bias_random_walk": noise.accel_bias_random_walk * scale,
@@ -72,11 +88,31 @@ def noise_from_messages(
         "accel_noise_density": noise.accel_noise_density * scale,
         "gyro_noise_density": noise.gyro_noise_density * scale,
     }
+    white = scale
+    measured = (0.0, 0.0)
+    if scatter is not None and white_scale is not None:
+        white, measured = white_scale, scatter
     if gyro_cov is not None and np.trace(gyro_cov) > 0:
-        update["gyro_noise_density"] = scale * math.sqrt(float(np.max(np.diag(gyro_cov))) / rate)
+        sigma = max(math.sqrt(float(np.max(np.diag(gyro_cov)))), measured[0])
+        update["gyro_noise_density"] = white * sigma / math.sqrt(rate)
     if accel_cov is not None and np.trace(accel_cov) > 0:
-        update["accel_noise_density"] = scale * math.sqrt(float(np.max(np.diag(accel_cov))) / rate)
+        sigma = max(math.sqrt(float(np.max(np.diag(accel_cov)))), measured[1])
+        update["accel_noise_density"] = white * sigma / math.sqrt(rate)
     return noise.model_copy(update=update)
+
+
+def imu_scatter(rates: np.ndarray, accels: np.ndarray) -> tuple[float, float] | None:
+    """Per-sample white-noise sigmas (gyro, accel: the largest axis) from consecutive
+    samples: second differences cancel any motion smooth over three samples, and
+    std(x[k+1] - 2 x[k] + x[k-1]) = sqrt(6) sigma for white noise. None below 20 samples."""
+    if len(rates) < 20 or len(accels) < 20:
+        return None
+
+    def sigma(x: np.ndarray) -> float:
+        d2 = x[2:] - 2.0 * x[1:-1] + x[:-2]
+        return float(np.max(np.std(d2, axis=0)) / math.sqrt(6.0))
+
+    return sigma(np.asarray(rates)), sigma(np.asarray(accels))
 
 
 def roll_pitch_from_gravity(mean_specific_force_body: np.ndarray) -> tuple[float, float]:
@@ -128,10 +164,10 @@ class ImuPreintegrator:
         if self.rotation is not None:
             acc, gyro = self.rotation @ acc, self.rotation @ gyro
         if self.arm is not None:
-            acc = acc - np.cross(gyro, np.cross(gyro, self.arm))
+            acc = acc - cross(gyro, cross(gyro, self.arm))
             if self.gyro is not None and self.t_sample is not None and \
                     0.0 < t - self.t_sample <= self.max_hold:
-                acc = acc - np.cross((gyro - self.gyro) / (t - self.t_sample), self.arm)
+                acc = acc - cross((gyro - self.gyro) / (t - self.t_sample), self.arm)
         return acc, gyro
 
     def hold(self, t: float, acc: np.ndarray, gyro: np.ndarray) -> None:
@@ -207,7 +243,12 @@ class TwistIntegrator:
     """Integrates a held body twist (base_link) into a Pose3 increment and its covariance.
 
     ``cov`` of a sample is the 6x6 twist covariance in GTSAM order (angular, linear). Each
-    sample's error is taken as independent of the others, as kinematics.preintegrate does.
+    sample's error is taken as independent of the others, as kinematics.preintegrate does,
+    but as one error over the whole time it is held: cutting a held sample at other
+    sensors' stamps (a 30 Hz IMU cuts a 10 Hz odometry sample in three) leaves the mean as
+    it was and must leave the variance too (three pieces of dt/3 summed as independent
+    would claim a third of it). The run of the held sample since its last cut is kept
+    pending and integrated in one step when it ends (a new sample, a keyframe).
     """
 
     def __init__(self):
@@ -217,22 +258,39 @@ class TwistIntegrator:
         self.reset()
 
     def reset(self) -> None:
-        self.increment = gtsam.Pose3()
-        self.cov = np.zeros((6, 6))
+        self._increment = gtsam.Pose3()
+        self._cov = np.zeros((6, 6))
+        self._pending = 0.0  # s of the held sample not yet integrated
         self.duration = 0.0
+
+    @property
+    def increment(self) -> gtsam.Pose3:
+        if self._pending == 0.0:
+            return self._increment
+        return self._increment.compose(gtsam.Pose3.Expmap(self.xi * self._pending))
+
+    @property
+    def cov(self) -> np.ndarray:
+        if self._pending == 0.0:
+            return self._cov
+        step = gtsam.Pose3.Expmap(self.xi * self._pending)
+        return _small_adjoint_propagation(step, self._cov, self.xi_cov * self._pending**2)
+
+    def _flush(self) -> None:
+        if self._pending > 0.0:
+            self._increment, self._cov = self.increment, self.cov
+            self._pending = 0.0
 
     def hold(self, t: float, xi: np.ndarray, xi_cov: np.ndarray) -> None:
         self.integrate_to(t)
+        self._flush()
         self.t = t
         self.xi, self.xi_cov = xi, xi_cov
 
     def integrate_to(self, t: float) -> None:
         if self.xi is not None and self.t is not None and t > self.t:
-            dt = t - self.t
-            step = gtsam.Pose3.Expmap(self.xi * dt)
-            self.cov = _small_adjoint_propagation(step, self.cov, self.xi_cov * dt * dt)
-            self.increment = self.increment.compose(step)
-            self.duration += dt
+            self._pending += t - self.t
+            self.duration += t - self.t
         if self.t is None or t > self.t:
             self.t = t
 
@@ -248,15 +306,24 @@ class AckermannIntegrator:
 
     def reset(self) -> None:
         self.samples: list[tuple[float, float, float]] = []
+        self._open = False  # the last sample is the held one's run: extend it
 
     def hold(self, t: float, speed: float, steering: float, speed_var: float, steer_var: float):
         self.integrate_to(t)
+        self._open = False
         self.t = t
         self.sample = (speed, steering, speed_var, steer_var)
 
     def integrate_to(self, t: float) -> None:
+        """Add the held sample up to ``t``; a sample cut by other sensors' stamps stays one
+        sample (its error is one error over its hold; see TwistIntegrator)."""
         if self.sample is not None and self.t is not None and t > self.t:
-            self.samples.append((self.sample[0], self.sample[1], t - self.t))
+            if self._open and self.samples:
+                speed, steering, dt = self.samples[-1]
+                self.samples[-1] = (speed, steering, dt + t - self.t)
+            else:
+                self.samples.append((self.sample[0], self.sample[1], t - self.t))
+            self._open = True
         if self.t is None or t > self.t:
             self.t = t
 

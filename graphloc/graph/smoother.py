@@ -51,17 +51,21 @@ import gtsam
 import numpy as np
 
 from graphloc import kinematics
+from graphloc.alignment import track_heading, wrap
 from graphloc.config import Config, Sensor
+from graphloc.diagnostics import NisStats
 from graphloc.frames import FrameTree, Transform, quat_to_matrix
 from graphloc.graph import factors as F
 from graphloc.graph.backends import Backend, Batch, make_backend
 from graphloc.graph.conversions import make_state, pose_covariance_to_ros
-from graphloc.graph.factors import B, V, X
+from graphloc.graph.factors import A, B, V, X
 from graphloc.graph.preintegration import (
     AckermannIntegrator,
     ImuPreintegrator,
     TwistIntegrator,
+    cross,
     imu_params,
+    imu_scatter,
     noise_from_messages,
     outage_params,
     roll_pitch_from_gravity,
@@ -80,6 +84,8 @@ class Keyframe:
     velocity: np.ndarray  # world frame (zeros without IMU)
     bias: gtsam.imuBias.ConstantBias
     omega: np.ndarray  # body angular velocity at the keyframe
+    # source index -> world-from-source alignment at this keyframe (graphloc.alignment)
+    alignment: dict[int, gtsam.Pose3] = field(default_factory=dict)
     covariances: dict[str, np.ndarray] = field(default_factory=dict)  # GTSAM order, per key kind
     factors: list[tuple[str, gtsam.NonlinearFactor]] = field(default_factory=list)
     state: State | None = None  # the online estimate, as returned
@@ -114,19 +120,39 @@ class GraphSmoother:
         self.imu_sensor: Sensor | None = imus[0] if imus else None
         self.gnss_configured = any(s.kind == "gnss" for s in config.sensors)
         self._gate_rejecting_since: dict[str, float] = {}  # sensor -> first rejected stamp
+        self.innovations: dict[str, NisStats] = {}  # GNSS fixes' NIS, per sensor
         self.position_configured = self.gnss_configured or any(
             s.kind in ("pose", "odometry") and _fuses_any(s, ("x", "y")) for s in config.sensors)
         self.heading_sensor = next((s for s in config.sensors if s.kind in
                                     ("imu", "pose", "odometry") and _fuses_any(s, ("yaw",))),
                                    None)
+        # Where a GNSS receiver makes the world ENU, every IMU whose yaw is fused is aligned
+        # to it by an estimated world-from-reference pose A(j, i) per keyframe, a random
+        # walk in yaw: its reference is not ENU (a magnetometer's, its own start-up's).
+        # Created at the source's first factor, from the estimate then, so an unknown
+        # offset needs no guess. (Pose and odometry sources: not yet, their frames are
+        # taken as the world's.)
+        self.aligned: dict[str, int] = {}
+        if self.gnss_configured:
+            for s in config.sensors:
+                if s.kind == "imu" and _fuses_any(s, ("yaw",)):
+                    self.aligned[s.name] = len(self.aligned)
+        self._aligned_sensors = {j: self.sensors[n] for n, j in self.aligned.items()}
+        self.alignment_history: dict[int, list[tuple[float, float, float]]] = {
+            j: [] for j in self._aligned_sensors}
+        self.alignment_smoothed: dict[int, list[tuple[float, float]]] = {}
+        self.track = None  # the GNSS track heading the start-up used (alignment.Track)
         self._transforms: dict[str, Transform] = {}
         # Integrators between keyframes.
         self.imu: ImuPreintegrator | None = None
+        self.imu_noise = None  # the ImuNoise the preintegration uses, once known
         self.twists: dict[str, TwistIntegrator] = {}
         self.ackermanns: dict[str, AckermannIntegrator] = {}
         self._orientation: dict[str, tuple[float, gtsam.Rot3, np.ndarray, tuple]] = {}
         # Start-up buffer.
         self._gravity: deque[tuple[float, np.ndarray]] = deque()
+        # The last IMU samples (base_link rates, accelerations): their scatter.
+        self._samples: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=300)
         self._imu_dts: list[float] = []
         self._fixes: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._last_imu: Imu | None = None
@@ -203,6 +229,7 @@ class GraphSmoother:
             except RuntimeError as exc:
                 self._recovered(f"final estimate failed: {exc}")
         history = self._smoothed  # the window's final estimates join it: the run is over
+        self._smoothed_alignment(values)
         for index, kf in enumerate(self.keyframes):
             if kf is None or index in history:
                 continue
@@ -244,6 +271,10 @@ class GraphSmoother:
             "skipped_fixes": self.skipped_fixes,
             "recoveries": self.recoveries,
             "recovery_log": list(self.recovery_log),
+            "alignment": self.alignment_summary(),
+            "innovations": {k: v.to_dict() for k, v in self.innovations.items()},
+            "warnings": [w for k, v in self.innovations.items() if (w := v.warning(k))],
+            "imu_noise": None if self.imu_noise is None else self.imu_noise.model_dump(),
             "update_ms_p50": float(np.percentile(lat, 50) * 1e3),
             "update_ms_p99": float(np.percentile(lat, 99) * 1e3),
         }
@@ -303,9 +334,10 @@ class GraphSmoother:
             cov = np.diag(sensor.covariance).astype(float)
         else:
             cov = np.array(m.covariance, dtype=float)
-        if self.config.two_d_mode:
+        if self.config.two_d_mode or not sensor.fuse[2]:
             # robot_localization's two_d_mode: the vehicle lives on z = 0; a fix's height
-            # (the least accurate GNSS axis) would only fight the planar prior.
+            # (the least accurate GNSS axis) would only fight the planar prior. Likewise a
+            # receiver whose z is not fused (navsat_transform's zero_altitude).
             cov[2, :] = 0.0
             cov[:, 2] = 0.0
             cov[2, 2] = F.BIG_VARIANCE
@@ -334,25 +366,49 @@ class GraphSmoother:
             return None  # the first keyframe sits on a fix
         # Heading.
         yaw, yaw_sigma, rot_from_sensor = 0.0, self.cfg.init_yaw_sigma, None
-        velocity = np.zeros(3)
-        orient = next(iter(self._orientation.values()), None)
-        if orient is not None and orient[3][2]:
+        velocity, velocity_sigma = np.zeros(3), self.cfg.init_velocity_sigma
+        name, orient = next(iter(self._orientation.items()), (None, None))
+        known = orient is not None and (name not in self.aligned
+                                        or self.sensors[name].yaw_offset is not None)
+        if orient is not None and orient[3][2] and known:
             rot_from_sensor = orient
+            if name in self.aligned:  # a heading source with a known offset to ENU
+                src = self.sensors[name]
+                rot = gtsam.Rot3.Rz(src.yaw_offset).compose(orient[1])
+                cov = orient[2].copy()
+                cov[2, 2] += src.yaw_offset_sigma**2
+                rot_from_sensor = (orient[0], rot, cov, orient[3])
         elif self.gnss_configured:
-            t1, p1, _ = self._fixes[-1]
-            far = [f for f in self._fixes if np.linalg.norm(p1[:2] - f[1][:2])
-                   >= self.cfg.heading_baseline]
-            if not far:
+            # Heading from the direction of travel of the fixes that fit one smooth path
+            # (a first fix far off, or a jump, is left out: alignment.track_heading).
+            track = track_heading([(t, p, math.sqrt(0.5 * (c[0, 0] + c[1, 1])))
+                                   for t, p, c in self._fixes], self.cfg.heading_baseline)
+            if track is None:
                 return None
-            t0, p0, _ = far[-1]
-            d = p1 - p0
-            yaw, yaw_sigma = math.atan2(d[1], d[0]), self.cfg.init_gnss_yaw_sigma
-            velocity = d / max(t1 - t0, 1e-3)
+            self.track = track
+            yaw, yaw_sigma = track.yaw, max(track.yaw_sigma, self.cfg.init_gnss_yaw_sigma)
+            velocity = track.velocity
+            # The velocity is as good as its direction: a straight fit through a turn's
+            # first fixes points off by as much as its (scaled-up) heading sigma says.
+            velocity_sigma = max(self.cfg.init_velocity_sigma,
+                                 float(np.linalg.norm(velocity)) * min(yaw_sigma, 1.0))
+            if self._reversing():
+                yaw = wrap(yaw + math.pi)
         elif self.heading_sensor is not None and orient is None:
             return None  # wait for the orientation
-        self._initialize(m.t, yaw, yaw_sigma, rot_from_sensor, velocity)
+        self._initialize(m.t, yaw, yaw_sigma, rot_from_sensor, velocity, velocity_sigma)
         self._count(sensor.name, "start-up")
         return self.kf.state
+
+    def _reversing(self) -> bool:
+        """Does the held odometry say the vehicle backs up (its track points behind it)?"""
+        for integ in self.twists.values():
+            if integ.xi is not None:
+                return bool(integ.xi[3] < 0.0)
+        for integ in self.ackermanns.values():
+            if integ.sample is not None:
+                return bool(integ.sample[0] < 0.0)
+        return False
 
     def _hold_imu_startup(self, m: Imu, sensor: Sensor) -> None:
         o = self._imu_orientation(m, sensor)
@@ -367,11 +423,13 @@ class GraphSmoother:
         self._last_imu = m
         tf = self._transform(self._frame(sensor, m.frame_id))
         self._gravity.append((m.t, tf.rotation @ m.linear_acceleration))
+        self._samples.append((tf.rotation @ m.angular_velocity,
+                              tf.rotation @ m.linear_acceleration))
         while self._gravity and self._gravity[0][0] < m.t - self.cfg.gravity_window:
             self._gravity.popleft()
 
     def _initialize(self, t: float, yaw: float, yaw_sigma: float, rot_from_sensor,
-                    velocity: np.ndarray) -> None:
+                    velocity: np.ndarray, velocity_sigma: float) -> None:
         cfg = self.cfg
         # Orientation: the IMU's when fused, else gravity for roll/pitch and the given yaw.
         if rot_from_sensor is not None:
@@ -422,9 +480,13 @@ class GraphSmoother:
             if "imu_noise" not in self.imu_sensor.model_fields_set and self._imu_dts:
                 # The configuration says nothing: the message's per-sample variances.
                 rate = 1.0 / statistics.median(self._imu_dts)
+                scatter = imu_scatter(np.array([w for w, _ in self._samples]),
+                                      np.array([a for _, a in self._samples]))
                 noise = noise_from_messages(noise, last.angular_velocity_covariance,
                                             last.linear_acceleration_covariance, rate,
-                                            self.cfg.message_imu_noise_scale)
+                                            self.cfg.message_imu_noise_scale, scatter,
+                                            self.cfg.measured_imu_noise_scale)
+                self.imu_noise = noise
             tf = self._transform(self._frame(self.imu_sensor, last.frame_id))
             lat = self.cfg.earth_rotation_latitude
             if lat is None and self.config.datum is not None:
@@ -449,7 +511,7 @@ class GraphSmoother:
             batch.values.insert(B(0), gtsam.imuBias.ConstantBias())
             batch.stamps.update({V(0): t, B(0): t})
             batch.factors.append(("prior", gtsam.PriorFactorVector(
-                V(0), velocity, gtsam.noiseModel.Isotropic.Sigma(3, cfg.init_velocity_sigma)), 0))
+                V(0), velocity, gtsam.noiseModel.Isotropic.Sigma(3, velocity_sigma)), 0))
             bias_sigmas = np.array([cfg.init_accel_bias_sigma] * 3 + [cfg.init_gyro_bias_sigma] * 3)
             batch.factors.append(("prior", gtsam.PriorFactorConstantBias(
                 B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)),
@@ -503,11 +565,19 @@ class GraphSmoother:
                 cov[i, i] = free
                 (lin if i < 3 else ang)[i % 3] = 0.0
         cov += np.eye(6) * floor
+        slip = self.cfg.odometry_slip_fraction
+        if slip > 0.0 and isinstance(m, Odometry):
+            # Wheel odometry errs in proportion to the speed (slip, tyre radius), which a
+            # message's covariance rarely says: each fused linear axis gets that much more.
+            speed2 = float(lin @ lin)
+            for i in range(3):
+                if fuse[i]:
+                    cov[i, i] += slip * slip * speed2
         frame = self._frame(sensor, m.child_frame_id if isinstance(m, Odometry) else m.frame_id)
         tf = self._transform(frame)
         if not tf.is_identity:
             ang_b = tf.rotation @ ang
-            lin = tf.rotation @ lin + np.cross(tf.translation, ang_b)
+            lin = tf.rotation @ lin + cross(tf.translation, ang_b)
             ang = ang_b
             cov = tf.rotate_covariance(cov)
         # GTSAM order: (angular, linear)
@@ -576,16 +646,37 @@ class GraphSmoother:
                    sensor: Sensor) -> bool:
         """The EKF's Mahalanobis gate: the fix against the antenna position predicted at its
         stamp, with the last keyframe's position covariance plus the fix's. After rejecting
-        everything for ``gnss_gate_reacquire`` s it lets fixes in again."""
+        everything for ``gnss_gate_reacquire`` s it lets fixes in again. Every fix's
+        normalized innovation (NIS) joins the sensor's statistics, gated or not."""
         threshold = sensor.pose_rejection_threshold
         state = self.kf.state
-        if not math.isfinite(threshold) or state is None or state.pose_covariance is None:
+        if state is None:
             return True
+        pose_cov = state.pose_covariance
+        if pose_cov is None and not math.isfinite(threshold):
+            return True  # (no statistics without a running covariance and no gate)
+        if pose_cov is None:
+            # No running covariance (batch keeps none online): the newest keyframe's
+            # marginal from the online solver, one call a fix it gates.
+            try:
+                c = self.backend.covariance(X(self.kf.index))
+            except (RuntimeError, IndexError):
+                c = None
+            if c is None:
+                if math.isfinite(threshold):
+                    self._count(sensor.name, "not gated: no covariance")
+                return True
+            pose_cov = pose_covariance_to_ros(self.kf.pose, c)
         self._advance(t)
         pred = self._predict_pose(t)
         innovation = pos - (pred.translation() + pred.rotation().matrix() @ arm)
-        s = state.pose_covariance[:3, :3] + cov
-        passed = float(innovation @ np.linalg.solve(s, innovation)) <= threshold**2
+        s = pose_cov[:3, :3] + cov
+        nis = float(innovation @ np.linalg.solve(s, innovation))
+        self.innovations.setdefault(sensor.name, NisStats(int(np.sum(
+            np.diag(cov) < F.BIG_VARIANCE)))).add(nis)
+        if not math.isfinite(threshold):
+            return True
+        passed = nis <= threshold**2
         since = self._gate_rejecting_since.get(sensor.name)
         if passed:
             self._gate_rejecting_since.pop(sensor.name, None)
@@ -742,10 +833,17 @@ class GraphSmoother:
             sig = np.array([0.5] * 3 + [5.0] * 3) * max(t - prev.t, 0.01)
             batch.factors.append(("link", gtsam.BetweenFactorPose3(
                 X(prev.index), X(i), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)), i))
+        self._extend_alignments(prev, kf, batch)
         for name, (ot, rot, cov, mask) in self._orientation.items():
             if t - ot <= max(self.cfg.keyframe_period, 0.2):
-                batch.factors.append(("orientation", F.rotation_prior(
-                    X(i), rot, cov, mask, pose.rotation()), i))
+                j = self.aligned.get(name)
+                if j is None:
+                    batch.factors.append(("orientation", F.rotation_prior(
+                        X(i), rot, cov, mask, pose.rotation()), i))
+                else:
+                    self._start_alignment(j, kf, batch, gtsam.Pose3(rot, np.zeros(3)))
+                    batch.factors.append(("aligned orientation", self._aligned_factor(
+                        j, kf, gtsam.Pose3(rot, np.zeros(3)), cov, mask), i))
                 self._count(name, "orientation prior")
         if self.config.two_d_mode:
             batch.factors.append(("planar", F.planar_prior(
@@ -762,6 +860,93 @@ class GraphSmoother:
         for integ in self.ackermanns.values():
             integ.reset()
         return self.kf.state
+
+    # ------------------------------------------------------------------ alignment
+
+    def _start_alignment(self, j: int, kf: Keyframe, batch: _Batch,
+                         measured: gtsam.Pose3) -> None:
+        """Source j's first measurement: its alignment A(j, i) starts here, where the
+        estimate puts it (A = X measured^-1, yaw and position only), with its prior."""
+        if j in kf.alignment:
+            return
+        src = self._aligned_sensors[j]
+        a = kf.pose.compose(measured.inverse())
+        offset = a.rotation().yaw() if src.yaw_offset is None else src.yaw_offset
+        yaw_sigma = self.cfg.init_alignment_yaw_sigma if src.yaw_offset is None \
+            else src.yaw_offset_sigma
+        moves = _fuses_any(src, ("x", "y"))
+        value = gtsam.Pose3(gtsam.Rot3.Rz(offset), np.asarray(a.translation()) * [1, 1, 0]
+                            if moves else np.zeros(3))
+        kf.alignment[j] = value
+        batch.values.insert(A(j, kf.index), pose3=value)
+        batch.stamps[A(j, kf.index)] = kf.t
+        tight = self.cfg.alignment_fixed_sigma
+        free = self.cfg.init_alignment_position_sigma if moves else tight
+        sig = np.array([tight, tight, yaw_sigma, free, free, tight])
+        batch.factors.append(("alignment prior", gtsam.PriorFactorPose3(
+            A(j, kf.index), value, gtsam.noiseModel.Diagonal.Sigmas(sig)), kf.index))
+
+    def _extend_alignments(self, prev: Keyframe, kf: Keyframe, batch: _Batch) -> None:
+        """Every started alignment goes on to the new keyframe: a random walk in yaw (and in
+        position for a source that measures one), nothing else."""
+        dt = max(kf.t - prev.t, 1e-3)
+        tight = self.cfg.alignment_fixed_sigma
+        for j, a in prev.alignment.items():
+            src = self._aligned_sensors[j]
+            kf.alignment[j] = a
+            batch.values.insert(A(j, kf.index), pose3=a)
+            batch.stamps[A(j, kf.index)] = kf.t
+            yaw = max(src.yaw_offset_random_walk * math.sqrt(dt), tight)
+            pos = max(src.position_offset_random_walk * math.sqrt(dt), tight) \
+                if _fuses_any(src, ("x", "y")) else tight
+            sig = np.array([tight, tight, yaw, pos, pos, tight])
+            batch.factors.append(("alignment", gtsam.BetweenFactorPose3(
+                A(j, prev.index), A(j, kf.index), gtsam.Pose3(),
+                gtsam.noiseModel.Diagonal.Sigmas(sig)), kf.index))
+
+    def _aligned_factor(self, j: int, kf: Keyframe, measured: gtsam.Pose3, cov_rpy: np.ndarray,
+                        rot_mask: tuple, cov_xyz: np.ndarray | None = None,
+                        pos_mask: tuple = (False, False, False)) -> gtsam.NonlinearFactor:
+        guess = kf.alignment[j].inverse().compose(kf.pose)
+        return F.aligned_pose_factor(A(j, kf.index), X(kf.index), measured, cov_rpy, rot_mask,
+                                     cov_xyz, pos_mask, guess)
+
+    def _smoothed_alignment(self, values: gtsam.Values | None) -> None:
+        """The smoothed offsets (isam2, batch), one per ``alignment_record_period``."""
+        if values is None or not self.aligned:
+            return
+        for j in self._aligned_sensors:
+            rows: list[tuple[float, float]] = []
+            for kf in self.keyframes:
+                if kf is None or not values.exists(A(j, kf.index)):
+                    continue
+                if not rows or kf.t - rows[-1][0] >= self.cfg.alignment_record_period:
+                    rows.append((kf.t, math.degrees(values.atPose3(A(j, kf.index))
+                                                    .rotation().yaw())))
+            self.alignment_smoothed[j] = rows
+
+    def alignment_summary(self) -> dict[str, Any]:
+        """Each aligned source's offset to ENU: the newest estimate and its sigma (deg, m),
+        and its history (t, yaw offset deg, sigma deg) as estimated online."""
+        out = {}
+        for name, j in self.aligned.items():
+            hist = self.alignment_history[j]
+            entry: dict[str, Any] = {"sensor": name, "estimated": bool(hist)}
+            if hist:
+                entry.update(yaw_offset_deg=hist[-1][1], yaw_offset_sigma_deg=hist[-1][2],
+                             history=[list(h) for h in hist])
+                if self.alignment_smoothed.get(j):
+                    entry["smoothed"] = [list(h) for h in self.alignment_smoothed[j]]
+                if self.kf is not None and j in self.kf.alignment and _fuses_any(
+                        self.sensors[name], ("x", "y")):
+                    entry["position_offset_m"] = list(np.asarray(
+                        self.kf.alignment[j].translation()))
+            out[name] = entry
+        if self.track is not None:
+            out["start-up heading"] = {"from": "GNSS track", "yaw_deg": math.degrees(
+                self.track.yaw), "sigma_deg": math.degrees(self.track.yaw_sigma),
+                "fixes_used": self.track.inliers, "fixes_left_out": self.track.outliers}
+        return out
 
     # ------------------------------------------------------------------ solver
 
@@ -822,6 +1007,17 @@ class GraphSmoother:
             if self.imu is not None and self.cfg.velocity_bias_covariances:
                 kf.covariances["v"] = self.backend.covariance(V(i))
                 kf.covariances["b"] = self.backend.covariance(B(i))
+        for j in kf.alignment:
+            hist = self.alignment_history[j]
+            # Read once a period: a new keyframe's alignment starts from the last one read
+            # (a first guess; the solver keeps its own), and each read walks the tree.
+            if not hist or kf.t - hist[-1][0] >= self.cfg.alignment_record_period:
+                kf.alignment[j] = self.backend.pose(A(j, i))
+                # Its marginal once a period (one more call; the history is for people).
+                cov = self.backend.covariance(A(j, i)) if self.cfg.covariances else None
+                kf.covariances[f"a{j}"] = cov
+                sigma = math.degrees(math.sqrt(cov[2, 2])) if cov is not None else math.nan
+                hist.append((kf.t, math.degrees(kf.alignment[j].rotation().yaw()), sigma))
         self._accept(batch, kf)
 
     def _accept(self, batch: _Batch, kf: Keyframe) -> None:
@@ -854,6 +1050,9 @@ class GraphSmoother:
             values.insert(V(kf.index), vector=kf.velocity)
             values.insert(B(kf.index), constant_bias=kf.bias)
             stamps.update({V(kf.index): kf.t, B(kf.index): kf.t})
+        for j, a in kf.alignment.items():
+            values.insert(A(j, kf.index), pose3=a)
+            stamps[A(j, kf.index)] = kf.t
 
     def _retire(self, kf: Keyframe) -> None:
         """``kf`` has left the window: drop what only the window needed, its factors
@@ -925,6 +1124,13 @@ class GraphSmoother:
                                                  + [self.cfg.init_gyro_bias_sigma**2] * 3))
             out.append(gtsam.PriorFactorVector(V(kf.index), kf.velocity, F.gaussian(cv)))
             out.append(gtsam.PriorFactorConstantBias(B(kf.index), kf.bias, F.gaussian(cb)))
+        for j, a in kf.alignment.items():
+            ca = kf.covariances.get(f"a{j}")
+            if ca is None:
+                ca = np.diag([self.cfg.alignment_fixed_sigma**2] * 2
+                             + [self.cfg.init_alignment_yaw_sigma**2]
+                             + [self.cfg.init_alignment_position_sigma**2] * 3)
+            out.append(gtsam.PriorFactorPose3(A(j, kf.index), a, F.gaussian(ca * scale)))
         return out
 
     def _window_graph(self):

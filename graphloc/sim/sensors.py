@@ -123,6 +123,9 @@ class ImuSpec(SensorSpec):
     gyro_bias: Vec3 = (0.0, 0.0, 0.0)  # rad/s
     orientation: bool = False  # also report the IMU's orientation (an AHRS)
     orientation_stddev_deg: Vec3 = (0.5, 0.5, 2.0)  # roll, pitch, yaw noise
+    # The AHRS's heading reference is not ENU (a magnetometer's, its own start-up's): it
+    # reports the true yaw minus this, so ENU yaw = reported yaw + offset.
+    orientation_yaw_offset_deg: float = 0.0
     gravity: float = 9.80665
 
 
@@ -364,7 +367,7 @@ def simulate_imu(truth: Truth, spec: ImuSpec, rng: np.random.Generator) -> ImuDa
     accel = force_true[idx] + accel_bias + rng.standard_normal((n, 3)) * accel_sd
     orientation = orientation_cov = None
     if spec.orientation:
-        yaw = truth.yaw[idx]
+        yaw = truth.yaw[idx] - math.radians(spec.orientation_yaw_offset_deg)
         q_wb = np.column_stack([0.0 * yaw, 0.0 * yaw, np.sin(yaw / 2), np.cos(yaw / 2)])
         q_bi = matrix_to_quat(spec.mount.rotation)
         sd = np.radians(spec.orientation_stddev_deg)

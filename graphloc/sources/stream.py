@@ -88,6 +88,14 @@ GROUPS: dict[type, tuple[tuple[str, tuple[str, ...], str], ...]] = {
 }
 
 
+# The state fields (robot_localization's 15, by index) each field group can feed: a group
+# the sensor fuses none of is repaired as usual but not reported (a twist-only odometry's
+# all-zero pose covariance is no finding).
+GROUP_FIELDS = {"orientation": range(3, 6), "angular_velocity": range(9, 12),
+                "linear_acceleration": range(12, 15), "pose": range(0, 6),
+                "twist": range(6, 12), "accel": range(12, 15)}
+
+
 class Source(Protocol):
     """What the Stream reads: measurements in the log's storage order, plus its index facts."""
 
@@ -221,8 +229,11 @@ def _finite(*values: object) -> bool:
     return all(v is not None and bool(np.isfinite(v).all()) for v in values)
 
 
-def validate(m: Measurement, findings: list[str]) -> Measurement | None:
+def validate(m: Measurement, findings: list[str],
+             fuse: tuple[bool, ...] | None = None) -> Measurement | None:
     """Field groups checked one by one (see the module doc); None if nothing usable is left.
+    ``fuse``: the sensor's 15-field mask; findings in groups it does not fuse are not
+    reported (the group is still checked and repaired).
 
     GNSS position in ENU is not filled here (the Stream knows the datum)."""
     if isinstance(m, Gnss):
@@ -253,7 +264,8 @@ def validate(m: Measurement, findings: list[str]) -> Measurement | None:
         if not ok:
             findings.append(f"nan_{group}")
         else:
-            cov = _repair_covariance(cov, findings)
+            fused = fuse is None or any(fuse[i] for i in GROUP_FIELDS[group])
+            cov = _repair_covariance(cov, findings if fused else [])
             ok = cov is not None
         if ok and "orientation" in values:
             q = np.asarray(m.orientation, dtype=float)  # type: ignore[union-attr]
@@ -295,7 +307,7 @@ class MessageChecks:
             self.report.drop(m.sensor, "no_fix")
             return None
         findings: list[str] = []
-        out = validate(_override(m, sensor), findings)
+        out = validate(_override(m, sensor), findings, sensor.fuse)
         for f in findings:
             self.report.issue(m.sensor, f)
         if out is None:

@@ -50,7 +50,8 @@ def _steps(n: int, skip_links: bool, landmark: bool):
 
 @pytest.mark.parametrize("skip_links,landmark", [(False, False), (True, False), (True, True)])
 def test_fixed_lag_matches_gtsam_smoother(skip_links, landmark):
-    cfg = GraphConfig(lag=1.0)
+    # (Its landmarks are no key of graphloc's: one relinearization threshold for all.)
+    cfg = GraphConfig(lag=1.0, relinearize_translation_threshold=None)
     ours = FixedLag(cfg)
     params = isam2_params(cfg)
     params.findUnusedFactorSlots = True

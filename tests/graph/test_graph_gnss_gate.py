@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
@@ -18,7 +19,10 @@ from graphloc.sources import open_stream
 GATE = 4.6  # sqrt of chi-square(3 dof) at 0.9999
 
 
-def test_gnss_jump_rejected_by_the_gate(tmp_path):
+@pytest.mark.parametrize("backend", ["isam2", "batch"])
+def test_gnss_jump_rejected_by_the_gate(tmp_path, backend):
+    """Every backend gates: batch keeps no running covariance, and asks its online solver
+    for the newest keyframe's marginal when a fix is to be gated."""
     sim = simulate("04_gnss_odometry_long", tmp_path / "run", seed=2, duration=60.0)
     config = load_config(sim.config)
     gated = [s.model_copy(update={"pose_rejection_threshold": GATE}) if s.kind == "gnss"
@@ -34,13 +38,13 @@ def test_gnss_jump_rejected_by_the_gate(tmp_path):
     after = truth.slice(truth.t >= t0 + 30.0)
     errors, summaries = {}, {}
     for label, ms in (("clean", clean), ("jumped", jumped)):
-        est = make_estimator("isam2", config, stream.frames)
+        est = make_estimator(backend, config, stream.frames)
         for m in ms:
             est.process(m)
         errors[label] = evaluate(est.finish(), after).ate["rmse"]
         summaries[label] = est.summary()
-    print(f"\nisam2 after a 100 m jump of {n_jumped} fixes: {errors['jumped']:.3f} m, clean run "
-          f"{errors['clean']:.3f} m")
+    print(f"\n{backend} after a 100 m jump of {n_jumped} fixes: {errors['jumped']:.3f} m, "
+          f"clean run {errors['clean']:.3f} m")
     gnss = next(s.name for s in config.sensors if s.kind == "gnss")
     assert summaries["jumped"]["sensors"][gnss].get("rejected by gate", 0) >= n_jumped
     assert summaries["clean"]["sensors"][gnss].get("rejected by gate", 0) <= 2  # inliers pass

@@ -70,19 +70,63 @@ def test_final_position_matches_robot_localization(runs, backend):
     assert r.online.t[-1] >= r.smoothed.t[-1]
 
 
-def test_with_gnss_rmse():
-    config = with_graph(load_config(Path(__file__).resolve().parents[2] / "config" /
-                                    "husky.yaml"), **FAST)
+GAPS = ((60.0, 90.0), (200.0, 230.0), (300.0, 330.0))  # s after the first message
+
+
+def _gnss_minus_imu_yaw(stream, ms, t0):
+    """Independent of the smoother: per 50 s stretch, the median of the fixes' direction of
+    travel (over 2 s, where the robot moves >= 1 m) minus the IMU's yaw of base_link (through
+    the mount), in degrees."""
+    from graphloc.frames import quat_to_matrix
+    from graphloc.measurements import Gnss, Imu
+
+    r_bi = stream.frames.lookup("base_link", "imu_link").rotation
+    imu_t = np.array([m.t for m in ms if isinstance(m, Imu)])
+    yaw = np.unwrap([np.arctan2(*(lambda r: (r[1, 0], r[0, 0]))(
+        quat_to_matrix(m.orientation) @ r_bi.T)) for m in ms if isinstance(m, Imu)])
+    fixes = np.array([(m.t, *m.position[:2]) for m in ms if isinstance(m, Gnss)])
+    rows = []
+    for k in range(len(fixes)):
+        j = np.searchsorted(fixes[:, 0], fixes[k, 0] + 2.0)
+        if j < len(fixes) and np.linalg.norm(fixes[j, 1:] - fixes[k, 1:]) > 1.0:
+            d = fixes[j, 1:] - fixes[k, 1:]
+            tm = 0.5 * (fixes[k, 0] + fixes[j, 0])
+            diff = np.arctan2(d[1], d[0]) - np.interp(tm, imu_t, yaw)
+            rows.append((tm - t0, np.degrees((diff + np.pi) % (2 * np.pi) - np.pi)))
+    rows = np.array(rows)
+    return {a: float(np.median(rows[(rows[:, 0] >= a) & (rows[:, 0] < a + 50), 1]))
+            for a in range(0, 350, 50)}
+
+
+def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
+    """config/husky.yaml as a user has it (robot_localization's file plus /fix): the IMU's
+    yaw reference is 90-130 deg from ENU and wanders; the smoother estimates the offset
+    and bridges three 30 s GNSS gaps. Before the alignment: 13.6 m smoothed against the
+    fused fixes, 36.5 m against the withheld ones."""
+    config = load_config(Path(__file__).resolve().parents[2] / "config" / "husky.yaml")
     stream = open_stream(BAG, config)
-    r = run(GraphSmoother(config, stream.frames, "isam2"), stream)
-    online, n = rmse_against(r.online, r.fixes, dims=2)
-    smoothed, _ = rmse_against(r.smoothed, r.fixes, dims=2)
-    distance = np.linalg.norm(r.smoothed.position[-1] - r.smoothed.position[0])
-    print(f"\nhusky + /fix (isam2): horizontal RMSE against {n} fixes: online {online:.2f} m, "
-          f"smoothed {smoothed:.2f} m; final position {np.round(r.smoothed.position[-1], 2)}")
-    assert n > 900
-    assert r.smoother.summary()["factors"]["gnss"] > 900
-    # SBAS fixes (sigma 0.9 m) against a heading held by the IMU's magnetometer at 2 degrees:
-    # about 6 m here; a magnetic-vs-true-north offset is the likely cause (see the report).
-    assert smoothed < 10.0
-    assert distance > 10.0
+    ms = list(stream)
+    t0 = ms[0].t
+    r = run(GraphSmoother(config, stream.frames, "isam2"), ms,
+            withhold=lambda f: any(a <= f.t - t0 < b for a, b in GAPS))
+    fused_online, n = rmse_against(r.online, r.fixes, dims=2)
+    fused, _ = rmse_against(r.smoothed, r.fixes, dims=2)
+    gap_online, m = rmse_against(r.online, r.withheld, dims=2)
+    gap, _ = rmse_against(r.smoothed, r.withheld, dims=2)
+    summary = r.smoother.summary()
+    offset = summary["alignment"]["imu0"]
+    smoothed = np.array(offset["smoothed"])
+    track = _gnss_minus_imu_yaw(stream, ms, t0)
+    est = {a: float(np.median(smoothed[(smoothed[:, 0] - t0 >= a)
+                                       & (smoothed[:, 0] - t0 < a + 50), 1])) for a in track}
+    print(f"\nhusky + /fix, isam2, GNSS withheld {GAPS}: against {m} withheld fixes online "
+          f"{gap_online:.2f} m, smoothed {gap:.2f} m; against {n} fused online "
+          f"{fused_online:.2f} m, smoothed {fused:.2f} m")
+    print("IMU yaw offset per 50 s (smoothed | GNSS track - IMU yaw), deg: " + ", ".join(
+        f"{a}: {est[a]:.1f} | {track[a]:.1f}" for a in track))
+    assert n > 700 and m > 200
+    assert gap < 2.5 and fused < 2.0 and gap_online < 5.0
+    # The offset follows the reference's drift: ~125 deg early, ~95 deg late.
+    assert np.median([est[a] for a in (0, 50, 100, 150)]) > 115.0
+    assert np.median([est[a] for a in (200, 250, 300)]) < 105.0
+    assert np.median([abs(est[a] - track[a]) for a in track]) < 5.0

@@ -128,6 +128,16 @@ def test_covariance_repairs():
                                       "covariance_symmetrized": 1, "covariance_not_psd": 1}
 
 
+def test_a_group_the_sensor_does_not_fuse_is_repaired_without_a_finding():
+    # The default odometry sensor fuses the twist only: its all-zero pose covariance is
+    # what a twist-only driver sends, not a fault (the husky's wheel odometry does it).
+    zero = np.zeros((6, 6))
+    s, out = stream_of([make_odom(1.0, pose_covariance=zero),
+                        make_odom(1.1, twist_covariance=zero)])
+    assert len(out) == 2 and out[0].pose_covariance is not None
+    assert s.report["wheel"].issues == {"covariance_floored": 1}  # the fused twist's only
+
+
 def test_zero_quaternion_is_no_orientation_and_others_are_normalized():
     s, out = stream_of([make_imu(1.0, orientation=np.zeros(4)),
                         make_imu(1.1, orientation=np.array([0, 0, 0, 2.0]))])

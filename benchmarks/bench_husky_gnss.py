@@ -1,0 +1,127 @@
+"""Real GNSS on a real robot: husky_bag1 with /fix (config/husky.yaml), every estimator.
+
+Accuracy: horizontal RMSE (and p95) of the online and smoothed estimates, interpolated at
+the fixes' stamps, against the fixes the estimator did not see and against those it fused,
+in two experiments: GNSS withheld over 60-90, 200-230 and 300-330 s, and every other fix
+withheld. Speed: the real-time factor (log seconds per estimator second) and the p99
+keyframe update, beside the time to read the stream (the reference timed in the same run).
+The IMU's estimated heading offset (smoothed, per 50 s) is printed for isam2.
+
+    .venv/bin/python benchmarks/bench_husky_gnss.py [--estimators ekf,isam2,fixed_lag,batch]
+
+Prints tables and writes benchmarks/results/husky_gnss.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from graphloc.config import load_config
+from graphloc.estimator import make_estimator
+from graphloc.measurements import Gnss
+from graphloc.sources import open_stream
+
+ROOT = Path(__file__).resolve().parents[1]
+BAG = ROOT.parent / "shared" / "data" / "robot_localization" / "husky_bag1.bag"
+GAPS = ((60.0, 90.0), (200.0, 230.0), (300.0, 330.0))
+
+
+def rmse(t: np.ndarray, xy: np.ndarray, fixes: list[Gnss]) -> tuple[float, float]:
+    ft = np.array([f.t for f in fixes])
+    fp = np.array([f.position[:2] for f in fixes])
+    inside = (ft >= t[0]) & (ft <= t[-1])
+    est = np.stack([np.interp(ft[inside], t, xy[:, k]) for k in range(2)], 1)
+    e = np.linalg.norm(est - fp[inside], axis=1)
+    return float(np.sqrt(np.mean(e**2))), float(np.percentile(e, 95))
+
+
+def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: float) -> dict:
+    est = make_estimator(name, config, frames)
+    online = []
+    start = time.perf_counter()
+    for m in ms:
+        s = est.process(m)
+        if s is not None:
+            online.append((s.t, s.position[0], s.position[1]))
+    smoothed = est.finish()
+    wall = time.perf_counter() - start
+    on = np.array(online)
+    row = {"wall_s": wall, "real_time_factor": log_seconds / wall,
+           "online_withheld": rmse(on[:, 0], on[:, 1:], withheld),
+           "online_fused": rmse(on[:, 0], on[:, 1:], fused)}
+    if name != "ekf" and len(smoothed):
+        row["smoothed_withheld"] = rmse(smoothed.t, smoothed.position, withheld)
+        row["smoothed_fused"] = rmse(smoothed.t, smoothed.position, fused)
+    summary = est.summary()
+    if "update_ms_p99" in summary:
+        row["update_ms_p50"], row["update_ms_p99"] = (summary["update_ms_p50"],
+                                                      summary["update_ms_p99"])
+    row["gnss"] = summary["sensors"].get("gps")
+    if summary.get("alignment"):
+        row["alignment"] = summary["alignment"]
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--estimators", default="ekf,isam2,fixed_lag,batch")
+    args = ap.parse_args()
+    config = load_config(ROOT / "config" / "husky.yaml")
+    results: dict = {"machine": platform.machine(), "cpus": os.cpu_count(),
+                     "load_avg": os.getloadavg()}
+    start = time.perf_counter()
+    stream = open_stream(BAG, config, drops=[f"gps:{a:g}-{b:g}" for a, b in GAPS])
+    gap_ms = list(stream)
+    read_s = time.perf_counter() - start
+    log_seconds = gap_ms[-1].t - gap_ms[0].t
+    results["read_stream_s"] = read_s
+    gap_withheld = [m for m in stream.withheld if isinstance(m, Gnss)]
+    every = list(open_stream(BAG, config))
+    fixes = [m for m in every if isinstance(m, Gnss)]
+    odd = {id(m) for m in fixes[1::2]}
+    experiments = {
+        "gaps": (gap_ms, gap_withheld, [m for m in gap_ms if isinstance(m, Gnss)]),
+        "every_other_fix": ([m for m in every if id(m) not in odd],
+                            [m for m in fixes if id(m) in odd],
+                            [m for m in fixes if id(m) not in odd]),
+    }
+    for label, (ms, withheld, fused) in experiments.items():
+        print(f"\nhusky_bag1 + /fix, {label}: {len(withheld)} fixes withheld, {len(fused)} "
+              f"fused; reading the stream {read_s:.2f} s")
+        print(f"{'estimator':10} {'online/withheld':>16} {'online/fused':>13} "
+              f"{'smoothed/withheld':>18} {'smoothed/fused':>15} {'x real time':>12} "
+              f"{'/ read':>7} {'p99 ms':>7}")
+        results[label] = {}
+        for name in args.estimators.split(","):
+            row = experiment(name, config, stream.frames, ms, withheld, fused, log_seconds)
+            results[label][name] = row
+
+            def f(key: str, r=row) -> str:
+                return f"{r[key][0]:.2f} ({r[key][1]:.1f})" if key in r else "-"
+
+            print(f"{name:10} {f('online_withheld'):>16} {f('online_fused'):>13} "
+                  f"{f('smoothed_withheld'):>18} {f('smoothed_fused'):>15} "
+                  f"{row['real_time_factor']:12.1f} {row['wall_s'] / read_s:7.1f} "
+                  f"{row.get('update_ms_p99', float('nan')):7.1f}", flush=True)
+    iso = results["gaps"].get("isam2", {}).get("alignment", {}).get("imu0", {})
+    if iso.get("smoothed"):
+        sm = np.array(iso["smoothed"])
+        t0 = gap_ms[0].t
+        rel = sm[:, 0] - t0
+        medians = [np.median(sm[(rel >= a) & (rel < a + 50), 1]) for a in range(0, 400, 50)]
+        print("\nisam2: the IMU's yaw offset to ENU, smoothed, median per 50 s (deg): "
+              + ", ".join(f"{50 * k}-{50 * k + 50}: {v:.1f}" for k, v in enumerate(medians)))
+    out = ROOT / "benchmarks" / "results" / "husky_gnss.json"
+    out.write_text(json.dumps(results, indent=1, default=float))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,151 @@
+"""Heading from GNSS motion, and the yaw offset of a heading source's reference to ENU.
+
+A GNSS receiver measures where the antenna is, not where the vehicle points; an IMU's (or
+a pose source's) yaw is referenced to whatever its maker chose (magnetic north, its own
+start-up heading, an odometry frame), often not ENU, and a magnetometer's reference wanders
+near steel and motors. Both estimator families align such a source to the world (ENU,
+when a GNSS receiver defines it) with an estimated offset, ENU yaw = source yaw + offset,
+observed through the direction of travel that the fixes trace:
+
+- ``track_heading``: the direction of travel from a consistent set of recent fixes. Fixes
+  that do not fit a smooth path (a first fix 20 m off, a jump) are left out, so one bad
+  fix cannot fix the start-up heading. A car drives forwards along its x axis (base_link
+  at the rear axle, or a skid-steer's centre, does not slide sideways); the caller says
+  when it reverses.
+- ``OffsetFilter``: a scalar Kalman filter of one offset as a random walk (the EKF's way
+  of carrying it beside its 15 states; the graph has a variable per keyframe instead).
+
+navsat_transform's parameters give the prior: ``magnetic_declination_radians`` and
+``yaw_offset`` (ENU yaw = IMU yaw + declination + yaw_offset).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def wrap(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Track:
+    """The direction of travel at ``t``, from the fixes that fit one smooth path."""
+
+    t: float
+    yaw: float  # rad, ENU, the antenna's direction of travel
+    yaw_sigma: float  # rad
+    velocity: np.ndarray  # m/s, ENU (horizontal; z 0)
+    position: np.ndarray  # m, ENU: the path at t (the newest fix, smoothed)
+    inliers: int
+    outliers: int
+
+
+def track_heading(fixes: Sequence[tuple[float, np.ndarray, float]], baseline: float,
+                  window: float = 10.0, outlier_sigmas: float = 4.0) -> Track | None:
+    """The direction of travel at the newest fix, from ``fixes`` (t, ENU position, horizontal
+    sigma m), or None while they do not show it.
+
+    The newest fixes that span twice the baseline (at most ``window`` s of them) are fitted
+    with a smooth path (position, velocity and acceleration in each horizontal axis: a turn
+    is not a straight line) by least squares, refitted without the worst fix while it lies
+    more than ``outlier_sigmas`` sigmas (and 1 m) off. The heading counts when the newest
+    fix is an inlier, the inliers span at least ``baseline`` metres, and at least three fit
+    (a first fix 20 m off makes three inconsistent: the next one tells which is off).
+    Its sigma is the fitted velocity's, scaled up when the fixes scatter about the path more
+    than their sigmas say (a path the fit does not follow, not only noise)."""
+    if len(fixes) < 3:
+        return None
+    t_new, p_new = fixes[-1][0], fixes[-1][1]
+    recent = []
+    for f in reversed(fixes):
+        if f[0] < t_new - window:
+            break
+        recent.append(f)
+        if len(recent) >= 6 and np.linalg.norm(f[1][:2] - p_new[:2]) >= 2.0 * baseline:
+            break
+    recent.reverse()
+    if len(recent) < 3:
+        return None
+    t = np.array([f[0] for f in recent]) - t_new
+    p = np.array([f[1][:2] for f in recent], dtype=float)
+    sig = np.maximum(np.array([f[2] for f in recent], dtype=float), 0.05)
+    keep = np.ones(len(t), dtype=bool)
+    while keep.sum() >= 3:
+        order = 2 if keep.sum() >= 5 else 1
+        a = np.vander(t[keep], order + 1, increasing=True) / sig[keep, None]
+        coef, *_ = np.linalg.lstsq(a, p[keep] / sig[keep, None], rcond=None)
+        full = np.vander(t, order + 1, increasing=True) @ coef
+        res = np.linalg.norm(full - p, axis=1)
+        bad = np.where(keep, res / np.maximum(outlier_sigmas * sig, 1.0), 0.0)
+        worst = int(np.argmax(bad))
+        if bad[worst] <= 1.0:
+            break
+        keep[worst] = False
+    else:
+        return None
+    if not keep[-1]:
+        return None  # the newest fix is the odd one out: wait for the next
+    inl = np.flatnonzero(keep)
+    span = float(np.linalg.norm(p[inl[-1]] - p[inl[0]]))
+    if span < baseline:
+        return None
+    v = coef[1]
+    speed = float(np.linalg.norm(v))
+    # The velocity's sigma from the fit's covariance (the fixes' sigma as given), times the
+    # residuals' excess over those sigmas.
+    info = a.T @ a
+    dof = max(2 * (int(keep.sum()) - (order + 1)), 1)
+    chi2 = float(np.sum((res[keep] / sig[keep]) ** 2))
+    cov_v = float(np.linalg.inv(info)[1, 1]) * max(1.0, chi2 / dof)
+    yaw_sigma = min(math.sqrt(cov_v) / max(speed, 1e-3), math.pi)
+    return Track(float(t_new), math.atan2(v[1], v[0]), yaw_sigma,
+                 np.array([v[0], v[1], 0.0]), np.array([*coef[0], fixes[-1][1][2]]),
+                 int(keep.sum()), int((~keep).sum()))
+
+
+@dataclass
+class OffsetFilter:
+    """One yaw offset (rad) as a random walk, estimated from direct observations of it."""
+
+    random_walk: float  # rad/sqrt(s)
+    mean: float | None = None  # None: unknown until the first observation
+    variance: float = math.inf
+    t: float | None = None
+    updates: int = 0
+    rejected: int = 0
+
+    @classmethod
+    def with_prior(cls, random_walk: float, prior: float | None, sigma: float) -> OffsetFilter:
+        if prior is None:
+            return cls(random_walk)
+        return cls(random_walk, wrap(prior), sigma * sigma)
+
+    def predict(self, t: float) -> None:
+        if self.t is not None and t > self.t and self.mean is not None:
+            self.variance += self.random_walk**2 * (t - self.t)
+        self.t = t if self.t is None else max(self.t, t)
+
+    def update(self, t: float, observed: float, variance: float, gate: float = 4.0) -> bool:
+        """Fuse an observation of the offset; False when it lies more than ``gate`` sigmas
+        off (a fix jump, a skid) and is left out."""
+        self.predict(t)
+        if self.mean is None:
+            self.mean, self.variance = wrap(observed), variance
+            self.updates += 1
+            return True
+        innovation = wrap(observed - self.mean)
+        s = self.variance + variance
+        if innovation * innovation > gate * gate * s:
+            self.rejected += 1
+            return False
+        k = self.variance / s
+        self.mean = wrap(self.mean + k * innovation)
+        self.variance *= 1.0 - k
+        self.updates += 1
+        return True

@@ -1,0 +1,101 @@
+"""The EKF's heading where a GNSS receiver makes the world ENU (graphloc's, not ekf_node's).
+
+robot_localization leaves this to navsat_transform: one yaw offset, fixed at start-up from
+the IMU and a magnetic declination the user looks up, and a filter that starts heading east
+with a 1e-9 variance when nothing says otherwise. Here, per aligned IMU, the offset of its
+yaw reference to ENU is a random walk (alignment.OffsetFilter) beside the 15 states,
+observed by the direction of travel that the fixes trace (alignment.track_heading) minus
+the IMU's yaw at that time, once the vehicle has moved ``heading_baseline`` since the last
+observation (overlapping tracks are not independent). The IMU's yaw is fused offset by the
+current estimate, its variance with the offset's added; until the offset is known its yaw
+is not fused (roll, pitch and rates are).
+
+Until something tells the heading (an aligned IMU with a prior offset, a pose or odometry
+yaw, or the first track), the filter's yaw is made up: the node publishes nothing and says
+so in the summary. The first track sets the yaw and its variance (correlations cleared).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from graphloc.alignment import OffsetFilter, Track, track_heading, wrap
+from graphloc.config import Config
+
+
+class HeadingAligner:
+    def __init__(self, config: Config, baseline: float):
+        self.baseline = baseline
+        gnss = [s for s in config.sensors if s.kind == "gnss"]
+        self.active = bool(gnss)
+        self.filters: dict[str, OffsetFilter] = {}
+        heading_sources = 0
+        for s in config.sensors:
+            if "yaw" not in s.fused or s.kind not in ("imu", "pose", "odometry") \
+                    or s.differential:
+                continue
+            if self.active and s.kind == "imu":
+                self.filters[s.name] = OffsetFilter.with_prior(
+                    s.yaw_offset_random_walk, s.yaw_offset, s.yaw_offset_sigma)
+                heading_sources += s.yaw_offset is not None
+            else:
+                heading_sources += 1
+        # Nothing to wait for without GNSS (the world is the odometry frame), or with a
+        # heading source whose reference is known.
+        self.heading_known = not self.active or heading_sources > 0
+        self.fixes: deque[tuple[float, np.ndarray, float]] = deque(maxlen=60)
+        self._last_used: np.ndarray | None = None
+        self.tracks = 0
+        self.history: dict[str, list[tuple[float, float, float]]] = {n: [] for n in self.filters}
+
+    def offset(self, name: str, t: float) -> tuple[float, float] | None:
+        f = self.filters[name]
+        f.predict(t)
+        return None if f.mean is None else (f.mean, f.variance)
+
+    def on_fix(self, t: float, position: np.ndarray, cov: np.ndarray, reversing: bool,
+               source_yaw: dict[str, tuple[float, float]],
+               lever_velocity: np.ndarray | None = None) -> Track | None:
+        """A fix: the track, when the vehicle has moved a baseline since the last one used;
+        each aligned IMU's offset observed with it (IMU yaw within 0.2 s of the track).
+        ``lever_velocity``: the antenna's world velocity relative to base_link's (w x arm,
+        turned into the world), taken off the track's: in a turn an antenna ahead of the
+        rear axle moves sideways too."""
+        self.fixes.append((t, np.asarray(position, float),
+                           math.sqrt(max(0.5 * (cov[0, 0] + cov[1, 1]), 1e-6))))
+        if self._last_used is not None and \
+                np.linalg.norm(position[:2] - self._last_used[:2]) < self.baseline:
+            return None
+        track = track_heading(list(self.fixes), self.baseline)
+        if track is None:
+            return None
+        self._last_used = np.asarray(position, float)
+        self.tracks += 1
+        v = track.velocity[:2] if lever_velocity is None else \
+            track.velocity[:2] - lever_velocity[:2]
+        yaw = math.atan2(v[1], v[0])
+        yaw = wrap(yaw + math.pi) if reversing else yaw
+        for name, f in self.filters.items():
+            seen = source_yaw.get(name)
+            if seen is None or abs(seen[0] - t) > 0.2:
+                continue
+            f.update(t, wrap(yaw - seen[1]), track.yaw_sigma**2)
+            self.history[name].append((t, math.degrees(f.mean), math.degrees(
+                math.sqrt(f.variance))))
+        return Track(track.t, yaw, track.yaw_sigma, track.velocity, track.position,
+                     track.inliers, track.outliers)
+
+    def summary(self) -> dict:
+        out = {}
+        for name, f in self.filters.items():
+            entry = {"sensor": name, "estimated": f.mean is not None, "observations": f.updates,
+                     "rejected": f.rejected}
+            if f.mean is not None:
+                entry.update(yaw_offset_deg=math.degrees(f.mean),
+                             yaw_offset_sigma_deg=math.degrees(math.sqrt(f.variance)),
+                             history=[list(h) for h in self.history[name]])
+            out[name] = entry
+        return out
