@@ -49,7 +49,21 @@ def print_comparison(result: Any, output: Path, out: Console) -> None:
             f"{run.real_time_factor:.0f}x", "" if p99 is None else f"{p99:.2f}",
         )
     out.print(table)
+    for name, run in result.runs.items():
+        print_estimator_notes(name, run.summary, out)
     out.print(f"report: {output / 'report.md'}")
+
+
+def print_estimator_notes(name: str, summary: dict, out: Console) -> None:
+    """What the estimator found out about its sensors: the heading offsets it estimated
+    and the warnings its innovations raised."""
+    est = summary.get("estimator_summary", {})
+    for sensor, a in est.get("alignment", {}).items():
+        if "yaw_offset_deg" in a:
+            out.print(f"{name}: {sensor}'s yaw reference is {a['yaw_offset_deg']:.1f} +/- "
+                      f"{a['yaw_offset_sigma_deg']:.1f} deg from ENU (estimated)")
+    for w in est.get("warnings", []):
+        out.print(f"[yellow]warning[/]: {name}: {w}")
 
 
 def print_batch(result: Any, out: Console) -> None:
@@ -93,5 +107,6 @@ def print_run(result: Any, out: Console) -> None:
         table.add_row("update p50 / p99 (ms)",
                       f"{t['update_latency_ms_p50']:.3f} / {t['update_latency_ms_p99']:.3f}")
     out.print(table)
+    print_estimator_notes(result.name, result.summary, out)
     for key, path in result.files.items():
         out.print(f"  {key:13s} {path}")
