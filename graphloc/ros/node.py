@@ -35,7 +35,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from graphloc.estimator import make_estimator
 from graphloc.frames import Transform
 from graphloc.ros import ensure_ros
 from graphloc.ros.convert import (
@@ -46,7 +45,7 @@ from graphloc.ros.convert import (
     transform_msg,
     world_transform,
 )
-from graphloc.ros.live import EstimatorFactory, LiveFilter
+from graphloc.ros.live import NODE_ESTIMATORS, EstimatorFactory, LiveFilter, live_filter_for
 from graphloc.ros.params import config_from_parameters
 
 ensure_ros()
@@ -61,13 +60,6 @@ except ImportError:  # pragma: no cover - exercised only without python3-diagnos
     DiagnosticArray = None
     from std_msgs.msg import String
 
-NODE_ESTIMATORS = ("ekf", "isam2", "fixed_lag")
-# Estimators that take a measurement older than one already fused the way ekf_node does
-# (a correction without prediction); the smoothers need stamp order, late ones are dropped.
-FUSES_LATE = ("ekf",)
-# Stamp order the smoothers need: hold a measurement this long (s of stamps) so that a
-# message arriving late (the husky IMU: 20-36 ms after its stamp) still comes in order.
-SMOOTHER_REORDER_WINDOW = 0.05
 DIAGNOSTICS_PERIOD = 1.0  # s of ROS time, as diagnostic_updater publishes
 
 
@@ -244,14 +236,7 @@ def run_node(
     if params.get("use_sim_time") and not rospy.get_param("/use_sim_time", False):
         rospy.logwarn(f"{rospy.get_name()}/use_sim_time is set, but ROS 1 reads the global "
                       "/use_sim_time: this node runs on the wall clock")
-    if factory is None:
-        def factory(cfg, frames):  # noqa: ANN001, ANN202
-            return make_estimator(estimator, cfg, frames)
-    late = "fuse" if estimator in FUSES_LATE else "drop"
-    if reorder_window is None:
-        reorder_window = 0.0 if late == "fuse" else SMOOTHER_REORDER_WINDOW
-    live = LiveFilter(config, factory, reorder_window=reorder_window, late=late,
-                      tf_wait=tf_wait)
+    live = live_filter_for(config, estimator, reorder_window, tf_wait, factory)
     node = GraphlocNode(live, estimator, publish_tf=publish_tf)
     rospy.loginfo(f"graphloc {estimator}: {len(config.sensors)} sensors "
                   f"({', '.join(s.topic for s in config.sensors)}), world frame "
