@@ -242,6 +242,17 @@ class LiveFilter:
         return {"n": int(len(lat)), "p50": float(np.percentile(lat, 50)),
                 "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
 
+    def summary(self, now_ros: float) -> dict[str, Any]:
+        """What a node's summary says of its filter: status(), the last published state
+        and the mean tick time."""
+        st = self.published
+        out = {**self.status(now_ros), "final": None if st is None else {
+            "t": st.t, "position": [float(v) for v in st.position],
+            "orientation": [float(v) for v in st.orientation]}}
+        if self.tick_times:
+            out["tick_ms_mean"] = 1e3 * sum(self.tick_times) / len(self.tick_times)
+        return out
+
     def status(self, now_ros: float) -> dict[str, Any]:
         """What the diagnostics topic shows: per sensor counts, timeouts, and latency."""
         sensors = {}

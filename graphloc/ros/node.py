@@ -187,21 +187,14 @@ class GraphlocNode:
         self.diag_pub.publish(arr)
 
     def summary(self) -> dict[str, Any]:
-        st = self.live.published
         now = rospy.get_rostime().to_sec()
-        out = {
+        return {
             "node": rospy.get_name(),
             "estimator": self.name,
             "ros_time": now,  # /clock's time under use_sim_time
             "sim_time": bool(rospy.get_param("/use_sim_time", False)),
-            **self.live.status(now),
-            "final": None if st is None else {
-                "t": st.t, "position": [float(v) for v in st.position],
-                "orientation": [float(v) for v in st.orientation]},
+            **self.live.summary(now),
         }
-        if self.live.tick_times:
-            out["tick_ms_mean"] = 1e3 * sum(self.live.tick_times) / len(self.live.tick_times)
-        return out
 
 
 def run_node(

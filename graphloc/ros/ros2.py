@@ -285,16 +285,10 @@ class Ros2Node:
         self.diag_pub.write(msg)
 
     def summary(self) -> dict[str, Any]:
-        st, now = self.live.published, self.clock.now()
-        out = {"node": self.args.fq_name, "estimator": self.name, "transport": "ros2",
-               "dds_config": self.dds_config, "ros_time": now, "sim_time": self.clock.sim,
-               **self.live.status(now), "alerts": dict(self.alerts),
-               "final": None if st is None else {
-                   "t": st.t, "position": [float(v) for v in st.position],
-                   "orientation": [float(v) for v in st.orientation]}}
-        if self.live.tick_times:
-            out["tick_ms_mean"] = 1e3 * sum(self.live.tick_times) / len(self.live.tick_times)
-        return out
+        now = self.clock.now()
+        return {"node": self.args.fq_name, "estimator": self.name, "transport": "ros2",
+                "dds_config": self.dds_config, "ros_time": now, "sim_time": self.clock.sim,
+                "alerts": dict(self.alerts), **self.live.summary(now)}
 
 
 def run_node2(

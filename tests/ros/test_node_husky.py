@@ -28,7 +28,10 @@ from graphloc.sources.rosbag import RosbagSource
 
 pytestmark = pytest.mark.ros
 HERE = Path(__file__).resolve().parent
-RATE = 8.0  # x real time: 395 s of bag in ~50 s; the EKF result holds from 1x to 10x
+# x real time: 395 s of bag in ~100 s. The EKF node's answer held from 1x to 10x on the
+# machine this was first measured on; on one 4x slower (2026-12-16: the EKF benchmark at
+# 109x against 428x) 8x put it 0.47-1.95 m from robot_localization's answer, run to run.
+RATE = 4.0
 SMOOTHER = "fixed_lag"  # iSAM2 runs at ~5x real time on one core, too slow for RATE
 
 
