@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import json
 import math
 import threading
 import time
@@ -295,3 +296,14 @@ def live_filter_for(config: Config, estimator: str, reorder_window: float | None
         reorder_window = 0.0 if late == "fuse" else SMOOTHER_REORDER_WINDOW
     return LiveFilter(config, factory, reorder_window=reorder_window, late=late,
                       tf_wait=tf_wait)
+
+
+def print_node_summary(estimator: str, summary: dict[str, Any]) -> dict[str, Any]:
+    """A node's last words on stdout (the tests read them): its latency and its summary
+    as one JSON line. Returns the summary."""
+    lat = summary["latency_ms"]
+    if lat["n"]:
+        print(f"graphloc node {estimator}: latency p50 {lat['p50']:.2f} ms, p99 "
+              f"{lat['p99']:.2f} ms over {lat['n']} measurements", flush=True)
+    print("GRAPHLOC_NODE_SUMMARY " + json.dumps(summary, default=str), flush=True)
+    return summary

@@ -45,7 +45,13 @@ from graphloc.ros.convert import (
     transform_msg,
     world_transform,
 )
-from graphloc.ros.live import NODE_ESTIMATORS, EstimatorFactory, LiveFilter, live_filter_for
+from graphloc.ros.live import (
+    NODE_ESTIMATORS,
+    EstimatorFactory,
+    LiveFilter,
+    live_filter_for,
+    print_node_summary,
+)
 from graphloc.ros.params import config_from_parameters
 
 ensure_ros()
@@ -236,13 +242,7 @@ def run_node(
                   f"{node.world}, {config.ekf.frequency:g} Hz, sim time "
                   f"{rospy.get_param('/use_sim_time', False)}")
     rospy.spin()
-    summary = node.summary()
-    lat = summary["latency_ms"]
-    if lat["n"]:
-        print(f"graphloc node {estimator}: latency p50 {lat['p50']:.2f} ms, p99 "
-              f"{lat['p99']:.2f} ms over {lat['n']} measurements", flush=True)
-    print("GRAPHLOC_NODE_SUMMARY " + json.dumps(summary, default=str), flush=True)
-    return summary
+    return print_node_summary(estimator, node.summary())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,7 +17,6 @@ transform reaches (no /tf_static: its messages are dropped as ``no_transform``).
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import signal
@@ -37,7 +36,7 @@ from graphloc.ros.convert import (
     world_transform,
 )
 from graphloc.ros.dds_types import dds_type, dds_type_name, deserialize, ros_type_name
-from graphloc.ros.live import NODE_ESTIMATORS, LiveFilter, live_filter_for
+from graphloc.ros.live import NODE_ESTIMATORS, LiveFilter, live_filter_for, print_node_summary
 from graphloc.ros.params import config_from_parameters
 from graphloc.ros.ros2_args import RosArgs, node_parameters, parse_ros_args
 from graphloc.ros.ros2_clock import RosClock, TfBuffer
@@ -332,13 +331,7 @@ def run_node2(
     reading.start()
     node.spin(stop)
     reading.join(1.0)
-    summary = node.summary()
-    lat = summary["latency_ms"]
-    if lat["n"]:
-        print(f"graphloc node {estimator}: latency p50 {lat['p50']:.2f} ms, p99 "
-              f"{lat['p99']:.2f} ms over {lat['n']} measurements", flush=True)
-    print("GRAPHLOC_NODE_SUMMARY " + json.dumps(summary, default=str), flush=True)
-    return summary
+    return print_node_summary(estimator, node.summary())
 
 
 def main(argv: list[str] | None = None) -> int:
