@@ -1,8 +1,10 @@
-"""Real-time factor of the EKF (log seconds / wall seconds), the filter alone.
+"""Real-time factor of the EKF and the UKF (log seconds / wall seconds), the filter alone.
 
-The stream is read into memory first and timed apart, so the figure is the EKF's cost, not
-the bag reader's. Run: ``.venv/bin/python benchmarks/bench_ekf.py``; writes
-benchmarks/results/ekf.json.
+The stream is read into memory first and timed apart, so the figure is the filter's cost,
+not the bag reader's. ekf, ekf_rts, ukf (robot_localization's letter, the default) and
+ukf_textbook (``ekf.ukf_letter: false``) run in turn on the same measurements in the same
+run, so ``ukf_time_ratio`` (UKF wall time / EKF wall time) holds on a loaded machine too.
+Run: ``.venv/bin/python benchmarks/bench_ekf.py``; writes benchmarks/results/ekf.json.
 """
 
 from __future__ import annotations
@@ -14,12 +16,24 @@ import time
 from pathlib import Path
 
 from graphloc.config import load_config
-from graphloc.ekf import Ekf
+from graphloc.ekf import Ekf, Ukf
 from graphloc.sources import open_stream
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / ".." / "shared" / "data" / "robot_localization"
 TARGET_RTF = 300.0
+TARGET_UKF_RTF = 100.0  # issue 17
+
+
+def _builders(config):
+    textbook = config.model_copy(update={"ekf": config.ekf.model_copy(
+        update={"ukf_letter": False})})
+    return {
+        "ekf": lambda frames: Ekf(config, frames),
+        "ekf_rts": lambda frames: Ekf(config, frames, rts=True),
+        "ukf": lambda frames: Ukf(config, frames),
+        "ukf_textbook": lambda frames: Ukf(textbook, frames),
+    }
 
 
 def bench(name: str, log: str | Path, config_path: Path, static: Path | None = None,
@@ -32,24 +46,29 @@ def bench(name: str, log: str | Path, config_path: Path, static: Path | None = N
     log_s = measurements[-1].t - measurements[0].t
     out: dict = {"log": str(log), "measurements": len(measurements), "log_seconds": log_s,
                  "read_seconds": read_s}
-    for rts in (False, True):
+    for key, build in _builders(config).items():
         walls, cpus = [], []
         for _ in range(repeats):  # best of a few: other processes share the machine
-            ekf = Ekf(config, stream.frames, rts=rts)
+            est = build(stream.frames)
             w, c = time.perf_counter(), time.process_time()
             for m in measurements:
-                ekf.process(m)
-            ekf.finish()
+                est.process(m)
+            est.finish()
             walls.append(time.perf_counter() - w)
             cpus.append(time.process_time() - c)
-        key = ekf.name
         us = min(cpus) / len(measurements) * 1e6
+        target = TARGET_UKF_RTF if key.startswith("ukf") else TARGET_RTF
         out[key] = {"wall_seconds": min(walls), "cpu_seconds": min(cpus),
                     "rtf": log_s / min(walls), "rtf_cpu": log_s / min(cpus),
-                    "cpu_us_per_message": us, "published": ekf.summary()["published"]}
-        print(f"{name:6s} {key:8s} {len(measurements):6d} msgs  {log_s:7.1f} s of log  "
+                    "cpu_us_per_message": us, "published": est.summary()["published"]}
+        if key.startswith("ukf"):
+            out[key]["time_ratio_to_ekf"] = min(cpus) / out["ekf"]["cpu_seconds"]
+            out[key]["covariance_repairs"] = est.summary()["unscented"]["covariance_repairs"]
+        print(f"{name:6s} {key:12s} {len(measurements):6d} msgs  {log_s:7.1f} s of log  "
               f"wall {min(walls):6.3f} s  RTF {log_s / min(walls):6.0f}x  "
-              f"(CPU {log_s / min(cpus):6.0f}x, {us:5.1f} us/msg; target {TARGET_RTF:.0f}x)")
+              f"(CPU {log_s / min(cpus):6.0f}x, {us:5.1f} us/msg; target {target:.0f}x)")
+    for key in ("ukf", "ukf_textbook"):
+        print(f"{name:6s} {key:12s} CPU time {out[key]['time_ratio_to_ekf']:.2f}x the EKF's")
     return out
 
 
@@ -60,6 +79,7 @@ def main() -> None:
                        DATA / "husky_bag1_expected.yaml"),
         "kitti": bench("kitti", "kitti", ROOT / "config" / "kitti.yaml"),
         "target_rtf": TARGET_RTF,
+        "target_ukf_rtf": TARGET_UKF_RTF,
         "python": platform.python_version(),
         "machine": platform.machine(),
         # A shared machine inflates wall time; the CPU figure is the process's own time.

@@ -3,7 +3,7 @@
 Every estimator is fed the same time-ordered measurements one at a time. ``process`` returns
 the newest (online, filtered) estimate when the measurement produced one; ``finish`` is
 called once after the stream and returns the final trajectory: smoothed for the smoothers
-and ``ekf_rts``, the filtered history for the plain EKF.
+and ``ekf_rts``, the filtered history for the plain EKF and the UKF.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from graphloc.frames import FrameTree
 from graphloc.measurements import Measurement
 from graphloc.trajectory import State, Trajectory
 
-ESTIMATORS = ("ekf", "ekf_rts", "isam2", "fixed_lag", "batch", "batch_fixed_lag")
+ESTIMATORS = ("ekf", "ekf_rts", "ukf", "isam2", "fixed_lag", "batch", "batch_fixed_lag")
 # Those whose finish() re-estimates the past: they write a smoothed trajectory too.
 OFFLINE = ("ekf_rts", "isam2", "fixed_lag", "batch", "batch_fixed_lag")
 
@@ -51,6 +51,10 @@ def make_estimator(name: str, config: Config, frames: FrameTree,
         from graphloc.ekf import Ekf
 
         return Ekf(config, frames, rts=(name == "ekf_rts"), keep_history=keep_history)
+    if name == "ukf":
+        from graphloc.ekf import Ukf
+
+        return Ukf(config, frames, keep_history=keep_history)
     if name in ("isam2", "fixed_lag", "batch", "batch_fixed_lag"):
         from graphloc.graph import GraphSmoother
 

@@ -44,6 +44,16 @@ class EkfConfig(Model):
     # lets the next one in, as the smoother's does (a drifted filter must not lock GNSS
     # out for good; ekf_node would). None: never.
     gnss_gate_reacquire: float | None = 10.0
+    # ukf_node's sigma-point spread and weights (robot_localization's names and defaults;
+    # the ekf ignores them): lambda = alpha^2 (15 + kappa) - 15, beta 2 for a Gaussian.
+    alpha: float = 0.001
+    kappa: float = 0.0
+    beta: float = 2.0
+    # graphloc, not a ukf_node parameter: True fuses as ukf.cpp does (the first update after
+    # a prediction with the predicted sigma points, P shrunk by K P_zz K^T); False: the
+    # textbook UKF (points regenerated at every update, P shrunk by K S K^T), the Kalman
+    # filter on a linear model. See graphloc/ekf/ukf.py.
+    ukf_letter: bool = True
 
     @field_validator("initial_state")
     @classmethod
@@ -57,6 +67,27 @@ class EkfConfig(Model):
     @classmethod
     def _matrix(cls, v: object, info) -> tuple[tuple[float, ...], ...]:  # noqa: ANN001
         return _square15(v, info.field_name)
+
+    @field_validator("alpha")
+    @classmethod
+    def _alpha(cls, v: float) -> float:
+        if not (v > 0 and np.isfinite(v)):
+            raise ValueError("alpha must be > 0 (the sigma points' spread)")
+        return v
+
+    @field_validator("kappa")
+    @classmethod
+    def _kappa(cls, v: float) -> float:
+        if not (v > -15 and np.isfinite(v)):
+            raise ValueError("kappa must be > -15 (15 + kappa scales the covariance)")
+        return v
+
+    @field_validator("beta")
+    @classmethod
+    def _beta(cls, v: float) -> float:
+        if not np.isfinite(v):
+            raise ValueError("beta must be finite")
+        return v
 
     @field_validator("frequency")
     @classmethod

@@ -39,6 +39,10 @@ _FILTER_KEYS = {
     "initial_estimate_covariance": ("ekf", "initial_estimate_covariance"),
     "initial_state": ("ekf", "initial_state"),
     "dynamic_process_noise_covariance": ("ekf", "dynamic_process_noise_covariance"),
+    # ukf_node's (the ekf ignores them)
+    "alpha": ("ekf", "alpha"),
+    "kappa": ("ekf", "kappa"),
+    "beta": ("ekf", "beta"),
     "two_d_mode": ("two_d_mode",),
     "map_frame": ("frames", "map_frame"),
     "odom_frame": ("frames", "odom_frame"),

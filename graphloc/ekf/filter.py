@@ -207,6 +207,58 @@ def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
     return new, f
 
 
+def _rotate(c: np.ndarray, s: np.ndarray, v0, v1, v2) -> tuple:  # noqa: ANN001
+    """R(roll, pitch, yaw) v for many angle triples at once: c, s the cosines and sines
+    (rows roll, pitch, yaw), v0..v2 the components (arrays or scalars). R = Rz Ry Rx, applied
+    as its three plane rotations (fewer array operations than its nine entries)."""
+    cr, cp, cy = c
+    sr, sp, sy = s
+    a1, a2 = cr * v1 - sr * v2, sr * v1 + cr * v2  # Rx
+    b0, b2 = cp * v0 + sp * a2, cp * a2 - sp * v0  # Ry
+    return cy * b0 - sy * a1, sy * b0 + cy * a1, b2  # Rz
+
+
+def rotated(xs: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(roll, pitch, yaw) v for every row of ``xs`` (states) and one 3-vector v: the
+    rotation of rotation_and_derivatives(), vectorized over the rows."""
+    ang = xs[:, ROLL:VX].T
+    return np.array(_rotate(np.cos(ang), np.sin(ang), v[0], v[1], v[2])).T
+
+
+def transition_points(xs: np.ndarray, dt: float) -> np.ndarray:
+    """transition()'s prediction of many states at once: ``xs`` holds one state per row (the
+    UKF's 31 sigma points, each through the model at its own angles, as ukf.cpp's
+    projectSigmaPoint). The same model, term for term, vectorized over the rows; the angles
+    are not wrapped (the UKF wraps their differences). tests/ekf/test_ukf.py checks it
+    against transition() row by row."""
+    f = xs.T.copy()  # one row per field: each a contiguous run over the points
+    c, s = np.cos(f[ROLL:VX]), np.sin(f[ROLL:VX])
+    d = f[VX:VZ + 1] * dt + f[AX:] * (0.5 * dt * dt)  # body displacement v dt + a dt^2 / 2
+    m0, m1, m2 = _rotate(c, s, d[0], d[1], d[2])
+    f[X] += m0
+    f[Y] += m1
+    f[Z] += m2
+    cr, cp = c[0], c[1]
+    sr, sp = s[0], s[1]
+    wr, wp, wy = f[VROLL], f[VPITCH], f[VYAW]
+    cpi = 1.0 / cp
+    q = sr * wp + cr * wy  # the Euler-rate matrix's rows share it
+    f[ROLL] += dt * (wr + sp * cpi * q)
+    f[PITCH] += dt * (cr * wp - sr * wy)
+    f[YAW] += dt * cpi * q
+    f[VX:VZ + 1] += f[AX:] * dt
+    return f.T
+
+
+def floored(rm: np.ndarray) -> np.ndarray:
+    """R with robot_localization's floors: negative variances flip, tiny ones become FLOOR."""
+    if min(rm.diagonal().tolist()) >= FLOOR:
+        return rm
+    rm = rm.copy()
+    np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
+    return rm
+
+
 class Filter:
     """State, covariance and time of the filter; predict and correct as the equations read."""
 
@@ -285,11 +337,10 @@ class Filter:
         threshold^2. Returns whether it was fused. ``nis``: keep that distance in
         ``last_nis`` (the normalized innovation squared), gated or not."""
         if rm is not self._rm_ok:
-            if min(rm.diagonal().tolist()) < FLOOR:  # negative variances flip, tiny ones floor
-                rm = rm.copy()
-                np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
-            else:
+            ok = floored(rm)
+            if ok is rm:
                 self._rm_ok = rm
+            rm = ok
         y, h = self.innovation(idx, z, angle_pos, lever)
         p = self.P
         if h is None:  # H selects fields: P H^T and H P are columns and rows of P
@@ -344,6 +395,10 @@ class Filter:
         p[np.ix_(idx, idx)] = rm
         self.P = p
         self.initialized = True
+
+    def summary(self) -> dict:
+        """What the run summary should say about this filter beyond the node's counts."""
+        return {}
 
     def reset_state(self, i: int, value: float, variance: float) -> None:
         """One state entry set from outside: its value, its variance, its correlations

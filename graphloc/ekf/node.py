@@ -1,4 +1,7 @@
-"""``Ekf``: robot_localization's ekf_node, replayed on an offline measurement stream.
+"""``Ekf`` and ``Ukf``: robot_localization's ekf_node and ukf_node, replayed on an offline
+measurement stream. Both are one ``FilterNode`` (robot_localization's RosFilter: the timer,
+the queue, the sensor preparation) around a different core: filter.Filter or
+ukf.UnscentedFilter.
 
 ekf_node queues incoming measurements and works through them on a timer (``frequency``):
 at each tick it processes, in stamp order, every queued measurement stamped up to the tick
@@ -17,7 +20,10 @@ One speed-up departs from ekf_node's letter, not its answers: the parts of one m
 stacked update. With a selection H and independent noise that equals fusing them in turn
 (tests/ekf/test_filter.py checks it); with a finite threshold they go one by one. The
 commonest message, an IMU's ungated rates and accelerations, comes stacked from the sensor
-models (SensorModels.stacked_imu) once the filter is initialized.
+models (SensorModels.stacked_imu) once the filter is initialized. The UKF on
+robot_localization's letter does not stack: there the first update after a prediction uses
+the predicted sigma points and the next ones regenerate them, so the order of the parts
+matters (ukf.py).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from graphloc.ekf.filter import ROLL, VX, YAW, Filter
 from graphloc.ekf.heading import HeadingAligner
 from graphloc.ekf.rts import RtsHistory
 from graphloc.ekf.sensors import Part, SensorModels, stack
+from graphloc.ekf.ukf import UnscentedFilter
 from graphloc.frames import FrameTree
 from graphloc.measurements import Gnss, Imu, Measurement
 from graphloc.trajectory import State, Trajectory
@@ -76,20 +83,21 @@ class SensorStats:
     reacquired: int = 0  # fixes let in after the gate rejected all for too long
 
 
-class Ekf:
-    """The robot_localization-style 15-state EKF (``rts=True``: plus an RTS smoother)."""
+class FilterNode:
+    """robot_localization's node around a 15-state filter core (``rts=True``: plus an RTS
+    smoother, which needs the core's Jacobians: the EKF's). ``stack``: fuse the ungated
+    parts of a message in one update (see the module docstring)."""
 
-    def __init__(self, config: Config, frames: FrameTree, rts: bool = False,
-                 keep_history: bool = True):
-        self.name = "ekf_rts" if rts else "ekf"
+    def __init__(self, config: Config, frames: FrameTree, core: Filter, name: str,
+                 rts: bool = False, keep_history: bool = True, stack: bool = True):
+        self.name = name
         # The published states, for trajectory() and finish(): ~2 kB each at the timer rate
         # (views of x and P). ekf_rts needs them (its backward pass); a plain one need not.
         self.keep_history = keep_history or rts
         self.config = config
         ekf = config.ekf
-        initial = ekf.initial_state
-        self.filter = Filter(ekf.Q, ekf.P0, None if initial is None else np.array(initial),
-                             ekf.dynamic_process_noise_covariance)
+        self.filter = core
+        self._stack = stack
         self.models = SensorModels(config, frames)
         self.heading = HeadingAligner(config, config.graph.heading_baseline)
         for name in self.heading.filters:
@@ -144,7 +152,8 @@ class Ekf:
         if self.heading.active:
             self._align(m)
         # all parts of a message carry its stamp: one queue entry for them all
-        stacked = self.models.stacked_imu(m, self.filter.x) if self.filter.initialized else None
+        stacked = (self.models.stacked_imu(m, self.filter.x)
+                   if self.filter.initialized and self._stack else None)
         if stacked is not None:
             updates: list[_Update] = [(stacked, None)]
         else:
@@ -220,6 +229,7 @@ class Ekf:
                          and (w := st.innovations.warning(name))],
             "withheld_before_heading": self.withheld_before_heading,
             "sensors": sensors,
+            **self.filter.summary(),
         }
 
     def _align(self, m: Measurement) -> None:
@@ -333,6 +343,8 @@ class Ekf:
         message is queued: the parts do not change while they wait."""
         if len(parts) == 1:
             return [(parts[0], parts)]
+        if not self._stack:
+            return [(part, [part]) for part in parts]
         out: list[_Update] = []
         group: list[Part] = []
         for part in parts:
@@ -422,6 +434,10 @@ class Ekf:
             self._count(first)
             if not clean:
                 return
+        if not self._stack:
+            for part in clean:
+                self._process(part, None)
+            return
         self._process(self._stacked(clean), None)
 
     def _predict(self, dt: float) -> None:
@@ -458,6 +474,40 @@ class Ekf:
             pose_covariance=p[:6, :6],
             twist_covariance=p[VX:VX + 6, VX:VX + 6],
         )
+
+
+class Ekf(FilterNode):
+    """The robot_localization-style 15-state EKF (``rts=True``: plus an RTS smoother)."""
+
+    def __init__(self, config: Config, frames: FrameTree, rts: bool = False,
+                 keep_history: bool = True):
+        ekf = config.ekf
+        initial = None if ekf.initial_state is None else np.array(ekf.initial_state)
+        core = Filter(ekf.Q, ekf.P0, initial, ekf.dynamic_process_noise_covariance)
+        super().__init__(config, frames, core, "ekf_rts" if rts else "ekf", rts=rts,
+                         keep_history=keep_history)
+
+
+class Ukf(FilterNode):
+    """robot_localization's UKF (ukf_node): the EKF's node and sensor models, the unscented
+    core (ukf.py) with ``alpha``, ``kappa``, ``beta`` from the configuration."""
+
+    def __init__(self, config: Config, frames: FrameTree, keep_history: bool = True):
+        ekf = config.ekf
+        initial = None if ekf.initial_state is None else np.array(ekf.initial_state)
+        core = UnscentedFilter(ekf.Q, ekf.P0, initial, ekf.dynamic_process_noise_covariance,
+                               ekf.alpha, ekf.kappa, ekf.beta, letter=ekf.ukf_letter)
+        super().__init__(config, frames, core, "ukf", keep_history=keep_history,
+                         stack=not ekf.ukf_letter)
+
+    def _predict(self, dt: float) -> None:
+        """While the heading is made up (heading.py: GNSS aligns it, nothing is published
+        until then) its variance grows without bound, and through the sigma points it would
+        bend the mean (E[cos yaw] ~ 1 - var/2: past 1 rad^2 the position runs backwards and
+        the gate then locks the fixes out that would align it). Until then the prediction
+        is the EKF's linearized one; the alignment resets yaw and position anyway."""
+        self.filter.linearized = not self.heading.heading_known
+        super()._predict(dt)
 
 
 def _trajectory(states: list[State]) -> Trajectory:

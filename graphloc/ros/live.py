@@ -57,10 +57,10 @@ TransformLookup = Callable[[str, str], Transform | None]  # (target, source) -> 
 DEFAULT_SENSOR_TIMEOUT = 1.0  # s without a message before a sensor is reported timed out
 
 # What the live nodes (ROS 1 and ROS 2 alike) run; the ROS 2 node takes these from here.
-NODE_ESTIMATORS = ("ekf", "isam2", "fixed_lag")
+NODE_ESTIMATORS = ("ekf", "ukf", "isam2", "fixed_lag")
 # Estimators that take a measurement older than one already fused the way ekf_node does
 # (a correction without prediction); the smoothers need stamp order, late ones are dropped.
-FUSES_LATE = ("ekf",)
+FUSES_LATE = ("ekf", "ukf")
 # Stamp order the smoothers need: hold a measurement this long (s of stamps) so that a
 # message arriving late (the husky IMU: 20-36 ms after its stamp) still comes in order.
 SMOOTHER_REORDER_WINDOW = 0.05
