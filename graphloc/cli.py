@@ -29,7 +29,7 @@ app = typer.Typer(
     help="Localize an Ackermann vehicle: factor-graph smoothing against a robot_localization EKF.",
 )
 console = Console(stderr=True)
-out = Console(width=max(shutil.get_terminal_size().columns, 110))
+out = Console(width=max(shutil.get_terminal_size().columns, 120))  # the tables' width
 
 LogArg = Annotated[str, typer.Argument(help="ROS 1 .bag, ROS 2 bag folder, .mcap, or 'kitti'")]
 ConfigOpt = Annotated[
@@ -53,6 +53,9 @@ SpeedOpt = Annotated[float, typer.Option(help="replay speed-up: s of log per s o
 BagsOpt = Annotated[bool, typer.Option(
     "--bags/--no-bags", help="also write each run's <estimator>.mcap (nav_msgs/Odometry) and "
     "<estimator>.online.csv (with variances): the heavy outputs, at the IMU's rate")]
+HorizontalOpt = Annotated[bool, typer.Option(
+    "--horizontal", help="also measure ATE, RPE and NEES in x-y (always so when the "
+    "configuration has two_d_mode: the height is not estimated)")]
 
 
 def _version(value: bool) -> None:
@@ -133,9 +136,17 @@ def run(
     node: NodeOpt = None,
     drop: DropOpt = None,
     bags: BagsOpt = True,
+    reference: Annotated[
+        str | None,
+        typer.Option(help="measure the run against this reference, as compare does (a "
+                          "TUM/CSV file, a topic of the log, 'withheld[:SENSOR]', "
+                          "'gnss[:SENSOR]'), and write report.md beside it"),
+    ] = None,
+    horizontal: HorizontalOpt = False,
 ) -> None:
     """Run one estimator over a log and write its trajectories, odometry bag and summary."""
     from graphloc.estimator import make_estimator
+    from graphloc.evaluation.compare import StreamedReference
     from graphloc.pipeline import run_estimator
     from graphloc.sources import open_stream
 
@@ -144,6 +155,7 @@ def run(
                             key="--estimator")
     cfg = _load(log, config, static_transforms, node)
     stream = open_stream(log, cfg, drops=_drops(drop))
+    ref = StreamedReference(reference, log)  # a file or topic is read now: fails first
     # Streaming: no state is kept in memory, the files are written as states come (an
     # hour-long log runs in flat memory with ekf and fixed_lag).
     est = make_estimator(estimator, cfg, stream.frames, keep_history=False)
@@ -156,11 +168,18 @@ def run(
             bar.update(task, completed=t - t0)
 
         result = run_estimator(
-            stream, est, output, progress=tick,
+            ref.watch(stream), est, output, progress=tick,
             frames=(cfg.frames.world_frame, cfg.frames.base_link_frame),
             stream_report=lambda: stream.report.to_dict(), keep_states=False, bags=bags,
         )
     print_run(result, out)
+    if reference is not None:
+        from graphloc.evaluation.report import write_report
+
+        measured = ref.measure(result, stream, cfg.frames.base_link_frame,
+                               horizontal=horizontal or cfg.two_d_mode)
+        write_report(measured, output)
+        print_comparison(measured, output, out, notes=False)
     _warn_damage(stream)
 
 
@@ -216,7 +235,7 @@ DEFAULT_COMPARE = "ekf,ekf_rts,isam2,fixed_lag,batch"
 
 
 def _compare(log: str, cfg, drops, names: list[str], reference: str | None, output: Path,
-             align: bool, bags: bool):
+             align: bool, bags: bool, horizontal: bool = False):
     """Read the log once, run every estimator on it, measure and write the report."""
     from graphloc.evaluation.compare import compare_log
 
@@ -230,7 +249,8 @@ def _compare(log: str, cfg, drops, names: list[str], reference: str | None, outp
 
         result, stream = compare_log(
             log, cfg, names, reference, output, drops=drops, align=align, bags=bags,
-            on_read=on_read, progress=lambda name, s: bar.update(tasks[name], completed=s))
+            horizontal=horizontal, on_read=on_read,
+            progress=lambda name, s: bar.update(tasks[name], completed=s))
     if result.reference_why:
         out.print(f"reference: {result.reference_why}; --reference to choose",
                   highlight=False)
@@ -278,6 +298,7 @@ def compare(
     animate: Annotated[bool, typer.Option(help="also write the replay, replay.mp4 and "
                                                ".gif (see `graphloc animate`)")] = False,
     speed: SpeedOpt = 10.0,
+    horizontal: HorizontalOpt = False,
 ) -> None:
     """Run several estimators on the same stream; metrics, plots and report.md."""
     cfg = _load(log, config, static_transforms, node)
@@ -286,7 +307,7 @@ def compare(
         from graphloc.evaluation.animate import ffmpeg_exe
 
         ffmpeg_exe()  # missing: say so now, not after the runs
-    _compare(log, cfg, _drops(drop), names, reference, output, align, bags)
+    _compare(log, cfg, _drops(drop), names, reference, output, align, bags, horizontal)
     if animate:
         from graphloc.evaluation.replay import Replay
 
@@ -414,6 +435,7 @@ def batch(
     ] = None,
     drop: DropOpt = None,
     output: OutOpt = Path("batch"),
+    horizontal: HorizontalOpt = False,
 ) -> None:
     """Many logs x estimators x parameter sets as Dask tasks: one table and one report."""
     from graphloc.distributed import expand_grid, parse_grid_option, run_batch
@@ -435,7 +457,7 @@ def batch(
 
         result = run_batch(logs, config, names, grid_map or None, output, scheduler=scheduler,
                            workers=workers, reference=reference, drops=drop or (),
-                           progress=done)
+                           progress=done, horizontal=horizontal)
     print_batch(result, out)
     if result.failures:
         raise typer.Exit(1)

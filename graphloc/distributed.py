@@ -215,6 +215,7 @@ class Task:
     reference: str | None = None
     drops: tuple[str, ...] = ()
     align: bool = False
+    horizontal: bool = False  # x-y metrics too (always so in two_d_mode)
 
     @property
     def label(self) -> str:
@@ -266,8 +267,7 @@ def _worker_name() -> str:
 
 def _run(task: Task) -> list[dict[str, Any]]:
     from graphloc.estimator import make_estimator
-    from graphloc.evaluation import dropout_windows, evaluate_runs, gnss_lever_arm, load_reference
-    from graphloc.measurements import Gnss
+    from graphloc.evaluation.compare import StreamedReference
     from graphloc.pipeline import run_estimator
     from graphloc.sources import open_stream
 
@@ -278,34 +278,15 @@ def _run(task: Task) -> list[dict[str, Any]]:
         {"log": task.log, "config": task.config, "params": task.params}, indent=2,
         default=str) + "\n")
     stream = open_stream(task.log, config, drops=task.drops)
-    kind, _, sensor = (task.reference or "").partition(":")
-    gnss_reference = kind in ("withheld", "gnss")
-    reference = None
-    if task.reference and not gnss_reference:  # a file or a topic: fail before the run
-        reference = load_reference(task.reference, task.log)
-    fixes: list[Gnss] = []
-
-    def measurements():
-        # The stream is read as the estimator goes; only GNSS fixes are kept, for a GNSS
-        # reference (5 Hz: small next to the IMU).
-        for m in stream:
-            if gnss_reference and isinstance(m, Gnss):
-                fixes.append(m)
-            yield m
-
+    reference = StreamedReference(task.reference, task.log)  # a file or topic: read now
     # A worker's memory should not grow with its log: the states are written, not kept
     # (read back from the CSVs to be measured).
     est = make_estimator(task.estimator, config, stream.frames, keep_history=False)
-    run = run_estimator(measurements(), est, out,
+    run = run_estimator(reference.watch(stream), est, out,
                         frames=(config.frames.world_frame, config.frames.base_link_frame),
                         stream_report=lambda: stream.report.to_dict(), keep_states=False)
-    body = None
-    if gnss_reference:
-        reference = load_reference(task.reference, task.log, stream.withheld, fixes)
-        body = gnss_lever_arm(list(stream.withheld) + fixes, stream.frames,
-                              config.frames.base_link_frame, sensor or None)
-    windows = dropout_windows(stream.drops, stream.start_time)
-    compared = evaluate_runs({run.name: run}, reference, windows, task.align, body_point=body)
+    compared = reference.measure(run, stream, config.frames.base_link_frame, align=task.align,
+                                 horizontal=task.horizontal or config.two_d_mode)
     rows = []
     for ev in compared.evaluated:
         row = _base_row(task)
@@ -373,8 +354,17 @@ def _metric_columns(m: Any) -> dict[str, Any]:
         "final_drift_pct": m.final_drift_pct,
         "matched": m.matched,
     }
+    # NEES mean (ideal 3, or 2 in x-y) and the fraction of stamps inside the 95% bound.
+    for key, n in (("nees", m.nees), ("nees_xy", m.nees_xy)):
+        ok = bool(n and n.get("count"))
+        cols[f"{key}_mean"] = n["mean"] if ok else None
+        cols[f"{key}_in_95"] = n["in_95"] if ok else None
+    if m.horizontal:
+        cols["ate_xy_rmse_m"] = m.ate_xy["rmse"]
     for name, stats in (m.rpe or {}).items():
         cols[f"rpe_{name}_rmse"] = None if stats is None else stats.get("rmse")
+    for name, stats in (m.rpe_xy or {}).items():
+        cols[f"rpe_xy_{name}_rmse"] = None if stats is None else stats.get("rmse")
     return cols
 
 
@@ -436,6 +426,7 @@ def make_tasks(
     reference: str | Mapping[str, str] | None = None,
     drops: Sequence[str] = (),
     align: bool = False,
+    horizontal: bool = False,
 ) -> list[Task]:
     """Every (log, parameter set, estimator), checked here first: unknown estimators, a
     missing configuration and bad grid keys fail before any work is sent out."""
@@ -470,7 +461,8 @@ def make_tasks(
         for pid, p in zip(ids, params, strict=True):
             for est in estimators:
                 tasks.append(Task(log, str(cfg_path), est, pid, dict(p),
-                                  str(Path(out_dir) / stem / pid), ref, tuple(drops), align))
+                                  str(Path(out_dir) / stem / pid), ref, tuple(drops), align,
+                                  horizontal))
     return tasks
 
 
@@ -513,6 +505,7 @@ def run_batch(
     drops: Sequence[str] = (),
     progress: ProgressCallback | None = None,
     align: bool = False,
+    horizontal: bool = False,
 ) -> BatchResult:
     """Run every log x parameter set x estimator and gather the results (module doc).
 
@@ -525,10 +518,12 @@ def run_batch(
     ``/ground_truth``, ``withheld[:SENSOR]``, ``gnss[:SENSOR]``), the same for every log, or
     a mapping per log; ``{stem}`` and ``{dir}`` in it are replaced per log (e.g.
     ``{dir}/{stem}.truth.tum``). ``progress(task, result)`` is called as each task finishes.
+    ``horizontal``: ATE and RPE in x-y as well (always so for a configuration in
+    two_d_mode); NEES is in the table in 3-D and x-y either way.
     """
     wall = time.perf_counter()
     out = Path(out_dir)
-    tasks = make_tasks(logs, config, estimators, grid, out, reference, drops, align)
+    tasks = make_tasks(logs, config, estimators, grid, out, reference, drops, align, horizontal)
     out.mkdir(parents=True, exist_ok=True)
     done: dict[int, TaskResult] = {}
 
@@ -630,7 +625,8 @@ def _log_bytes(log: str) -> int:
 # --- gathering ------------------------------------------------------------------------------
 
 FIRST_COLUMNS = ("log", "params_id", "estimator", "trajectory", "status", "ate_rmse_m",
-                 "ate_max_m", "dropout_ate_rmse_m", "final_drift_m", "real_time_factor",
+                 "ate_max_m", "dropout_ate_rmse_m", "final_drift_m", "nees_mean", "nees_in_95",
+                 "ate_xy_rmse_m", "nees_xy_mean", "nees_xy_in_95", "real_time_factor",
                  "wall_time_s", "log_duration_s", "states")
 
 

@@ -13,6 +13,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from graphloc.diagnostics import tune_hints
+
 
 def progress_bar(console: Console) -> Progress:
     """A progress bar on ``console`` (stderr), disabled unless it is a terminal."""
@@ -28,59 +30,85 @@ def progress_bar(console: Console) -> Progress:
     )
 
 
-def print_comparison(result: Any, output: Path, out: Console) -> None:
-    """The comparison's table: accuracy and run time per trajectory."""
+def _num(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _nees(n: dict | None) -> str:
+    """'mean (% of stamps inside the 95% bound)', '-' without one."""
+    if not n or not n.get("count"):
+        return "-"
+    mean, inside = n["mean"], f"({100 * n['in_95']:.0f}%)"
+    return f"{mean:.2f} {inside}" if abs(mean) < 1e4 else f"{mean:.1e} {inside}"
+
+
+def print_comparison(result: Any, output: Path, out: Console, notes: bool = True) -> None:
+    """The comparison's table: accuracy, consistency and run time per trajectory; in x-y
+    too where the comparison is horizontal (two_d_mode, or --horizontal). ``notes``: each
+    run's (``print_estimator_notes``; ``print_run`` has printed them already)."""
+    horizontal = getattr(result, "horizontal", False)
     table = Table(title="against the reference" if result.reference is not None else "runs")
-    for col in ("estimate", "ATE RMSE (m)", "max (m)", "in dropouts (m)", "final (m)",
-                "RTF", "p99 (ms)"):
-        table.add_column(col, justify="right" if col != "estimate" else "left")
+    # Narrow enough for 110 columns: no dropout column without dropouts.
+    dropouts = bool(getattr(result, "windows", True))
+    cols = ["estimate", "ATE RMSE (m)", "max (m)"] + (["in dropouts (m)"] if dropouts else [])
+    cols += ["final (m)", "NEES (in 95%)"]
+    if horizontal:
+        cols += ["ATE xy (m)", "NEES xy (in 95%)"]
+    for col in cols + ["RTF", "p99 (ms)"]:
+        table.add_column(col, justify="right" if col != "estimate" else "left",
+                         no_wrap=col in ("estimate", "NEES (in 95%)", "NEES xy (in 95%)"))
     for ev in result.evaluated:
         m = ev.metrics
         run = result.runs[ev.estimator]
         p99 = run.summary["timing"]["update_latency_ms_p99"]
+        timing = [f"{run.real_time_factor:.0f}x", "" if p99 is None else f"{p99:.2f}"]
         if m is None:
-            table.add_row(ev.label, ev.error or "-", "", "", "", f"{run.real_time_factor:.0f}x",
-                          "" if p99 is None else f"{p99:.2f}")
+            table.add_row(ev.label, ev.error or "-", *[""] * (len(cols) - 2), *timing)
             continue
         inside = ((m.dropouts or {}).get("inside") or {}).get("rmse")
-        table.add_row(
-            ev.label, f"{m.ate['rmse']:.3f}", f"{m.ate['max']:.3f}",
-            "-" if inside is None else f"{inside:.3f}", f"{m.final_drift:.3f}",
-            f"{run.real_time_factor:.0f}x", "" if p99 is None else f"{p99:.2f}",
-        )
+        cells = [f"{m.ate['rmse']:.3f}", f"{m.ate['max']:.3f}"]
+        cells += ([_num(inside)] if dropouts else []) + [f"{m.final_drift:.3f}", _nees(m.nees)]
+        if horizontal:
+            cells += [_num((m.ate_xy or {}).get("rmse")), _nees(m.nees_xy)]
+        table.add_row(ev.label, *cells, *timing)
     out.print(table)
     for name, run in result.runs.items():
-        print_estimator_notes(name, run.summary, out)
+        if notes:
+            print_estimator_notes(name, run.summary, out)
     out.print(f"report: {output / 'report.md'}")
 
 
 def print_estimator_notes(name: str, summary: dict, out: Console) -> None:
-    """What the estimator found out about its sensors: the heading offsets it estimated
-    and the warnings its innovations raised."""
-    est = summary.get("estimator_summary", {})
+    """What the estimator found out about its sensors: the heading offsets it estimated,
+    the warnings its innovations raised, and by how much a sensor's covariance looks off
+    (``diagnostics.tune_hints``)."""
+    est = summary.get("estimator_summary") or {}
     for sensor, a in est.get("alignment", {}).items():
         if "yaw_offset_deg" in a:
             out.print(f"{name}: {sensor}'s yaw reference is {a['yaw_offset_deg']:.1f} +/- "
                       f"{a['yaw_offset_sigma_deg']:.1f} deg from ENU (estimated)")
     for w in est.get("warnings", []):
         out.print(f"[yellow]warning[/]: {name}: {w}")
+    for hint in tune_hints(est):
+        out.print(f"[cyan]tune[/]: {name}: {hint}", highlight=False)
 
 
 def print_batch(result: Any, out: Console) -> None:
     """One row per run of the batch that finished, then the files written."""
     table = Table(title=f"{len(result.results)} runs in {result.seconds:.1f} s "
                         f"on {result.scheduler}")
-    for col in ("log", "params", "estimate", "ATE RMSE (m)", "final (m)", "RTF"):
+    for col in ("log", "params", "estimate", "ATE RMSE (m)", "final (m)", "NEES xyz",
+                "in 95%", "RTF"):
         table.add_column(col, justify="left" if col in ("log", "params", "estimate")
                          else "right")
     for row in result.rows:
         if row["status"] != "ok":
             continue
         label = row["estimator"] + (" (smoothed)" if row["trajectory"] == "smoothed" else "")
-        ate, drift = row.get("ate_rmse_m"), row.get("final_drift_m")
+        nees = row.get("nees_mean")
         table.add_row(Path(row["log"]).name, row["params_id"], label,
-                      "-" if ate is None else f"{ate:.3f}",
-                      "-" if drift is None else f"{drift:.3f}",
+                      _num(row.get("ate_rmse_m")), _num(row.get("final_drift_m")),
+                      "-" if nees is None else f"{nees:.3g}", _num(row.get("nees_in_95"), 2),
                       f"{row['real_time_factor']:.0f}x")
     out.print(table)
     if result.failures:

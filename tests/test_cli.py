@@ -79,7 +79,7 @@ def test_config_typo_names_the_file_and_key(tmp_path, husky_bag):
 
 
 def test_unknown_estimator_and_bad_drop_are_usage_errors(husky_bag, husky_rl_yaml):
-    result = runner.invoke(app, ["run", str(husky_bag), "-c", str(husky_rl_yaml), "-e", "ukf"])
+    result = runner.invoke(app, ["run", str(husky_bag), "-c", str(husky_rl_yaml), "-e", "kalman"])
     assert result.exit_code == 2 and "--estimator" in result.output
     result = runner.invoke(
         app, ["run", str(husky_bag), "-c", str(husky_rl_yaml), "--drop", "imu0:50"]
@@ -220,3 +220,43 @@ def test_progress_bar_on_a_terminal_and_none_in_a_pipe(tmp_path):
     assert proc.returncode == 0
     text = seen.decode("utf-8", "replace")
     assert "simulate 01_basic_motion" in text and "100.0%" in text
+
+
+def test_run_against_a_reference_in_3d_and_on_request_in_the_plane(tmp_path):
+    log, config = _simulated(tmp_path, "10")
+    text = config.read_text()
+    assert "two_d_mode: true" in text
+    flat3d = tmp_path / "three_d.yaml"
+    flat3d.write_text(text.replace("two_d_mode: true", "two_d_mode: false"))
+    for cfg, flag, horizontal in ((flat3d, [], False), (flat3d, ["--horizontal"], True),
+                                  (config, [], True)):  # two_d_mode: x-y without asking
+        out = tmp_path / f"run-{cfg.stem}-{bool(flag)}"
+        result = runner.invoke(app, ["run", str(log), "-c", str(cfg), "-o", str(out),
+                                     "--no-bags", "--reference", "/ground_truth", *flag])
+        assert result.exit_code == 0, result.output
+        m = json.loads((out / "metrics.json").read_text())["trajectories"]["ekf"]["metrics"]
+        assert m["horizontal"] is horizontal
+        assert ("ATE xy" in result.output) is horizontal
+        assert ("In the horizontal plane" in (out / "report.md").read_text()) is horizontal
+        assert 0 < m["ate"]["rmse"] < 5 and f"{m['ate']['rmse']:.3f}" in result.output
+        if horizontal:  # the horizontal part of an error is no larger than the error
+            assert 0 < m["ate_xy"]["rmse"] <= m["ate"]["rmse"]
+        assert (out / "consistency_ekf.png").is_file()
+
+
+def test_tune_hints_print_beside_the_warnings():
+    from rich.console import Console
+
+    from graphloc.diagnostics import NisStats
+    from graphloc.terminal import print_estimator_notes
+
+    console = Console(record=True, width=200)
+    summary = {"estimator_summary": {
+        "innovations": {"gps": NisStats(2, 50, 50 * 0.5).to_dict()},
+        "warnings": ["gps: innovations average NIS 0.50 against 2 expected: ..."]}}
+    print_estimator_notes("isam2", summary, console)
+    lines = console.export_text().splitlines()
+    assert lines == [
+        "warning: isam2: gps: innovations average NIS 0.50 against 2 expected: ...",
+        "tune: isam2: gps: NIS mean 0.5 vs 2 expected — its covariance looks ~4.0x too large "
+        "(multiply it by ~0.25)"]

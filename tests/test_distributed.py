@@ -64,6 +64,11 @@ def test_batch_on_a_two_worker_cluster(logs: list[Path], tmp_path: Path) -> None
         # Against the simulator's ground truth, odometry-only dead reckoning over a few
         # metres stays within centimetres to decimetres.
         assert 0 < row["ate_rmse_m"] < 0.5
+        # Consistency beside accuracy: the NEES and the fraction in its 95% bound; the
+        # simulator's configuration is two_d_mode, so the x-y figures come without asking.
+        assert row["nees_mean"] > 0 and 0 <= row["nees_in_95"] <= 1
+        assert row["nees_xy_mean"] > 0
+        assert 0 < row["ate_xy_rmse_m"] <= row["ate_rmse_m"]
         folder = tmp_path / Path(r.task.log).stem / r.task.params_id
         assert (folder / "ekf.online.tum").is_file()
         assert (folder / "ekf.summary.json").is_file()
@@ -76,6 +81,8 @@ def test_batch_on_a_two_worker_cluster(logs: list[Path], tmp_path: Path) -> None
     assert {r["param:ekf.frequency"] for r in table} == {"20", "50"}
     report = Path(result.files["report"]).read_text()
     assert "## Failures" in report and "drive2.mcap" in report
+    header = next(line for line in report.splitlines() if line.startswith("| log |"))
+    assert "| nees_mean | nees_in_95 |" in header
 
 
 def test_override_syntax(logs: list[Path]) -> None:

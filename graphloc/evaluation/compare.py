@@ -45,6 +45,7 @@ REFERENCE_TYPES = (
 __all__ = [
     "ComparisonResult",
     "Evaluated",
+    "StreamedReference",
     "compare",
     "compare_log",
     "default_reference",
@@ -80,6 +81,7 @@ class ComparisonResult:
     files: dict[str, str] = field(default_factory=dict)
     reference_spec: str | None = None  # as --reference takes it: "withheld:gps", a file, ...
     reference_why: str | None = None  # why that one, when it was picked for the user
+    horizontal: bool = False  # ATE and RPE also in x-y (two_d_mode, or asked for)
 
     def metrics(self) -> dict[str, Metrics]:
         """label -> metrics, for the trajectories that could be measured."""
@@ -94,8 +96,10 @@ def evaluate_runs(
     deltas: Sequence[float] = DEFAULT_DELTAS,
     max_gap: float = 2.0,
     body_point: np.ndarray | None = None,
+    horizontal: bool = False,
 ) -> ComparisonResult:
-    """Measure the online and (where there is one) smoothed trajectory of each run."""
+    """Measure the online and (where there is one) smoothed trajectory of each run;
+    ``horizontal``: in x-y as well (see ``metrics.evaluate``)."""
     evaluated = []
     for name, run in runs.items():
         kinds = [("online", run.online)]
@@ -106,7 +110,8 @@ def evaluate_runs(
             metrics, error = None, None
             if reference is not None and len(reference):
                 try:
-                    metrics = evaluate(traj, reference, windows, align, deltas, max_gap, body_point)
+                    metrics = evaluate(traj, reference, windows, align, deltas, max_gap,
+                                       body_point, horizontal)
                 except ValueError as exc:  # too short, or no overlap in time
                     error = str(exc)
             evaluated.append(Evaluated(label, name, kind, traj, metrics, error))
@@ -120,6 +125,7 @@ def evaluate_runs(
         windows=[(float(a), float(b)) for a, b in windows],
         align=align,
         t0=float(min(starts)) if starts else 0.0,
+        horizontal=horizontal,
     )
 
 
@@ -136,6 +142,7 @@ def compare(
     max_gap: float = 2.0,
     body_point: np.ndarray | None = None,
     log_start: float | None = None,
+    horizontal: bool = False,
     **run_kwargs: Any,
 ) -> ComparisonResult:
     """Run each estimator on ``measurements``, measure, and write the report to ``out_dir``.
@@ -155,7 +162,8 @@ def compare(
     for name, make in estimators.items():
         callback = None if progress is None else (lambda t, n=name: progress(n, t))
         runs[name] = run_estimator(measurements, make(), out, progress=callback, **run_kwargs)
-    result = evaluate_runs(runs, reference, windows, align, deltas, max_gap, body_point)
+    result = evaluate_runs(runs, reference, windows, align, deltas, max_gap, body_point,
+                           horizontal)
     if out is not None:
         from graphloc.evaluation.replay import replay_from_comparison
 
@@ -177,6 +185,7 @@ def compare_log(
     drops: Iterable[Any] = (),
     align: bool = False,
     bags: bool = False,
+    horizontal: bool = False,
     on_read: Callable[[float], None] | None = None,
     progress: Callable[[str, float], None] | None = None,
 ) -> tuple[ComparisonResult, Any]:
@@ -186,7 +195,8 @@ def compare_log(
 
     ``on_read(span)`` is called once the log is read (its span in s); ``progress(name, s)``
     per measurement, with the seconds since the first. ``bags``: also write each run's MCAP
-    and online CSV.
+    and online CSV. ``horizontal``: ATE and RPE in x-y as well; always so when the
+    configuration's ``two_d_mode`` holds the height (every estimator family keeps z there).
     """
     from graphloc.errors import GraphlocError
     from graphloc.estimator import ESTIMATORS, make_estimator
@@ -215,11 +225,49 @@ def compare_log(
         ref, dropout_windows(stream.drops, stream.start_time), out_dir,
         progress=None if progress is None else (lambda n, t: progress(n, t - t0)),
         align=align, body_point=body, log_start=stream.start_time, bags=bags,
+        horizontal=horizontal or config.two_d_mode,
         frames=(config.frames.world_frame, config.frames.base_link_frame),
         stream_report=lambda: stream.report.to_dict(),
     )
     result.reference_spec, result.reference_why = reference, why
     return result, stream
+
+
+class StreamedReference:
+    """The reference of one run that streams its log instead of holding it (``graphloc run
+    --reference``, a batch task): a file or a topic is read before the run, so that a bad
+    one fails first; for a GNSS reference the fixes are kept as the estimator reads the
+    stream (``watch``; 5 Hz, small next to the IMU). ``measure`` then measures the run.
+    """
+
+    def __init__(self, spec: str | None, log: str):
+        self.spec, self.log = spec, log
+        kind, _, sensor = (spec or "").partition(":")
+        self.gnss = kind in ("withheld", "gnss")
+        self.sensor = sensor or None
+        self.fixes: list[Gnss] = []
+        self.trajectory = load_reference(spec, log) if spec and not self.gnss else None
+
+    def watch(self, measurements: Iterable[Measurement]) -> Iterable[Measurement]:
+        for m in measurements:
+            if self.gnss and isinstance(m, Gnss):
+                self.fixes.append(m)
+            yield m
+
+    def measure(self, run: RunResult, stream: Any, base_link: str = "base_link", *,
+                align: bool = False, horizontal: bool = False) -> ComparisonResult:
+        """``run`` (on ``stream``, now spent) against the reference, in the stream's drop
+        windows; without a reference, a result with no metrics."""
+        reference, body = self.trajectory, None
+        if self.gnss:
+            reference = load_reference(self.spec, self.log, stream.withheld, self.fixes)
+            body = gnss_lever_arm(list(stream.withheld) + self.fixes, stream.frames,
+                                  base_link, self.sensor)
+        result = evaluate_runs({run.name: run}, reference,
+                               dropout_windows(stream.drops, stream.start_time), align,
+                               body_point=body, horizontal=horizontal)
+        result.reference_spec = self.spec
+        return result
 
 
 # --- references --------------------------------------------------------------------------

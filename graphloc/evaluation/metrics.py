@@ -4,7 +4,14 @@ The maths of the field is evo's: absolute and relative pose error (``evo.core.me
 and ``RPE`` on ``PoseRelation.translation_part``) and Umeyama's SE(3) alignment
 (``PosePath3D.align``), so the figures match what ``evo_ape`` / ``evo_rpe`` print. This module
 prepares the data for evo and adds what evo has no word for: errors inside and outside GNSS
-dropout windows, the NEES of the position against its covariance, and run time.
+dropout windows, the NEES of the position against its covariance with its chi-square band,
+and run time.
+
+Horizontal metrics (``evaluate(..., horizontal=True)``, for ``two_d_mode`` where height is
+not estimated): ATE and RPE of the trajectories projected onto the x-y plane as evo's
+``PosePath3D.project(Plane.XY)`` does it (z = 0, orientation reduced to its yaw), and the
+NEES of x, y against the 2x2 horizontal block of the covariance (2 dof). The 3-D figures
+are kept beside them.
 
 Association: the estimate is interpolated at the reference's stamps (linear in position,
 slerp in orientation: evo's ``PoseTrajectory3D.interpolate``), so a 1 Hz reference against a
@@ -35,13 +42,11 @@ import numpy as np
 from evo.core import filters, geometry
 from evo.core.metrics import APE, RPE, PoseRelation, Unit
 from evo.core.trajectory import PoseTrajectory3D
+from scipy.stats import chi2
 
+from graphloc.diagnostics import CHI2_95
 from graphloc.measurements import FixStatus, Gnss
 from graphloc.trajectory import Trajectory
-
-# chi-square 95% quantiles (scipy.stats.chi2.ppf(0.95, dof)); a consistent estimator's
-# NEES stays below them 95% of the time.
-CHI2_95 = {2: 5.991464547107979, 3: 7.814727903251178}
 
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max")
 DEFAULT_DELTAS = (10.0, 50.0, 100.0)  # RPE segment lengths (m)
@@ -199,6 +204,37 @@ def associate(
     return Matched(ref, est, est_cov, ref_cov, ref_ok, held=int(hold.sum()))
 
 
+def project_xy(matched: Matched) -> Matched:
+    """Reference and estimate projected onto the x-y plane: z = 0, each orientation reduced
+    to its yaw, covariances cut to their x-y block (z row and column zero).
+
+    The same as evo's ``PosePath3D.project(Plane.XY)`` (yaw = the z angle of the static
+    xyz Euler decomposition), vectorized: evo's loops in Python over every pose, and a
+    50 Hz ground truth has tens of thousands.
+    """
+
+    def flat(traj: PoseTrajectory3D) -> PoseTrajectory3D:
+        w, x, y, z = np.asarray(traj.orientations_quat_wxyz, dtype=float).T
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        q = np.zeros((len(yaw), 4))
+        q[:, 0], q[:, 3] = np.cos(yaw / 2), np.sin(yaw / 2)
+        p = np.array(traj.positions_xyz, dtype=float)
+        p[:, 2] = 0.0
+        return PoseTrajectory3D(positions_xyz=p, orientations_quat_wxyz=q,
+                                timestamps=np.array(traj.timestamps))
+
+    def cut(cov: np.ndarray | None) -> np.ndarray | None:
+        if cov is None:
+            return None
+        out = np.zeros_like(cov)
+        out[:, :2, :2] = cov[:, :2, :2]
+        return out
+
+    return Matched(flat(matched.ref), flat(matched.est), cut(matched.est_cov),
+                   cut(matched.ref_cov), matched.ref_has_orientation, matched.held,
+                   matched.alignment)
+
+
 def align_se3(matched: Matched) -> Matched:
     """Umeyama SE(3) alignment of the estimate onto the reference (evo), positions only.
 
@@ -325,14 +361,29 @@ def _nees(e: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
+def mean_band(dof: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The two-sided ``level`` band of the mean of ``n`` independent chi-square(``dof``)
+    samples: [chi2.ppf(a, n dof), chi2.ppf(1 - a, n dof)] / n with a = (1 - level) / 2.
+
+    Bar-Shalom's test of a filter's consistency. Errors are correlated from one stamp to
+    the next, so their mean spreads wider than this: a strict test for long runs (the band
+    narrows as 1 / sqrt(n)); the fraction inside the one-sample bound is the robust one.
+    """
+    a = (1.0 - level) / 2.0
+    lo, hi = chi2.ppf([a, 1.0 - a], n * dof) / n
+    return float(lo), float(hi)
+
+
 def nees_position(matched: Matched, dims: tuple[int, ...] = (0, 1, 2)) -> dict[str, float] | None:
     """Normalized estimation error squared of the position over ``dims`` (0, 1, 2 = x y z).
 
     NEES_k = e_k^T S_k^-1 e_k with S = the estimate's covariance, plus the reference's when it
-    has one (withheld GNSS fixes are noisy and independent of the estimate). Its mean is
-    len(dims) for a consistent estimator, and it stays inside the chi-square 95% bound 95%
-    of the time. Samples whose S is not positive definite are skipped (counted).
-    None when the estimate has no covariance.
+    has one (withheld GNSS fixes are noisy and independent of the estimate), cut to ``dims``
+    (the block, not the block of the inverse: the other axes are marginalized, not held).
+    Its mean is len(dims) for a consistent estimator, inside ``band_95`` (``mean_band``),
+    and it stays inside the chi-square 95% bound 95% of the time (``in_95``). Samples whose
+    S is not positive definite are skipped (counted). None when the estimate has no
+    covariance.
     """
     if matched.est_cov is None:
         return None
@@ -346,13 +397,17 @@ def nees_position(matched: Matched, dims: tuple[int, ...] = (0, 1, 2)) -> dict[s
     if not np.any(ok):
         return {"count": 0, "skipped": skipped}
     bound = CHI2_95[len(d)]
+    mean, count = float(np.mean(nees[ok])), int(ok.sum())
+    band = mean_band(len(d), count)
     return {
-        "mean": float(np.mean(nees[ok])),
+        "mean": mean,
         "median": float(np.median(nees[ok])),
         "in_95": float(np.mean(nees[ok] <= bound)),
         "bound_95": bound,
+        "band_95": list(band),
+        "mean_in_band": band[0] <= mean <= band[1],
         "dof": len(d),
-        "count": int(ok.sum()),
+        "count": count,
         "skipped": skipped,
     }
 
@@ -382,6 +437,19 @@ class ErrorSeries:
     covariance: np.ndarray | None
 
 
+def inside_sigma(series: ErrorSeries, n_sigma: float = 3.0) -> np.ndarray | None:
+    """(3,) fraction of stamps whose error on x, y, z lies within +/- n_sigma of that axis's
+    own sigma (0.9973 per axis at 3 sigma for a consistent Gaussian estimate); None without
+    covariances. Stamps with a non-finite variance are left out."""
+    if series.covariance is None:
+        return None
+    var = np.diagonal(series.covariance, axis1=1, axis2=2)
+    ok = np.isfinite(var) & (var >= 0)
+    inside = np.abs(series.error) <= n_sigma * np.sqrt(np.where(ok, var, 0.0))
+    counts = ok.sum(axis=0)
+    return np.where(counts > 0, (inside & ok).sum(axis=0) / np.maximum(counts, 1), np.nan)
+
+
 @dataclass
 class Metrics:
     """The metrics of one estimated trajectory against one reference."""
@@ -399,10 +467,19 @@ class Metrics:
     alignment: str  # "none" | "se3"
     series: ErrorSeries
     notes: list[str] = field(default_factory=list)
+    # Horizontal (x, y) figures, with ``evaluate(horizontal=True)``; None otherwise.
+    ate_xy: dict[str, float] | None = None
+    rpe_xy: dict[str, dict[str, float] | None] | None = None
+    final_drift_xy: float | None = None
+
+    @property
+    def horizontal(self) -> bool:
+        return self.ate_xy is not None
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "alignment": self.alignment,
+            "horizontal": self.horizontal,
             "matched": self.matched,
             "reference_poses": self.reference_poses,
             "path_length_m": self.path_length,
@@ -413,6 +490,9 @@ class Metrics:
             "dropouts": self.dropouts,
             "nees": self.nees,
             "nees_xy": self.nees_xy,
+            "ate_xy": self.ate_xy,
+            "rpe_xy": self.rpe_xy,
+            "final_drift_xy_m": self.final_drift_xy,
             "notes": self.notes,
         }
 
@@ -425,8 +505,11 @@ def evaluate(
     deltas: Sequence[float] = DEFAULT_DELTAS,
     max_gap: float = 2.0,
     body_point: np.ndarray | None = None,
+    horizontal: bool = False,
 ) -> Metrics:
-    """All metrics of ``estimate`` against ``reference`` (no alignment unless ``align``)."""
+    """All metrics of ``estimate`` against ``reference`` (no alignment unless ``align``);
+    ``horizontal``: ATE and RPE on the x-y plane as well (``project_xy``, after any
+    alignment). NEES is given in 3-D and in x-y always: it costs nothing."""
     matched = associate(reference, estimate, max_gap=max_gap, body_point=body_point)
     notes = []
     if len(matched) < len(reference):
@@ -451,6 +534,7 @@ def evaluate(
     norms = np.linalg.norm(errors, axis=1)
     path_length = float(np.sum(np.linalg.norm(np.diff(matched.ref.positions_xyz, axis=0), axis=1)))
     final = float(norms[-1])
+    flat = project_xy(matched) if horizontal else None
     return Metrics(
         ate=ate(matched),
         rpe={f"{d:g}m": rpe_per_distance(matched, d) for d in deltas},
@@ -465,4 +549,7 @@ def evaluate(
         alignment=alignment,
         series=ErrorSeries(matched.t.copy(), errors, matched.est_cov),
         notes=notes,
+        ate_xy=None if flat is None else ate(flat),
+        rpe_xy=None if flat is None else {f"{d:g}m": rpe_per_distance(flat, d) for d in deltas},
+        final_drift_xy=None if flat is None else float(np.linalg.norm(errors[-1, :2])),
     )

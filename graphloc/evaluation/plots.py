@@ -5,6 +5,9 @@
 - ``plot_errors``: horizontal position error over time per estimator, dropout windows
   shaded, against each estimator's own 3-sigma bound ``3 sqrt(var_x + var_y)`` (3 DRMS).
 - ``plot_ate_bars``: ATE RMSE per trajectory, overall and inside / outside the dropouts.
+- ``plot_consistency``: one estimator's error on x, y and z over time inside its own +/- 3
+  sigma envelope, a column per trajectory kind; the stamps outside it marked, each panel
+  titled with the fraction inside (red when under 95 %, ideal 99.7 %).
 
 A ``Figure`` made without pyplot renders with Agg when saved as PNG, and is not kept alive
 by a global figure manager: nothing to close, safe inside a long CLI run.
@@ -18,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from graphloc.evaluation.metrics import ErrorSeries, Metrics, Window, window_masks
+from graphloc.evaluation.metrics import ErrorSeries, Metrics, Window, inside_sigma, window_masks
 from graphloc.trajectory import Trajectory
 
 WINDOW_STYLE = {"color": "tab:red", "alpha": 0.12, "lw": 0}
@@ -124,6 +127,74 @@ def plot_errors(
         ax.legend(loc="upper left", fontsize="x-small", ncols=3)
     axes[-1].set_xlabel(f"time since {t0:.3f} (s)")
     fig.suptitle("Horizontal position error against each estimator's own 3-sigma (3 DRMS)")
+    return _save(fig, path)
+
+
+AXES = ("x", "y", "z")
+INSIDE_3SIGMA = 0.9973  # a Gaussian error's chance to lie within 3 sigma on one axis
+INSIDE_WARN = 0.95  # under this the panel's title is red: the band plainly does not hold
+
+
+def plot_consistency(
+    path: str | Path,
+    name: str,
+    kinds: Mapping[str, ErrorSeries],
+    windows: Sequence[Window] = (),
+    t0: float | None = None,
+    horizontal: bool = False,
+) -> Path:
+    """Error per axis against the estimate's own +/- 3 sigma, one estimator per figure.
+
+    Rows x, y, z; a column per trajectory kind (``kinds``: "online", "smoothed"): the
+    band is each axis's 3 sqrt(var) from the trajectory's covariance, the line its error,
+    red dots the stamps where the error leaves the band. ``horizontal``: the height is not
+    estimated (two_d_mode); its row is drawn all the same, labelled so, as it is what a
+    3-D NEES measures.
+    """
+    kinds = {k: s for k, s in kinds.items() if len(s.t)}
+    cols = max(len(kinds), 1)
+    fig = Figure(figsize=(5.2 * cols + 0.8, 7.2), layout="constrained")
+    axes = fig.subplots(3, cols, sharex=True, squeeze=False)
+    if t0 is None:
+        t0 = min((s.t[0] for s in kinds.values()), default=0.0)
+    for col, (kind, s) in enumerate(kinds.items()):
+        t = s.t - t0
+        frac = inside_sigma(s)
+        sigma = (None if s.covariance is None
+                 else np.sqrt(np.clip(np.diagonal(s.covariance, axis1=1, axis2=2), 0, None)))
+        for row, axis in enumerate(AXES):
+            ax = axes[row, col]
+            _shade_windows(ax, windows, t0)
+            e = s.error[:, row]
+            scale = np.nanmax(np.abs(e)) if e.size else 1.0
+            title = f"{kind}, {axis}"
+            if sigma is not None:
+                bound = 3 * sigma[:, row]
+                ax.fill_between(t, -bound, bound, color="tab:blue", alpha=0.18, lw=0,
+                                label="+/- 3 sigma")
+                out = np.abs(e) > bound
+                ax.plot(t[out], e[out], ".", ms=2.5, color="tab:red", label="outside")
+                # The errors set the scale, unless the band is the wider: then a band far
+                # wider than its errors (too cautious) shows as such.
+                scale = max(scale, float(np.nanmedian(bound)))
+                ok = frac is not None and np.isfinite(frac[row])
+                title += (f": {100 * frac[row]:.1f} % inside (ideal {100 * INSIDE_3SIGMA:.1f})"
+                          if ok else ": no variance")
+                color = "tab:red" if ok and frac[row] < INSIDE_WARN else "black"
+            else:
+                title, color = title + ": no covariance", "black"
+            ax.plot(t, e, color="0.15", lw=0.8, label="error")
+            if horizontal and axis == "z":
+                title += " (height not estimated)"
+            if np.isfinite(scale) and scale > 0:
+                ax.set_ylim(-1.25 * scale, 1.25 * scale)
+            ax.set_title(title, fontsize="small", color=color)
+            ax.grid(True, alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(f"{axis} error (m)")
+        axes[0, col].legend(loc="upper left", fontsize="x-small", ncols=3)
+        axes[-1, col].set_xlabel(f"time since {t0:.3f} (s)")
+    fig.suptitle(f"{name}: position error (estimate - reference) against its own +/- 3 sigma")
     return _save(fig, path)
 
 

@@ -5,6 +5,7 @@ Files in the output folder:
     report.md                      tables (accuracy, dropouts, consistency, run time), plots
     metrics.json                   every figure of the report, and each run's summary
     trajectories.png, errors.png, ate.png
+    consistency_<estimator>.png    its error per axis against its own +/- 3 sigma
     <estimator>.online.tum         as ``graphloc run`` names them (written by the pipeline
     <estimator>.smoothed.tum       when it ran with this folder; here otherwise)
     reference.tum                  the reference (identity orientation where it has none)
@@ -19,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from graphloc.diagnostics import NisStats, sensor_innovations
 from graphloc.evaluation import plots
 from graphloc.evaluation.compare import ComparisonResult
-from graphloc.evaluation.metrics import Metrics, has_orientation, timing
+from graphloc.evaluation.metrics import Metrics, has_orientation, mean_band, timing
 from graphloc.sources.stream import StreamReport
 from graphloc.trajectory import Trajectory, write_tum
 
@@ -46,6 +48,10 @@ def write_report(result: ComparisonResult, out_dir: str | Path) -> dict[str, str
             plots.plot_errors(out / "errors.png", series, result.windows, result.t0)
         )
         files["ate_png"] = str(plots.plot_ate_bars(out / "ate.png", measured))
+        for name, kinds in series.items():
+            files[f"consistency_{name}_png"] = str(plots.plot_consistency(
+                out / f"consistency_{name}.png", name, kinds, result.windows, result.t0,
+                result.horizontal))
 
     files["metrics_json"] = str(out / "metrics.json")
     files["report_md"] = str(out / "report.md")
@@ -162,17 +168,66 @@ def _dropout_table(measured: dict[str, Metrics], t0: float) -> str:
     return _table(header, rows)
 
 
-def _consistency_table(measured: dict[str, Metrics]) -> str:
-    header = ["trajectory", "NEES xyz mean (ideal 3)", "in 95% bound (ideal 0.95)",
-              "NEES xy mean (ideal 2)", "in 95% bound"]
+def _horizontal_table(measured: dict[str, Metrics]) -> str:
+    deltas = list(next(iter(measured.values())).rpe_xy or {})
+    header = ["trajectory", "ATE xy RMSE (m)", "mean", "max", "ATE xyz RMSE (m)",
+              "final drift xy (m)"] + [f"RPE xy {d} (%)" for d in deltas]
     rows = []
     for label, m in measured.items():
-        row = [label]
-        for n in (m.nees, m.nees_xy):
-            row += ["–", "–"] if not n or not n.get("count") else [_f(n["mean"], 2),
-                                                                  _f(n["in_95"], 3)]
-        rows.append(row)
+        a, rpe = m.ate_xy or {}, m.rpe_xy or {}
+        rows.append(
+            [label] + [_f(a.get(k)) for k in ("rmse", "mean", "max")]
+            + [_f(m.ate["rmse"]), _f(m.final_drift_xy)]
+            + [_f(None if rpe.get(d) is None else rpe[d]["mean_pct"], 2) for d in deltas]
+        )
     return _table(header, rows)
+
+
+def _band(lo: float, hi: float) -> str:
+    return f"[{_f(lo, 2)}, {_f(hi, 2)}]"
+
+
+def _nees_cells(n: dict | None) -> list[str]:
+    """mean, its 95% band, in band?, fraction of stamps inside the one-stamp bound."""
+    if not n or not n.get("count"):
+        return ["–"] * 4
+    lo, hi = n["band_95"]
+    return [_f(n["mean"], 2), _band(lo, hi), "yes" if n["mean_in_band"] else "**no**",
+            _f(n["in_95"], 3)]
+
+
+def _consistency_table(measured: dict[str, Metrics]) -> str:
+    header = ["trajectory", "stamps", "NEES xyz mean (ideal 3)", "95% band of the mean",
+              "mean in band", "in 95% bound (ideal 0.95)", "NEES xy mean (ideal 2)",
+              "95% band of the mean", "mean in band", "in 95% bound (ideal 0.95)"]
+    rows = []
+    for label, m in measured.items():
+        count = (m.nees or {}).get("count")
+        rows.append([label, "–" if not count else str(count)]
+                    + _nees_cells(m.nees) + _nees_cells(m.nees_xy))
+    return _table(header, rows)
+
+
+def _nis_rows(result: ComparisonResult) -> list[list[str]]:
+    """estimator, sensor, fixes, NIS mean, dof, band, in band, in bound, tune hint."""
+    rows = []
+    for name, run in result.runs.items():
+        est = run.summary.get("estimator_summary") or {}
+        for sensor, d in sensor_innovations(est).items():
+            st = NisStats.from_dict(d)
+            if not st.count or not st.dof:
+                continue
+            lo, hi = mean_band(st.dof, st.count)
+            rows.append([name, sensor, str(st.count), _f(st.mean, 2), str(st.dof),
+                         _band(lo, hi), "yes" if lo <= st.mean <= hi else "**no**",
+                         _f(d.get("in_95"), 3), st.tune() or "–"])
+    return rows
+
+
+def _nis_table(rows: list[list[str]]) -> str:
+    return _table(["estimator", "sensor", "fixes", "NIS mean", "expected (dof)",
+                   "95% band of the mean", "mean in band", "in 95% bound (ideal 0.95)",
+                   "tune"], rows)
 
 
 def _timing_table(result: ComparisonResult) -> str:
@@ -205,8 +260,8 @@ def _input_notes(result: ComparisonResult) -> list[str]:
 
 
 def _alignment_section(result: ComparisonResult) -> list[str]:
-    """Each run's estimated heading offsets (IMU yaw reference to ENU), the fixes'
-    innovation statistics, and the warnings the estimators raised."""
+    """Each run's estimated heading offsets (IMU yaw reference to ENU) and the warnings
+    the estimators raised (the fixes' NIS is in the consistency section)."""
     rows, notes = [], []
     for name, run in result.runs.items():
         est = run.summary.get("estimator_summary", {})
@@ -214,17 +269,10 @@ def _alignment_section(result: ComparisonResult) -> list[str]:
             if "yaw_offset_deg" in a:
                 rows.append([name, sensor, _f(a["yaw_offset_deg"], 2),
                              _f(a.get("yaw_offset_sigma_deg"), 2)])
-        innovations = dict(est.get("innovations", {}))
-        for sensor, st in est.get("sensors", {}).items():
-            if isinstance(st, dict) and "innovations" in st:
-                innovations[sensor] = st["innovations"]
-        for sensor, n in innovations.items():
-            notes.append(f"- {name}, {sensor}: NIS mean {_f(n['nis_mean'], 2)} over "
-                         f"{n['count']} fixes (expected {n['expected']})")
         notes.extend(f"- {name}: **{w}**" for w in est.get("warnings", []))
     if not rows and not notes:
         return []
-    parts = ["\n## Alignment and innovations\n"]
+    parts = ["\n## Alignment and warnings\n"]
     if rows:
         parts.append("Heading offsets estimated at the end of each run (ENU yaw = source "
                      "yaw + offset); the history is in each run's summary.json.\n")
@@ -264,15 +312,38 @@ def markdown(result: ComparisonResult) -> str:
             "translation error over segments of the reference path, in % of their length.\n"
         )
         parts.append(_accuracy_table(measured))
+        if any(m.horizontal for m in measured.values()):
+            parts.append("\n### In the horizontal plane (x, y)\n")
+            parts.append(
+                "The height is not estimated (two_d_mode) or x-y was asked for: ATE and RPE "
+                "of the trajectories projected onto the x-y plane (evo's projection: z = 0, "
+                "yaw only), the 3-D ATE beside them.\n")
+            parts.append(_horizontal_table(measured))
         if result.windows:
             parts.append("\n## Dropouts\n")
             parts.append(_dropout_table(measured, result.t0))
+    nis = _nis_rows(result)
+    if measured or nis:
         parts.append("\n## Consistency\n")
+    if measured:
         parts.append(
             "NEES of the position against the estimate's covariance (plus the reference's, "
-            "if it has one); the fraction of stamps inside the chi-square 95% bound.\n"
+            "if it has one), over x y z (3 dof) and over x y (the 2x2 horizontal block, 2 "
+            "dof). A consistent estimator's mean over N stamps lies in the 95% band of "
+            "chi2(N dof) / N, and 95% of its stamps inside the one-stamp chi-square 95% "
+            "bound. The band assumes independent stamps; an estimate's errors are "
+            "correlated in time, so over a long run it is a strict test and the fraction "
+            "inside the bound the robust one. Per axis, against +/- 3 sigma: "
+            "consistency_<estimator>.png.\n"
         )
         parts.append(_consistency_table(measured))
+    if nis:
+        parts.append(
+            "\nNIS of each sensor's innovations, from each run's summary (the same band "
+            "over its fixes). tune: by how much its covariance looks off where the mean is "
+            "more than 2x from its dof (scale R by the NIS mean / dof).\n")
+        parts.append(_nis_table(nis))
+    if measured:
         notes = [f"- {label}: {n}" for label, m in measured.items() for n in m.notes]
         if notes:
             parts.append("\nNotes:\n\n" + "\n".join(notes) + "\n")
@@ -284,6 +355,8 @@ def markdown(result: ComparisonResult) -> str:
     parts.append("![trajectories](trajectories.png)\n")
     if measured:
         parts.append("\n![errors](errors.png)\n\n![ATE](ate.png)\n")
+        for name in dict.fromkeys(e.estimator for e in result.evaluated if e.metrics):
+            parts.append(f"\n![{name}: error against +/- 3 sigma](consistency_{name}.png)\n")
     return "\n".join(parts)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from evo.core.metrics import PoseRelation, Unit
@@ -9,12 +11,17 @@ from scipy.stats import chi2
 
 from graphloc.evaluation.metrics import (
     CHI2_95,
+    ErrorSeries,
     associate,
     evaluate,
+    inside_sigma,
+    mean_band,
     nees_position,
+    project_xy,
     reference_from_gnss,
     rpe_per_distance,
     timing,
+    to_evo,
     window_errors,
 )
 from graphloc.measurements import FixStatus, Gnss
@@ -262,6 +269,141 @@ def test_nees_is_absent_without_covariance_and_skips_singular_ones():
     n = nees_position(associate(traj(t, line(3)), traj(t, line(3) + 1.0, cov=cov)))
     assert n["count"] == 2 and n["skipped"] == 1
     assert n["mean"] == pytest.approx(3.0)
+
+
+def chi2_cdf(x: float, k: int) -> float:
+    """The chi-square CDF in closed form, scipy-free: F(x; 1) = erf(sqrt(x/2)),
+    F(x; 2) = 1 - exp(-x/2), and F(x; k+2) = F(x; k) - (x/2)^(k/2) exp(-x/2) / Gamma(k/2+1)."""
+    f = math.erf(math.sqrt(x / 2)) if k % 2 else 1.0 - math.exp(-x / 2)
+    for j in range(2 - k % 2, k - 1, 2):  # j = the k of each step: 1, 3, ... or 2, 4, ...
+        f -= math.exp((j / 2) * math.log(x / 2) - x / 2 - math.lgamma(j / 2 + 1))
+    return f
+
+
+@pytest.mark.parametrize(("dof", "n"), [(2, 50), (3, 7), (2, 1), (3, 400)])
+def test_band_of_the_nees_mean_holds_95_percent_of_chi2_n_dof_over_n(dof, n):
+    lo, hi = mean_band(dof, n)
+    assert chi2_cdf(lo * n, n * dof) == pytest.approx(0.025, abs=1e-9)
+    assert chi2_cdf(hi * n, n * dof) == pytest.approx(0.975, abs=1e-9)
+    assert lo < dof < hi
+
+
+def test_band_of_one_two_dof_sample_in_closed_form():
+    # chi2(2) is exponential with mean 2: its quantile p is -2 ln(1 - p).
+    lo, hi = mean_band(2, 1)
+    assert lo == pytest.approx(-2 * math.log(0.975))
+    assert hi == pytest.approx(-2 * math.log(0.025))
+
+
+def test_nees_reports_its_band_and_whether_the_mean_lies_in_it():
+    # Errors of exactly one sigma per axis over 6 stamps: NEES 3 at every stamp, a mean in
+    # its band; ten sigma: 300, far outside.
+    t = np.arange(6.0)
+    cov = np.tile(np.eye(3), (6, 1, 1))
+    for scale, inside in ((1.0, True), (10.0, False)):
+        est = traj(t, line(6) + scale * np.array([1.0, -1.0, 1.0]), cov=cov)
+        n = evaluate(est, traj(t, line(6)), deltas=()).nees
+        assert n["band_95"] == pytest.approx(list(mean_band(3, 6)))
+        assert n["mean_in_band"] is inside
+
+
+# --- horizontal (x, y) metrics -------------------------------------------------------------
+
+
+def test_a_constant_height_offset_counts_in_3d_ate_only():
+    # Offset (0.3, 0.4, 1.2): 3-D error hypot = 1.3 m at every stamp, horizontal 0.5 m.
+    t = np.arange(20.0)
+    ref = traj(t, np.c_[10 * np.cos(t / 5), 10 * np.sin(t / 5), 0 * t], yaw=t / 5)
+    est = traj(t, ref.position + [0.3, 0.4, 1.2], yaw=t / 5)
+    m = evaluate(est, ref, deltas=(), horizontal=True)
+    assert m.ate["rmse"] == pytest.approx(1.3)
+    assert m.ate_xy["rmse"] == pytest.approx(0.5)
+    assert m.ate_xy["max"] == pytest.approx(0.5)
+    assert m.final_drift == pytest.approx(1.3) and m.final_drift_xy == pytest.approx(0.5)
+    assert m.horizontal and m.to_dict()["ate_xy"]["rmse"] == pytest.approx(0.5)
+
+
+def test_without_horizontal_there_are_no_xy_accuracy_figures():
+    t = np.arange(5.0)
+    m = evaluate(traj(t, line(5) + [0, 0, 1.0]), traj(t, line(5)), deltas=())
+    assert m.ate_xy is None and m.rpe_xy is None and not m.horizontal
+
+
+def test_rpe_in_the_plane_leaves_out_the_climb():
+    # Reference: 2 m steps along x on flat ground. Estimate: 10% too long, and climbing
+    # 0.2 m a step. Per 10 m segment (16 of them): 1 m too long and 1 m up.
+    t = np.arange(21.0)
+    ref = traj(t, line(21, 2.0))
+    est = traj(t, line(21, 2.2) + np.c_[0 * t, 0 * t, 0.2 * t])
+    m = evaluate(est, ref, deltas=(10.0,), horizontal=True)
+    assert m.rpe["10m"]["mean"] == pytest.approx(np.sqrt(2.0))
+    assert m.rpe_xy["10m"]["mean"] == pytest.approx(1.0)
+    assert m.rpe_xy["10m"]["count"] == m.rpe["10m"]["count"] == 16
+
+
+def test_projection_onto_the_plane_matches_evos():
+    from evo.core.trajectory import Plane
+
+    rng = np.random.default_rng(5)
+    n = 50
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)  # any attitude: roll and pitch too
+    t = np.arange(n, dtype=float)
+    a = Trajectory(t, rng.normal(size=(n, 3)) * 10, q, np.zeros((n, 3)), np.zeros((n, 3)))
+    b = traj(t, rng.normal(size=(n, 3)), yaw=rng.uniform(-3, 3, n))
+    ours = project_xy(associate(b, a))
+    evo_est = to_evo(a)
+    evo_est.project(Plane.XY)
+    np.testing.assert_allclose(ours.est.positions_xyz, evo_est.positions_xyz, atol=1e-12)
+    np.testing.assert_allclose(np.array(ours.est.poses_se3), np.array(evo_est.poses_se3),
+                               atol=1e-9)
+
+
+def test_height_held_at_zero_against_a_climbing_truth():
+    # The issue's case: ground truth climbing 3.5 m, estimates held at z = 0 with the tiny
+    # variance two_d_mode gives z; x-y errors drawn from the covariance the estimate states.
+    # The 3-D NEES is of the order of z^2 / 1e-6, the horizontal one ~2.
+    rng = np.random.default_rng(11)
+    n = 4000
+    t = np.arange(n) * 0.1
+    truth = np.c_[t, 0 * t, 1.75 - 1.75 * np.cos(t / 30)]
+    cov = np.tile(np.diag([0.25, 0.25, 1e-6]), (n, 1, 1))
+    exy = rng.normal(scale=0.5, size=(n, 2))
+    est = traj(t, np.c_[truth[:, :2] + exy, 0 * t], cov=cov)
+    m = evaluate(est, traj(t, truth), deltas=(), horizontal=True)
+    ez = -truth[:, 2]
+    assert m.ate_xy["rmse"] == pytest.approx(np.sqrt(np.mean(np.sum(exy**2, axis=1))))
+    assert m.ate["rmse"] == pytest.approx(np.sqrt(np.mean(np.sum(exy**2, axis=1) + ez**2)))
+    assert m.nees["mean"] > 1e5 and m.nees["in_95"] < 0.05
+    assert m.nees_xy["mean"] == pytest.approx(2.0, abs=4 * 2 / np.sqrt(n))
+
+
+def test_horizontal_nees_uses_the_2x2_block_of_a_correlated_covariance():
+    # x and z correlated 0.9. The x-y NEES marginalizes z: e_xy^T (P_xy)^-1 e_xy, mean 2.
+    # Taking the x-y block of P^-1 instead (conditioning on a z that is not known) would
+    # average 1 / (1 - 0.81) + 1 = 6.26. Mean of N chi2(2): sd 2 / sqrt(N); 4 sd allowed.
+    rng = np.random.default_rng(3)
+    n = 6000
+    p = np.array([[1.0, 0.0, 0.9], [0.0, 1.0, 0.0], [0.9, 0.0, 1.0]]) * 0.04
+    err = rng.normal(size=(n, 3)) @ np.linalg.cholesky(p).T
+    t = np.arange(n, dtype=float)
+    pos = np.c_[np.cos(t / 100), np.sin(t / 100), 0 * t] * 50
+    res = nees_position(associate(traj(t, pos), traj(t, pos + err, cov=np.tile(p, (n, 1, 1)))),
+                        (0, 1))
+    assert res["dof"] == 2
+    assert res["mean"] == pytest.approx(2.0, abs=4 * 2 / np.sqrt(n))
+    # Inside the chi2(2) 95% bound: a binomial fraction, sd sqrt(0.95 * 0.05 / N).
+    assert res["in_95"] == pytest.approx(0.95, abs=4 * np.sqrt(0.95 * 0.05 / n))
+
+
+def test_fraction_inside_three_sigma_per_axis():
+    # sigma 1, 0.5, 2 on x, y, z; errors 1, 2, 4 on each axis in turn.
+    err = np.array([[1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [4.0, 4.0, 4.0]])
+    cov = np.tile(np.diag([1.0, 0.25, 4.0]), (3, 1, 1))
+    frac = inside_sigma(ErrorSeries(np.arange(3.0), err, cov))
+    # 3 sigma: 3, 1.5, 6 -> x: 1 and 2 inside; y: 1 inside; z: all three.
+    np.testing.assert_allclose(frac, [2 / 3, 1 / 3, 1.0])
+    assert inside_sigma(ErrorSeries(np.arange(3.0), err, None)) is None
 
 
 # --- references, body point, timing ------------------------------------------------------

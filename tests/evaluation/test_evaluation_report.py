@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from graphloc.config.models import Drop, StaticTransform
+from graphloc.diagnostics import NisStats
 from graphloc.errors import LogError
 from graphloc.evaluation import (
     compare,
@@ -19,6 +20,7 @@ from graphloc.evaluation import (
     write_report,
 )
 from graphloc.evaluation.compare import reference_from_topic
+from graphloc.evaluation.metrics import mean_band
 from graphloc.frames import FrameTree
 from graphloc.measurements import FixStatus, Gnss
 from graphloc.pipeline import RunResult
@@ -129,6 +131,75 @@ def test_trajectories_are_written_as_graphloc_run_names_them(result_dir):
         np.testing.assert_allclose(back.position, traj.position, atol=1e-6)
     assert not (out / "ekf.smoothed.tum").exists()
     assert len(read_tum(out / "reference.tum")) == 100
+
+
+def test_each_estimator_has_its_error_against_three_sigma_plot(result_dir):
+    _, out, files = result_dir
+    for name in ("ekf", "isam2"):
+        data = (out / f"consistency_{name}.png").read_bytes()
+        assert data.startswith(PNG) and len(data) > 10_000
+        assert files[f"consistency_{name}_png"] == str(out / f"consistency_{name}.png")
+        assert f"(consistency_{name}.png)" in (out / "report.md").read_text()
+
+
+def test_consistency_table_has_the_band_of_the_mean_and_the_bound(result_dir):
+    result, out, _ = result_dir
+    text = (out / "report.md").read_text()
+    n = result.metrics()["isam2 (smoothed)"].nees
+    lo, hi = mean_band(3, 100)  # 100 stamps of 3 dof
+    row = next(line for line in text.splitlines()
+               if line.startswith("| isam2 (smoothed) | 100 |") and "[" in line)
+    assert f"| {n['mean']:.2f} | [{lo:.2f}, {hi:.2f}] |" in row
+    assert f"| {n['in_95']:.3f} |" in row
+    assert "In the horizontal plane" not in text  # not asked for
+
+
+def with_nis(run: RunResult, summary: dict) -> RunResult:
+    run.summary = {"estimator_summary": summary}
+    return run
+
+
+def test_report_has_nis_per_estimator_and_sensor_with_band_and_hint(tmp_path):
+    t = np.arange(0.0, 20.0, 0.1)
+    truth = circle(t)
+    gps = NisStats(2)
+    for v in [0.5, 0.5, 0.5, 8.0] * 25:  # mean 2.375 over 100 fixes, 3 of 4 in the bound
+        gps.add(v)
+    tight = NisStats(3, 50, 50 * 12.1)  # 4x too small a covariance
+    runs = {
+        "isam2": with_nis(fake_run("isam2", noisy(truth, 0.2, 1), None),
+                          {"innovations": {"gps": gps.to_dict(), "rtk": tight.to_dict()}}),
+        "ekf": with_nis(fake_run("ekf", noisy(truth, 0.2, 2), None),
+                        {"sensors": {"gps": {"innovations": gps.to_dict()}, "imu": {}}}),
+    }
+    write_report(evaluate_runs(runs, truth), tmp_path)
+    lines = (tmp_path / "report.md").read_text().splitlines()
+    lo, hi = mean_band(2, 100)
+    for name in ("isam2", "ekf"):
+        row = next(line for line in lines if line.startswith(f"| {name} | gps |"))
+        assert row.startswith(f"| {name} | gps | 100 | 2.38 | 2 | [{lo:.2f}, {hi:.2f}] | ")
+        assert "| 0.750 |" in row and row.endswith("| – |")  # within 2x: no hint
+    row = next(line for line in lines if line.startswith("| isam2 | rtk |"))
+    assert "| **no** |" in row and "~4.0x too small (multiply it by ~4.0)" in row
+
+
+def test_horizontal_comparison_has_the_xy_table(tmp_path):
+    t = np.arange(0.0, 50.0, 0.5)
+    truth = circle(t)
+    est = noisy(truth, 0.1, 4)
+    est.position[:, 2] += 2.0  # held 2 m off in height
+    result = evaluate_runs({"ekf": fake_run("ekf", est, None)}, truth, horizontal=True)
+    write_report(result, tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    m = result.metrics()["ekf"]
+    assert "### In the horizontal plane (x, y)" in text
+    row = next(line for line in text.splitlines()
+               if line.startswith("| ekf |") and f"| {m.ate_xy['rmse']:.3f} |" in line)
+    assert f"| {m.ate['rmse']:.3f} |" in row
+    assert m.ate_xy["rmse"] < 0.3 < 2.0 < m.ate["rmse"]
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["trajectories"]["ekf"]["metrics"]["ate_xy"]["rmse"] == pytest.approx(
+        m.ate_xy["rmse"])
 
 
 def test_report_says_what_the_stream_did_not_pass_on(tmp_path):
