@@ -36,7 +36,7 @@ METADATA = ImuNoise(accel_noise_density=0.01, gyro_noise_density=0.000175,
                     accel_bias_random_walk=0.000167, gyro_bias_random_walk=2.91e-6)
 
 
-def bench(backend: str, config, frames, measurements) -> dict:
+def bench(backend: str, config, frames, measurements, label: str | None = None) -> dict:
     smoother = GraphSmoother(config, frames, backend)
     per_call = np.empty(len(measurements))
     start = time.perf_counter()
@@ -53,7 +53,7 @@ def bench(backend: str, config, frames, measurements) -> dict:
     updates = np.array(smoother.latencies)
     summary = smoother.summary()
     return {
-        "backend": backend,
+        "backend": label or backend,
         "log_seconds": round(duration, 2),
         "keyframes": summary["keyframes"],
         "states_out": len(trajectory),
@@ -79,6 +79,9 @@ def main() -> None:
                         help="the project's 0.1 s by default; 0: config/kitti.yaml's")
     parser.add_argument("--no-covariances", action="store_true",
                         help="skip the marginal covariances (pose covariance of each State)")
+    parser.add_argument("--marginals-cost", action="store_true",
+                        help="also run isam2 and fixed_lag with the online covariances on the "
+                             "smoothed states: what the smoothed marginals cost")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" /
                         "graph.json")
     args = parser.parse_args()
@@ -98,6 +101,16 @@ def main() -> None:
     measurements = list(stream)
 
     rows = [bench(b, config, stream.frames, measurements) for b in args.backends.split(",")]
+    if args.marginals_cost:
+        online_cov = config.model_copy(update={"graph": config.graph.model_copy(
+            update={"smoothed_covariances": False})})
+        for b in ("isam2", "fixed_lag"):
+            ref = next((r for r in rows if r["backend"] == b), None)
+            row = bench(b, online_cov, stream.frames, measurements, f"{b} (online cov)")
+            rows.append(row)
+            if ref is not None:
+                print(f"{b}: smoothed marginals cost {ref['total_s'] - row['total_s']:.2f} s, "
+                      f"total time ratio {ref['total_s'] / row['total_s']:.2f}")
     header = (f"{'backend':16} {'RTF':>7} {'online RTF':>10} {'total s':>8} {'upd p50 ms':>10} "
               f"{'upd p99 ms':>10} {'proc p99 ms':>11} {'keyframes':>9} {'recov':>5}")
     load_after = os.getloadavg()

@@ -100,7 +100,10 @@ class GraphConfig(Model):
     # tighter priors when the solver is rebuilt) cost two more calls per keyframe.
     covariances: bool = True
     velocity_bias_covariances: bool = False
-    # Fixed-lag smoothed states: each one's marginal as it leaves the window (~1 ms a state,
-    # 5 s lag, 0.1 s keyframes: more than the update itself); off: its online covariance,
-    # as for isam2's and batch's smoothed states.
-    smoothed_covariances: bool = False
+    # Smoothed states carry their smoothed marginal: isam2's and batch's from the solver
+    # at the end (one call a keyframe), fixed-lag's as each leaves the window. Off: the
+    # online covariance each had when it was newest (cheaper, and wrong for a smoother).
+    smoothed_covariances: bool = True
+    # Fixed-lag: the marginals of the states leaving within this many seconds are computed
+    # together (one walk of the Bayes tree): 10x cheaper, smoothed over lag - this at least.
+    smoothed_covariance_batch: float = 1.0  # s

@@ -79,6 +79,12 @@ class Sensor(Model):
     min_fix_status: int = 0  # NavSatStatus: fixes below this are not fused
     robust_kernel: Literal["none", "huber", "cauchy"] = "none"
     robust_kernel_width: float = 1.345
+    # The receiver's error: white plus a Gauss-Markov bias, a share of the reported
+    # variance, by receiver class (graphloc.gnss_error: auto, white, code, rtk); the two
+    # numbers override the class's.
+    gnss_error: Literal["auto", "white", "code", "rtk"] = "auto"
+    gnss_bias_fraction: float | None = Field(None, ge=0.0, lt=1.0)
+    gnss_bias_time_constant: float | None = Field(None, gt=0.0)  # s
     # Heading reference of an absolute yaw (an IMU's orientation, a pose's or an odometry
     # pose's yaw). When a GNSS receiver makes the world ENU, the source's reference is
     # aligned to it by an estimated offset, ENU yaw = source yaw + offset (graphloc.alignment).

@@ -40,7 +40,7 @@ from graphloc.diagnostics import NisStats
 from graphloc.ekf.filter import ROLL, VX, YAW, Filter
 from graphloc.ekf.heading import HeadingAligner
 from graphloc.ekf.rts import RtsHistory
-from graphloc.ekf.sensors import Part, SensorModels, stack
+from graphloc.ekf.sensors import TWO_D_FIELDS, Part, SensorModels, stack
 from graphloc.ekf.ukf import UnscentedFilter
 from graphloc.frames import FrameTree
 from graphloc.measurements import Gnss, Imu, Measurement
@@ -398,7 +398,11 @@ class FilterNode:
         if gnss:
             st = self.stats[update.sensor]
             if st.innovations is None:
-                st.innovations = NisStats(len(update.idx))
+                # two_d_mode's pseudo-measurements (z, roll, pitch... held at 0) are not the
+                # fix's: their innovations stay ~0, and counting them would make the mean
+                # look 4x too small (9 dof where a fix has 2).
+                two_d = TWO_D_FIELDS if self.config.two_d_mode else ()
+                st.innovations = NisStats(sum(1 for i in update.idx if i not in two_d))
             st.innovations.add(f.last_nis)
             if fused:
                 st.rejecting_since = None

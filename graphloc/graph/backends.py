@@ -20,7 +20,7 @@ import gtsam
 import numpy as np
 
 from graphloc.config import GraphConfig
-from graphloc.graph.factors import ALIGNMENT_CHARS
+from graphloc.graph.factors import ALIGNMENT_CHARS, POINT_CHARS
 
 # Every symbol a graph here may hold, by its value type: a threshold map must name each
 # (GTSAM looks the key's character up without a check).
@@ -41,6 +41,8 @@ def relinearize_thresholds(cfg: GraphConfig) -> float | gtsam.ISAM2ThresholdMap:
         m.insert((c, np.array([r, r, r, t, t, t])))
     m.insert(("v", np.full(3, r)))
     m.insert(("b", np.full(6, r)))
+    for c in POINT_CHARS:
+        m.insert((c, np.full(3, t)))
     return m
 
 
@@ -83,7 +85,14 @@ class Backend:
     def bias(self, key: int) -> gtsam.imuBias.ConstantBias:
         return self.solver.calculateEstimateConstantBias(key)
 
+    def point(self, key: int) -> np.ndarray:
+        return np.asarray(self.solver.calculateEstimatePoint3(key))
+
     def covariance(self, key: int) -> np.ndarray | None:
+        return None
+
+    def joint_covariance(self, keys: list[int]) -> np.ndarray | None:
+        """The joint marginal of ``keys``, blocks in the order given (None: not offered)."""
         return None
 
     def leaving(self, t_new: float) -> list[int]:
@@ -126,6 +135,9 @@ class Isam2(Backend):
 
     def covariance(self, key):
         return self.solver.marginalCovariance(key)
+
+    def joint_covariance(self, keys):
+        return _joint(self.solver, keys)
 
     def current(self) -> gtsam.Values:
         """Every key's estimate now: the solver's, and the failed solvers' for the keys it
@@ -262,6 +274,9 @@ class FixedLag(_FixedLag):
     def covariance(self, key):
         return self.solver.marginalCovariance(key)
 
+    def joint_covariance(self, keys):
+        return _joint(self.solver, keys)
+
 
 INFORMATION_FLOOR = 1e-9  # smallest eigenvalue of a window's information matrix
 
@@ -294,7 +309,8 @@ class BatchFixedLag(_FixedLag):
             for k in values.keys():
                 ordering.push_back(k)
                 # Pose3 X and bias B: 6 columns; velocity V: 3.
-                dims.append((k, 3 if gtsam.Symbol(k).chr() == ord("v") else 6))
+                dims.append((k, 3 if chr(gtsam.Symbol(k).chr()) in "v" + POINT_CHARS
+                             else 6))
             a, _ = self.solver.getFactors().linearize(values).jacobian(ordering)
             # Inverse information by eigen-decomposition: symmetric positive definite by
             # construction; a direction the window does not observe gets a huge variance
@@ -353,6 +369,12 @@ class Batch(Backend):
         """The online iSAM2's marginal (for the gate: batch keeps no running covariance)."""
         return self.online.covariance(key)
 
+    def joint_covariance(self, keys):
+        return self.online.joint_covariance(keys)
+
+    def point(self, key):
+        return self.online.point(key) if self.result is None else self.result.atPoint3(key)
+
     def velocity(self, key):
         return (self.online.velocity(key) if self.result is None
                 else np.asarray(self.result.atVector(key)))
@@ -383,3 +405,11 @@ def make_backend(name: str, cfg: GraphConfig) -> Backend:
     except KeyError:
         raise ValueError(f"unknown graph backend '{name}'; choose from {', '.join(BACKENDS)}") \
             from None
+
+
+def _joint(solver: gtsam.ISAM2, keys: list[int]) -> np.ndarray:
+    vector = gtsam.KeyVector()
+    for k in keys:
+        vector.append(k)
+    joint = solver.jointMarginalCovariance(vector)
+    return np.block([[joint.at(a, b) for b in keys] for a in keys])

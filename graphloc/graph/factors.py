@@ -1,7 +1,12 @@
-"""Measurements -> native GTSAM factors (no Python CustomFactor: 24 us vs 2 us each).
+"""Measurements -> native GTSAM factors (no Python CustomFactor: 24 us vs 2 us each, and
+far worse called back from GTSAM's threads).
 
 Key layout: X(i) pose of base_link at keyframe i, V(i) its world-frame velocity, B(i) the
 IMU bias, A(j, i) the world-from-reference alignment of heading source j at keyframe i.
+A GNSS receiver j whose errors have a bias (graphloc.gnss_error), at keyframes with its
+fixes: P(j, i) its antenna's world position, G(j, i) minus its bias (the world position of
+the origin of the frame its fixes are in), and L(j) its lever arm, a constant, so that
+P = X * L (ReferenceFrameFactor) and a fix z = P - G (BetweenFactorPoint3): all native.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from gtsam.symbol_shorthand import B, V, X
 
 from graphloc.graph.conversions import rpy_covariance_to_body
 
-__all__ = ["A", "B", "V", "X"]
+__all__ = ["A", "B", "G", "L", "P", "V", "X"]
 
 
 def A(source: int, index: int) -> int:
@@ -24,6 +29,25 @@ def A(source: int, index: int) -> int:
 
 
 ALIGNMENT_CHARS = "ACDEFGHIJKLMNOPQRSTUVWY"
+
+
+def G(receiver: int, index: int) -> int:
+    """Minus the GNSS bias (a Point3, ENU m) of receiver ``receiver`` at keyframe ``index``."""
+    return gtsam.symbol(GNSS_BIAS_CHARS[receiver], index)
+
+
+def P(receiver: int, index: int) -> int:
+    """The antenna position (a Point3, ENU m) of receiver ``receiver`` at keyframe ``index``."""
+    return gtsam.symbol(GNSS_ANTENNA_CHARS[receiver], index)
+
+
+def L(receiver: int) -> int:
+    """The lever arm (a Point3 in base_link, m) of receiver ``receiver``."""
+    return gtsam.symbol(GNSS_ARM_CHARS[receiver], 0)
+
+
+GNSS_BIAS_CHARS, GNSS_ANTENNA_CHARS, GNSS_ARM_CHARS = "ghjk", "mnop", "rstu"
+POINT_CHARS = GNSS_BIAS_CHARS + GNSS_ANTENNA_CHARS + GNSS_ARM_CHARS  # every Point3 key
 
 BIG_VARIANCE = 1e6  # "not measured": a direction the factor leaves practically free
 
@@ -62,6 +86,39 @@ def gnss_factor(
         return gtsam.GPSFactor(key, np.asarray(antenna_world, float), model)
     return gtsam.GPSFactorArm(key, np.asarray(antenna_world, float), np.asarray(lever_arm, float),
                               model)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def antenna_factor(arm_key: int, pose_key: int, antenna_key: int,
+                   sigma: float = 1e-4) -> gtsam.NonlinearFactor:
+    """P = X * L: the antenna is the lever arm's point of base_link (held to ``sigma`` m)."""
+    return gtsam.ReferenceFrameFactorPoint3Pose3(arm_key, pose_key, antenna_key,
+                                                 gtsam.noiseModel.Isotropic.Sigma(3, sigma))
+
+
+def biased_fix_factor(offset_key: int, antenna_key: int, fix: np.ndarray, cov: np.ndarray,
+                      kernel: str = "none", width: float = 1.345) -> gtsam.NonlinearFactor:
+    """A fix z = P + b + white noise of ``cov``, with G = -b: z = P - G."""
+    return gtsam.BetweenFactorPoint3(offset_key, antenna_key, np.asarray(fix, dtype=float),
+                                     robust(gaussian(cov), kernel, width))
+
+
+def gauss_markov_factor(prev_key: int, key: int, phi: float, cov: np.ndarray
+                        ) -> gtsam.NonlinearFactor:
+    """g_k = phi g_(k-1) + w, w ~ N(0, ``cov``): a first-order Gauss-Markov step. Linear,
+    so a JacobianFactor in a LinearContainerFactor is exact (Point3's chart is x - x0), and
+    native: a Python CustomFactor, called back from GTSAM's threads, took 1.4 s to
+    linearize on a 150 s log where the rest took 0.01 s."""
+    w = np.linalg.inv(np.linalg.cholesky(0.5 * (cov + cov.T)))
+    jf = gtsam.JacobianFactor(prev_key, -phi * w, key, w, np.zeros(3),
+                              gtsam.noiseModel.Unit.Create(3))
+    point = gtsam.Values()
+    point.insert(prev_key, point3=np.zeros(3))
+    point.insert(key, point3=np.zeros(3))
+    return gtsam.LinearContainerFactor(jf, point)
 
 
 def _unfused_free(cov: np.ndarray, fused: tuple[bool, ...]) -> np.ndarray:

@@ -55,10 +55,11 @@ from graphloc.alignment import track_heading, wrap
 from graphloc.config import Config, Sensor
 from graphloc.diagnostics import NisStats
 from graphloc.frames import FrameTree, Transform, quat_to_matrix
+from graphloc.gnss_error import GnssErrorModel, error_model
 from graphloc.graph import factors as F
 from graphloc.graph.backends import Backend, Batch, make_backend
 from graphloc.graph.conversions import make_state, pose_covariance_to_ros
-from graphloc.graph.factors import A, B, V, X
+from graphloc.graph.factors import A, B, G, L, P, V, X
 from graphloc.graph.preintegration import (
     AckermannIntegrator,
     ImuPreintegrator,
@@ -74,6 +75,8 @@ from graphloc.measurements import Accel, Ackermann, Gnss, Imu, Measurement, Odom
 from graphloc.trajectory import State, Trajectory
 
 _MOTION = {"imu", "imu_outage", "odometry", "ackermann", "link"}  # factors that chain keyframes
+# The factors that define a GNSS receiver's states (bias, antenna, lever arm), not a fix.
+_GNSS_STATES = {"gnss bias", "gnss bias prior", "gnss antenna", "gnss arm prior"}
 
 
 @dataclass
@@ -86,6 +89,10 @@ class Keyframe:
     omega: np.ndarray  # body angular velocity at the keyframe
     # source index -> world-from-source alignment at this keyframe (graphloc.alignment)
     alignment: dict[int, gtsam.Pose3] = field(default_factory=dict)
+    # receiver index -> its GNSS bias (ENU m; the solver's G(j, i) holds minus it) and its
+    # antenna P(j, i), at keyframes with that receiver's fixes
+    gnss_bias: dict[int, np.ndarray] = field(default_factory=dict)
+    antenna: dict[int, np.ndarray] = field(default_factory=dict)
     covariances: dict[str, np.ndarray] = field(default_factory=dict)  # GTSAM order, per key kind
     factors: list[tuple[str, gtsam.NonlinearFactor]] = field(default_factory=list)
     state: State | None = None  # the online estimate, as returned
@@ -142,6 +149,18 @@ class GraphSmoother:
             j: [] for j in self._aligned_sensors}
         self.alignment_smoothed: dict[int, list[tuple[float, float]]] = {}
         self.track = None  # the GNSS track heading the start-up used (alignment.Track)
+        # Time-correlated GNSS error (graphloc.gnss_error): receiver j's bias G(j, i) lives
+        # at the keyframes with its fixes, chained by Gauss-Markov steps. Its model is
+        # resolved at the receiver's first fix (the class "auto" reads the fix status).
+        self.receivers = {s.name: j for j, s in enumerate(
+            s for s in config.sensors if s.kind == "gnss")}
+        self.gnss_error: dict[int, GnssErrorModel | None] = {}
+        self._bias_cov: dict[int, np.ndarray] = {}  # stationary bias covariance, per receiver
+        self._last_bias: dict[int, Keyframe] = {}  # the newest keyframe holding each bias
+        self.bias_history: dict[int, list[tuple[float, list[float], list[float]]]] = {
+            j: [] for j in self.receivers.values()}
+        self._startup_receiver: tuple[Sensor, int] | None = None
+        self._arms: dict[int, np.ndarray] = {}  # receiver -> its lever arm L(j), once made
         self._transforms: dict[str, Transform] = {}
         # Integrators between keyframes.
         self.imu: ImuPreintegrator | None = None
@@ -165,6 +184,7 @@ class GraphSmoother:
         self.keyframes: list[Keyframe | None] = []  # None: retired, its estimate smoothed
         self.window: deque[Keyframe] = deque()
         self._smoothed = SmoothedHistory()  # fixed-lag: each state as it left the window
+        self._leaving_covariances: dict[int, np.ndarray] = {}  # fixed-lag, computed ahead
         self._z0 = 0.0
         self._fault = 0
         # Counts.
@@ -238,11 +258,22 @@ class GraphSmoother:
                 pose = values.atPose3(X(kf.index))
                 if values.exists(V(kf.index)):
                     vel = np.asarray(values.atVector(V(kf.index)))
-            cov = kf.covariances.get("x")
+            cov = self._smoothed_covariance(kf) if values is not None else kf.covariances.get("x")
             history[index] = make_state(kf.t, pose, vel, kf.omega,
                                         None if cov is None else pose_covariance_to_ros(pose, cov))
         self._finished = history.trajectory(range(len(self.keyframes)))
         return self._finished
+
+    def _smoothed_covariance(self, kf: Keyframe) -> np.ndarray | None:
+        """The keyframe's marginal given every measurement (``smoothed_covariances``), not
+        the online one it had when it was newest: through a GNSS outage a smoother's sigma
+        peaks mid-gap and shrinks towards both ends, where a filter's only grows."""
+        if not (self.cfg.covariances and self.cfg.smoothed_covariances):
+            return kf.covariances.get("x")
+        try:
+            return self.backend.covariance(X(kf.index))
+        except (RuntimeError, IndexError):  # a key a rebuild left behind: the online one
+            return kf.covariances.get("x")
 
     def stream_smoothed(self, sink: Callable[[State], None]) -> bool:
         """Fixed-lag: hand each smoothed state to ``sink`` as it leaves the window (and the
@@ -272,6 +303,7 @@ class GraphSmoother:
             "recoveries": self.recoveries,
             "recovery_log": list(self.recovery_log),
             "alignment": self.alignment_summary(),
+            "gnss_bias": self.gnss_bias_summary(),
             "innovations": {k: v.to_dict() for k, v in self.innovations.items()},
             "warnings": [w for k, v in self.innovations.items() if (w := v.warning(k))],
             "imu_noise": None if self.imu_noise is None else self.imu_noise.model_dump(),
@@ -359,6 +391,7 @@ class GraphSmoother:
             self._fixes.append((m.t, np.asarray(m.position, float), self._gnss_cov(m, sensor)))
             self._fixes = self._fixes[-50:]
             self._arm = tf.translation
+            self._startup_receiver = (sensor, int(m.status))
         if self.imu_sensor is not None and not self._imu_dts:
             return None  # two IMU samples: a held sample and the IMU's rate
         if self.gnss_configured and not (isinstance(m, Gnss) and self._fixes
@@ -452,7 +485,8 @@ class GraphSmoother:
             position = antenna - rot.matrix() @ self._arm
             # The fix itself goes in as a GNSS factor (with its lever arm, so a yaw error at
             # start-up is not frozen into the position); the prior only keeps it bounded.
-            first_fix = F.gnss_factor(X(0), antenna, fix_cov, self._arm)
+            sensor, status = self._startup_receiver
+            first_fix = (sensor, self._error_model(sensor, status), antenna, fix_cov)
             pos_cov = fix_cov + np.eye(3) * (1.0 + float(np.dot(self._arm, self._arm)))
         else:
             position, pos_cov = np.zeros(3), np.eye(3) * cfg.init_position_sigma**2
@@ -473,7 +507,9 @@ class GraphSmoother:
         batch.values.insert(X(0), pose)
         batch.factors.append(("prior", gtsam.PriorFactorPose3(X(0), pose, F.gaussian(cov)), 0))
         if first_fix is not None:
-            batch.factors.append(("gnss", first_fix, 0))
+            sensor, j, antenna, fix_cov = first_fix
+            batch.factors.append((*self._fix_factor(sensor, j, X(0), antenna, fix_cov,
+                                                    self._arm, batch), 0))
         if self.imu_sensor is not None:
             last = self._last_imu
             noise = self.imu_sensor.imu_noise
@@ -631,23 +667,133 @@ class GraphSmoother:
         arm = self._transform(self._frame(sensor, m.frame_id)).translation
         cov = self._gnss_cov(m, sensor)
         pos = np.asarray(m.position, float)
-        if not self._gnss_gate(m.t, pos, arm, cov, sensor):
+        j = self._error_model(sensor, int(m.status))
+        if not self._gnss_gate(m.t, pos, arm, cov, sensor, j):
             self._count(sensor.name, "rejected by gate")
             return self._predicted(m.t)
         self._count(sensor.name, "fused")
 
-        def build(key: int, shift: np.ndarray) -> tuple[str, gtsam.NonlinearFactor]:
-            return "gnss", F.gnss_factor(key, pos - shift, cov, arm, sensor.robust_kernel,
-                                         sensor.robust_kernel_width)
+        def build(key: int, shift: np.ndarray, batch: _Batch) -> tuple[str, gtsam.NonlinearFactor]:
+            return self._fix_factor(sensor, j, key, pos - shift, cov, arm, batch)
 
         return self._absolute(m.t, [build], arm)
 
+    # ------------------------------------------------------------------ GNSS bias
+
+    def _error_model(self, sensor: Sensor, status: int) -> int:
+        """Receiver ``sensor``'s index; its error model is resolved at its first fix."""
+        j = self.receivers[sensor.name]
+        if j not in self.gnss_error:
+            self.gnss_error[j] = error_model(sensor.gnss_error, status, sensor.gnss_bias_fraction,
+                                             sensor.gnss_bias_time_constant)
+        return j
+
+    def _split(self, j: int, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """A fix's covariance as (white, stationary bias) for receiver j; an axis the fix
+        leaves free (BIG_VARIANCE: height in two_d_mode) stays free and bias-less."""
+        model = self.gnss_error[j]
+        if model is None:
+            return cov, None
+        white, bias = model.split(cov)
+        free = np.diag(cov) >= F.BIG_VARIANCE
+        for k in np.flatnonzero(free):
+            white[k, :] = white[:, k] = bias[k, :] = bias[:, k] = 0.0
+            white[k, k], bias[k, k] = F.BIG_VARIANCE, 1.0
+        return white, bias
+
+    def _fix_factor(self, sensor: Sensor, j: int, key: int, antenna: np.ndarray,
+                    cov: np.ndarray, arm: np.ndarray, batch: _Batch
+                    ) -> tuple[str, gtsam.NonlinearFactor]:
+        """A fix's factor on X(i): plain, or with receiver j's bias G(j, i) (made here,
+        with its Gauss-Markov step from the last one, when keyframe i has none yet)."""
+        white, bias_cov = self._split(j, cov)
+        if bias_cov is None:
+            return "gnss", F.gnss_factor(key, antenna, cov, arm, sensor.robust_kernel,
+                                         sensor.robust_kernel_width)
+        self._bias_cov[j] = bias_cov
+        index = gtsam.Symbol(key).index()
+        offset_key = self._bias_key(j, index, batch)
+        antenna_key = self._antenna_key(j, index, arm, batch)
+        return "gnss", F.biased_fix_factor(offset_key, antenna_key, antenna, white,
+                                           sensor.robust_kernel, sensor.robust_kernel_width)
+
+    def _antenna_key(self, j: int, index: int, arm: np.ndarray, batch: _Batch) -> int:
+        """P(j, i), tied to X(i) by the lever arm L(j) (made at the receiver's first fix)."""
+        kf = self._keyframe_of(index, batch)
+        key = P(j, index)
+        if j in kf.antenna:
+            return key
+        if j not in self._arms:
+            self._arms[j] = np.asarray(arm, dtype=float)
+            batch.values.insert(L(j), point3=self._arms[j])  # no stamp: never leaves
+            batch.factors.append(("gnss arm prior", self._arm_prior(j), index))
+        kf.antenna[j] = kf.pose.transformFrom(self._arms[j])
+        batch.values.insert(key, point3=kf.antenna[j])
+        batch.stamps[key] = kf.t
+        batch.factors.append(("gnss antenna", F.antenna_factor(L(j), X(index), key), index))
+        return key
+
+    def _arm_prior(self, j: int) -> gtsam.NonlinearFactor:
+        return gtsam.PriorFactorPoint3(L(j), self._arms[j], gtsam.noiseModel.Isotropic.Sigma(
+            3, 1e-4))
+
+    def _keyframe_of(self, index: int, batch: _Batch) -> Keyframe:
+        """The keyframe ``index`` of an update: its new one, or the last accepted."""
+        if batch.keyframe is not None and batch.keyframe.index == index:
+            return batch.keyframe
+        return self.kf
+
+    def _bias_key(self, j: int, index: int, batch: _Batch) -> int:
+        kf = self._keyframe_of(index, batch)
+        key = G(j, index)
+        if j in kf.gnss_bias:
+            return key
+        model, cov = self.gnss_error[j], self._bias_cov[j]
+        last = self._last_bias.get(j)
+        # Chained to the last bias while the solver holds it: a fixed-lag window loses it
+        # after ``lag`` s (a margin against its own horizon), and then the stationary prior
+        # stands in, as the chain over a long outage would nearly be.
+        if last is not None and (not self.backend.marginalizes
+                                 or kf.t - last.t < 0.8 * self.cfg.lag):
+            phi = model.phi(kf.t - last.t)
+            value = phi * last.gnss_bias[j]
+            batch.factors.append(("gnss bias", F.gauss_markov_factor(
+                G(j, last.index), key, phi, (1.0 - phi * phi) * cov + np.eye(3) * 1e-12), index))
+        else:
+            value = np.zeros(3)
+            batch.factors.append(("gnss bias prior", gtsam.PriorFactorPoint3(
+                key, -value, F.gaussian(cov)), index))
+        kf.gnss_bias[j] = value
+        batch.values.insert(key, point3=-value)
+        batch.stamps[key] = kf.t
+        return key
+
+    def _predicted_bias(self, j: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Receiver j's bias predicted to ``t``: (mean, covariance, its cross-covariance
+        with the newest keyframe's position, both ENU), from the solver's joint marginal."""
+        model, cov = self.gnss_error[j], self._bias_cov.get(j)
+        last = self._last_bias.get(j)
+        if cov is None:
+            return np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3))
+        if last is None or (self.backend.marginalizes and self.kf.t - last.t >= 0.8 * self.cfg.lag):
+            return np.zeros(3), cov, np.zeros((3, 3))
+        phi = model.phi(t - last.t)
+        joint = self.backend.joint_covariance([X(self.kf.index), G(j, last.index)])
+        if joint is None:
+            return phi * last.gnss_bias[j], cov, np.zeros((3, 3))
+        p_b, c = joint[6:9, 6:9], joint[3:6, 6:9]  # GTSAM order: pose (rot, trans), bias
+        r = self.kf.pose.rotation().matrix()
+        # G = -b: cov(position, b) = -cov(position, G)
+        return (phi * last.gnss_bias[j], phi * phi * p_b + (1.0 - phi * phi) * cov,
+                -phi * (r @ c))
+
     def _gnss_gate(self, t: float, pos: np.ndarray, arm: np.ndarray, cov: np.ndarray,
-                   sensor: Sensor) -> bool:
-        """The EKF's Mahalanobis gate: the fix against the antenna position predicted at its
-        stamp, with the last keyframe's position covariance plus the fix's. After rejecting
-        everything for ``gnss_gate_reacquire`` s it lets fixes in again. Every fix's
-        normalized innovation (NIS) joins the sensor's statistics, gated or not."""
+                   sensor: Sensor, j: int) -> bool:
+        """The EKF's Mahalanobis gate: the fix against the antenna position (plus the
+        receiver's bias) predicted at its stamp, with the last keyframe's position
+        covariance plus the bias's and the fix's. After rejecting everything for
+        ``gnss_gate_reacquire`` s it lets fixes in again. Every fix's normalized
+        innovation (NIS) joins the sensor's statistics, gated or not."""
         threshold = sensor.pose_rejection_threshold
         state = self.kf.state
         if state is None:
@@ -669,8 +815,10 @@ class GraphSmoother:
             pose_cov = pose_covariance_to_ros(self.kf.pose, c)
         self._advance(t)
         pred = self._predict_pose(t)
-        innovation = pos - (pred.translation() + pred.rotation().matrix() @ arm)
-        s = pose_cov[:3, :3] + cov
+        white, _ = self._split(j, cov)
+        bias, bias_cov, cross = self._predicted_bias(j, t)
+        innovation = pos - (pred.translation() + pred.rotation().matrix() @ arm + bias)
+        s = pose_cov[:3, :3] + bias_cov + cross + cross.T + white
         nis = float(innovation @ np.linalg.solve(s, innovation))
         self.innovations.setdefault(sensor.name, NisStats(int(np.sum(
             np.diag(cov) < F.BIG_VARIANCE)))).add(nis)
@@ -706,11 +854,12 @@ class GraphSmoother:
         if position is not None and any(pmask):
             p = np.asarray(position, float)
             c = cov[:3, :3].copy()
-            out.append(lambda key, shift: ("pose", F.translation_prior(key, p - shift, c, pmask)))
+            out.append(lambda key, shift, _batch: ("pose", F.translation_prior(key, p - shift, c,
+                                                                                pmask)))
         if orientation is not None and any(rmask):
             r = gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float)))
             c = cov[3:, 3:].copy()
-            out.append(lambda key, shift: ("orientation", F.rotation_prior(
+            out.append(lambda key, shift, _batch: ("orientation", F.rotation_prior(
                 key, r, c, rmask, self._predict_pose(self.imu.t if self.imu else self.kf.t)
                 .rotation())))
         return out
@@ -727,8 +876,10 @@ class GraphSmoother:
         shift = pred.translation() - self.kf.pose.translation()
         if arm is not None:
             shift = shift + pred.rotation().matrix() @ arm - self.kf.pose.rotation().matrix() @ arm
-        items = [b(X(self.kf.index), shift) for b in builders]
-        batch = _Batch(t, None, [(k, f, self.kf.index) for k, f in items], gtsam.Values(), {})
+        batch = _Batch(t, None, [], gtsam.Values(), {})
+        for b in builders:
+            kind, f = b(X(self.kf.index), shift, batch)
+            batch.factors.append((kind, f, self.kf.index))
         self._commit(batch)
         return self._predicted(t)
 
@@ -850,7 +1001,7 @@ class GraphSmoother:
                 X(i), pose, self._z0, self.cfg.planar_z_sigma, self.cfg.planar_roll_pitch_sigma),
                 i))
         for b in builders:
-            kind, f = b(X(i), np.zeros(3))
+            kind, f = b(X(i), np.zeros(3), batch)
             batch.factors.append((kind, f, i))
         self._commit(batch)
         if self.imu is not None:
@@ -925,6 +1076,23 @@ class GraphSmoother:
                                                     .rotation().yaw())))
             self.alignment_smoothed[j] = rows
 
+    def gnss_bias_summary(self) -> dict[str, Any]:
+        """Each receiver's error model and its bias: the newest estimate and sigma (ENU m),
+        and their history as estimated online."""
+        out = {}
+        for name, j in self.receivers.items():
+            model = self.gnss_error.get(j)
+            entry: dict[str, Any] = {"model": "white" if model is None else model.name}
+            if model is not None:
+                entry.update(bias_fraction=model.bias_fraction,
+                             time_constant_s=model.time_constant)
+                hist = self.bias_history[j]
+                if hist:
+                    entry.update(bias_m=hist[-1][1], sigma_m=hist[-1][2],
+                                 history=[[t, *b, *sg] for t, b, sg in hist])
+            out[name] = entry
+        return out
+
     def alignment_summary(self) -> dict[str, Any]:
         """Each aligned source's offset to ENU: the newest estimate and its sigma (deg, m),
         and its history (t, yaw offset deg, sigma deg) as estimated online."""
@@ -984,15 +1152,32 @@ class GraphSmoother:
         try:
             pose = self.backend.pose(X(index))
             vel = self.backend.velocity(V(index)) if self.imu is not None else kf.velocity
-            cov = None
-            if self.cfg.covariances:
-                cov = (self.backend.covariance(X(index)) if self.cfg.smoothed_covariances
-                       else kf.covariances.get("x"))
+            cov = self._leaving_covariance(kf) if self.cfg.covariances else None
         except (RuntimeError, IndexError):
             pose, vel, cov = kf.pose, kf.velocity, kf.covariances.get("x")
         self._smoothed[index] = make_state(kf.t, pose, vel, kf.omega,
                                            None if cov is None else pose_covariance_to_ros(pose,
                                                                                           cov))
+
+    def _leaving_covariance(self, kf: Keyframe) -> np.ndarray | None:
+        """Fixed-lag: a state's marginal as it leaves the window. The oldest state is the
+        deepest clique of the Bayes tree, and one marginal walks its path to the root
+        (~11 ms on KITTI's 5 s window; the update itself ~2 ms). GTSAM caches that walk
+        until the next update, so the states leaving in the next
+        ``smoothed_covariance_batch`` seconds get theirs now, together: smoothed over
+        the lag less at most that much."""
+        if not (self.cfg.covariances and self.cfg.smoothed_covariances):
+            return kf.covariances.get("x")
+        cached = self._leaving_covariances.pop(kf.index, None)
+        if cached is not None:
+            return cached
+        for other in self.window:
+            if other.t > kf.t + self.cfg.smoothed_covariance_batch:
+                break
+            if other.index >= kf.index:
+                self._leaving_covariances[other.index] = self.backend.covariance(X(other.index))
+        cov = self._leaving_covariances.pop(kf.index, None)
+        return cov if cov is not None else self._smoothed_covariance(kf)
 
     def _read(self, batch: _Batch) -> None:
         """Read back only the newest keyframe (never every value: that grows with history)."""
@@ -1002,6 +1187,16 @@ class GraphSmoother:
         if self.imu is not None:
             kf.velocity = self.backend.velocity(V(i))
             kf.bias = self.backend.bias(B(i))
+        for j in kf.antenna:
+            kf.antenna[j] = self.backend.point(P(j, i))
+        for j in kf.gnss_bias:
+            kf.gnss_bias[j] = -self.backend.point(G(j, i))
+            hist = self.bias_history[j]
+            if not hist or kf.t - hist[-1][0] >= self.cfg.alignment_record_period:
+                cov = self.backend.covariance(G(j, i)) if self.cfg.covariances else None
+                kf.covariances[f"g{j}"] = cov
+                sigma = [math.nan] * 3 if cov is None else np.sqrt(np.diag(cov)).tolist()
+                hist.append((kf.t, kf.gnss_bias[j].tolist(), sigma))
         if self.cfg.covariances and self.backend.has_marginals:
             kf.covariances["x"] = self.backend.covariance(X(i))
             if self.imu is not None and self.cfg.velocity_bias_covariances:
@@ -1026,6 +1221,8 @@ class GraphSmoother:
             owner = kf if idx == kf.index or idx < 0 else self.keyframes[idx]
             if kind != "fault":
                 owner.factors.append((kind, f))
+        for j in kf.gnss_bias:
+            self._last_bias[j] = kf
         if batch.keyframe is not None:
             self.keyframes.append(kf)
             self.window.append(kf)
@@ -1053,6 +1250,9 @@ class GraphSmoother:
         for j, a in kf.alignment.items():
             values.insert(A(j, kf.index), pose3=a)
             stamps[A(j, kf.index)] = kf.t
+        for j, b in kf.gnss_bias.items():
+            values.insert(G(j, kf.index), point3=b)
+            stamps[G(j, kf.index)] = kf.t
 
     def _retire(self, kf: Keyframe) -> None:
         """``kf`` has left the window: drop what only the window needed, its factors
@@ -1073,7 +1273,8 @@ class GraphSmoother:
         """Rebuild the solver from our copy of the window; retry with less and less."""
         t_fail = batch.t
         self._recovered(f"t={t_fail:.2f}: {message}")
-        motion_only = [(k, f, i) for k, f, i in batch.factors if k in _MOTION or k == "prior"]
+        motion_only = [(k, f, i) for k, f, i in batch.factors
+                       if k in _MOTION or k == "prior" or k in _GNSS_STATES]
         attempts = [batch.factors, motion_only, "prediction"]
         for attempt in attempts:
             new = self.backend.restart()
@@ -1082,14 +1283,20 @@ class GraphSmoother:
             for key in batch.values.keys():
                 if gtsam.Symbol(key).chr() == ord("z") and attempt is not batch.factors:
                     continue  # values that only the injected fault used
-                sub.values.insert(key, batch.values.atPose3(key) if gtsam.Symbol(key).chr()
-                                  == ord("x") else _value(batch.values, key))
-                sub.stamps[key] = batch.stamps.get(key, batch.t)
-            if attempt == "prediction" and batch.keyframe is not None:
-                kf = batch.keyframe
-                sub.factors = [("prior", f, kf.index) for f in self._priors(kf, loose=True)]
+                if values.exists(key):
+                    continue  # a lever arm the rebuilt window holds already
+                _copy_value(batch.values, sub.values, key)
+                if key in batch.stamps:  # (a lever arm has none: it never leaves)
+                    sub.stamps[key] = batch.stamps[key]
+            if attempt == "prediction":
+                # A prior from the prediction (and on any bias the update made).
+                kf = batch.keyframe or self.kf
+                sub.factors = [(k, f, i) for k, f, i in batch.factors if k in _GNSS_STATES]
+                if batch.keyframe is not None:
+                    sub.factors += [("prior", f, kf.index) for f in self._priors(kf, loose=True)]
             elif attempt != "prediction":
                 sub.factors = list(attempt)
+            sub.factors = [self._rebuildable(item, values) for item in sub.factors]
             for _k, f, _ in sub.factors:
                 graph.add(f)
             values.insert(sub.values)
@@ -1109,6 +1316,10 @@ class GraphSmoother:
         for f in self._priors(kf, loose=False):
             graph.add(f)
         self._insert_state(kf, values, stamps)
+        for j, arm in self._arms.items():  # the lever arms go on; the antennas start anew
+            values.insert(L(j), point3=arm)
+            graph.add(self._arm_prior(j))
+        kf.antenna.clear()
         self.backend.update(graph, values, stamps)
         self.window.clear()
         self._accept(_Batch(batch.t, batch.keyframe, [], gtsam.Values(), {}), kf)
@@ -1131,7 +1342,16 @@ class GraphSmoother:
                              + [self.cfg.init_alignment_yaw_sigma**2]
                              + [self.cfg.init_alignment_position_sigma**2] * 3)
             out.append(gtsam.PriorFactorPose3(A(j, kf.index), a, F.gaussian(ca * scale)))
+        for j in kf.gnss_bias:
+            out.append(self._bias_prior(kf, j, scale))
         return out
+
+    def _bias_prior(self, kf: Keyframe, j: int, scale: float = 1.0) -> gtsam.NonlinearFactor:
+        """A prior on G(j, i) from its last marginal, else the stationary covariance."""
+        cg = kf.covariances.get(f"g{j}")
+        if cg is None:
+            cg = self._bias_cov[j]
+        return gtsam.PriorFactorPoint3(G(j, kf.index), -kf.gnss_bias[j], F.gaussian(cg * scale))
 
     def _window_graph(self):
         """Our copy of the window: last good values, priors on its oldest keyframe, factors."""
@@ -1144,10 +1364,32 @@ class GraphSmoother:
             graph.add(f)
         for kf in window:
             self._insert_state(kf, values, stamps)
-        for kf in window[1:]:
-            for _kind, f in kf.factors:
+        for j, arm in self._arms.items():
+            values.insert(L(j), point3=arm)
+            graph.add(self._arm_prior(j))
+        for kf in window[1:]:  # (the oldest one's antenna factors stay out, as its others)
+            for j, p in kf.antenna.items():
+                values.insert(P(j, kf.index), point3=p)
+                stamps[P(j, kf.index)] = kf.t
+            for kind, f in kf.factors:
+                if kind == "gnss bias" and not values.exists(f.keys()[0]):
+                    # Its step from a bias before the window: a prior stands in.
+                    graph.add(self._bias_prior(kf, self._receiver_of(f.keys()[1])))
+                    continue
                 graph.add(f)
         return graph, values, stamps
+
+    def _rebuildable(self, item: tuple, values: gtsam.Values) -> tuple:
+        """A new bias's step from a bias the rebuilt window lacks becomes its prior."""
+        kind, f, index = item
+        if kind != "gnss bias" or values.exists(f.keys()[0]):
+            return item
+        bias = np.zeros(3)
+        return ("gnss bias prior", gtsam.PriorFactorPoint3(
+            f.keys()[1], bias, F.gaussian(self._bias_cov[self._receiver_of(f.keys()[1])])), index)
+
+    def _receiver_of(self, key: int) -> int:
+        return F.GNSS_BIAS_CHARS.index(chr(gtsam.Symbol(key).chr()))
 
 
 class SmoothedHistory:
@@ -1232,13 +1474,17 @@ def _fuses_any(sensor: Sensor, fields: tuple[str, ...]) -> bool:
     return any(f in sensor.fused for f in fields)
 
 
-def _value(values: gtsam.Values, key: int):
+def _copy_value(src: gtsam.Values, dst: gtsam.Values, key: int) -> None:
+    """dst[key] = src[key], by the key's type (keywords name the overload)."""
     c = chr(gtsam.Symbol(key).chr())
     if c == "v":
-        return values.atVector(key)
-    if c == "b":
-        return values.atConstantBias(key)
-    return values.atPose3(key)
+        dst.insert(key, vector=src.atVector(key))
+    elif c == "b":
+        dst.insert(key, constant_bias=src.atConstantBias(key))
+    elif c in F.POINT_CHARS:
+        dst.insert(key, point3=src.atPoint3(key))
+    else:
+        dst.insert(key, pose3=src.atPose3(key))
 
 
 def _without_cov(s: State) -> State:

@@ -125,7 +125,10 @@ def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
     print("IMU yaw offset per 50 s (smoothed | GNSS track - IMU yaw), deg: " + ", ".join(
         f"{a}: {est[a]:.1f} | {track[a]:.1f}" for a in track))
     assert n > 700 and m > 200
-    assert gap < 2.5 and fused < 2.0 and gap_online < 5.0
+    # Against the fused fixes: a smoother that models the receiver's slow bias
+    # (graphloc.gnss_error, SBAS: 0.69 m an axis) is not meant to follow it, and the fixes
+    # carry it. With white GNSS errors this was 1.75 m; with the bias model 2.44 m.
+    assert gap < 2.5 and fused < 2.6 and gap_online < 5.0
     # The offset follows the reference's drift: ~125 deg early, ~95 deg late.
     assert np.median([est[a] for a in (0, 50, 100, 150)]) > 115.0
     assert np.median([est[a] for a in (200, 250, 300)]) < 105.0

@@ -21,7 +21,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from graph_helpers import kitti_dropouts, kitti_turns, rmse_against, run, with_graph
+from graph_helpers import (
+    kitti_dropouts,
+    kitti_turns,
+    position_at,
+    rmse_against,
+    run,
+    with_graph,
+)
 
 from graphloc.config import load_config
 from graphloc.config.models import Drop
@@ -57,9 +64,9 @@ def alternate(kitti):
                lambda f: id(f) in held)
 
 
-def _gap_runs(kitti, window):
+def _gap_runs(kitti, window, covariances=False):
     config, stream, measurements = kitti
-    config = with_graph(config, covariances=False)
+    config = with_graph(config, covariances=covariances)
     first_fix = next(m.t for m in measurements if isinstance(m, Gnss))
     start = first_fix - stream.start_time
     drops = [Drop(sensor="gps", start=start + window[0], end=start + window[1])]
@@ -74,7 +81,8 @@ def _gap_runs(kitti, window):
 
 @pytest.fixture(scope="module")
 def gap(kitti):
-    return _gap_runs(kitti, GAP)
+    # With covariances: the smoothed sigma through the gap is checked too.
+    return _gap_runs(kitti, GAP, covariances=True)
 
 
 @pytest.fixture(scope="module", params=OTHER_GAPS, ids=lambda w: f"{w[0]:.0f}-{w[1]:.0f}s")
@@ -211,3 +219,29 @@ def test_other_gaps_smoothed_target(other_gap):
     assert n >= 55
     assert smoothed["isam2"] < 3.0 and smoothed["batch"] < 3.0  # the project's target
     _fixed_lag_online_no_worse(runs, withheld)
+
+
+@pytest.mark.parametrize("name", ["isam2", "batch"])
+def test_gap_smoothed_sigma_peaks_inside_and_covers_the_error(gap, name):
+    """A smoother's marginal through an outage: largest mid-gap, shrinking towards both
+    ends (where fixes bound it), and honest: 3 sigma covers the smoothed error at >= 90 %
+    of the withheld fixes without being more than 5x the error's RMS."""
+    runs, withheld = gap
+    traj = runs[name].smoothed
+    t = np.array([f.t for f in withheld])
+    sigma = []
+    for f in withheld:
+        k = int(np.argmin(np.abs(traj.t - f.t)))
+        sigma.append(float(np.sqrt(np.trace(traj.pose_covariance[k][:2, :2]))))  # horizontal
+    sigma = np.array(sigma)
+    err = np.array([np.linalg.norm((position_at(traj, f.t) - f.position)[:2]) for f in withheld])
+    peak = int(np.argmax(sigma))
+    tenth = len(t) // 10
+    print(f"\n{name}: smoothed horizontal sigma through the gap: ends {sigma[0]:.2f} / "
+          f"{sigma[-1]:.2f} m, peak {sigma[peak]:.2f} m at {t[peak] - t[0]:.0f} s of "
+          f"{t[-1] - t[0]:.0f}; 3 sigma covers {np.mean(err <= 3 * sigma):.0%} of the errors "
+          f"(RMS {np.sqrt(np.mean(err**2)):.2f} m, mean 3 sigma {np.mean(3 * sigma):.2f} m)")
+    assert tenth <= peak < len(t) - tenth  # inside the gap, not at an end
+    assert sigma[peak] > 2 * sigma[0] and sigma[peak] > 2 * sigma[-1]
+    assert np.mean(err <= 3 * sigma) >= 0.9
+    assert np.mean(3 * sigma) <= 5 * np.sqrt(np.mean(err**2))

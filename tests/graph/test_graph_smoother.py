@@ -167,7 +167,9 @@ def test_imu_dropout_holds_the_last_sample_loosely(silent, turn_after, cut, fixe
     config = Config(sensors=(Sensor(name="imu", kind="imu", topic="/imu", imu_noise={
         "accel_noise_density": 0.01, "gyro_noise_density": 1e-4,
         "accel_bias_random_walk": 1e-4, "gyro_bias_random_walk": 1e-5}),
-        Sensor(name="gps", kind="gnss", topic="/fix")), graph={"nonholonomic_sigma": 0.1})
+        # The fixes are exact: white (1 cm), no receiver bias.
+        Sensor(name="gps", kind="gnss", topic="/fix", gnss_error="white")),
+        graph={"nonholonomic_sigma": 0.1})
     smoother = GraphSmoother(config, FrameTree(()), "batch")
     truth, ms = _circle_imu_and_fixes(silent, turn_after, fixes_too)
     for m in ms:

@@ -1,0 +1,92 @@
+"""The GNSS bias: its two linear factors against closed forms, and the error model's split.
+
+A Gauss-Markov chain b_k = phi b_(k-1) + w observed through fixes z_k = p + b_k + v_k of one
+fixed point p: with a prior on p alone, the smoother's estimate of p and its variance are
+those of generalized least squares with the chain's covariance, computed here by hand.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+
+from graphloc.gnss_error import CLASSES, error_model
+from graphloc.graph import factors as F
+from graphloc.graph.factors import G, L, P, X
+
+
+def test_antenna_and_fix_factors_are_the_model():
+    """P = X * L and z = P + b = P - G, each zero exactly at the model's values."""
+    pose = gtsam.Pose3(gtsam.Rot3.Ypr(0.4, 0.05, -0.03), np.array([5.0, -2.0, 1.0]))
+    arm, bias = np.array([0.8, 0.1, 1.6]), np.array([0.3, -0.2, 0.5])
+    # By hand: R arm for yaw 0.4 alone would be (0.8 cos - 0.1 sin, 0.8 sin + 0.1 cos, 1.6).
+    antenna = pose.transformFrom(arm)
+    z = antenna + bias
+    v = gtsam.Values()
+    v.insert(X(0), pose3=pose)
+    v.insert(L(0), point3=arm)
+    v.insert(P(0, 0), point3=antenna)
+    v.insert(G(0, 0), point3=-bias)
+    link = F.antenna_factor(L(0), X(0), P(0, 0))
+    fix = F.biased_fix_factor(G(0, 0), P(0, 0), z, np.eye(3) * 0.04)
+    assert link.error(v) == pytest.approx(0.0, abs=1e-12)
+    assert fix.error(v) == pytest.approx(0.0, abs=1e-12)
+    # A bias 0.2 m off in x costs 0.5 (0.2 / 0.2)^2.
+    v.erase(G(0, 0))
+    v.insert(G(0, 0), point3=-(bias + np.array([0.2, 0.0, 0.0])))
+    assert fix.error(v) == pytest.approx(0.5)
+
+
+def test_gauss_markov_chain_matches_generalized_least_squares():
+    phi, sigma_b, sigma_w, n = 0.8, 0.5, 0.2, 6
+    rng = np.random.default_rng(7)
+    z = rng.normal(size=(n, 3)) + np.array([10.0, 20.0, 0.0])
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    pose = gtsam.Pose3()
+    values.insert(X(0), pose3=pose)
+    # The pose's rotation pinned; its position free.
+    graph.add(gtsam.PriorFactorPose3(X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(
+        np.array([1e-6] * 3 + [1e3] * 3))))
+    values.insert(L(0), point3=np.zeros(3))
+    graph.add(gtsam.PriorFactorPoint3(L(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
+    for k in range(n):
+        values.insert(G(0, k), point3=np.zeros(3))
+        values.insert(P(0, k), point3=np.zeros(3))
+        if k == 0:
+            graph.add(gtsam.PriorFactorPoint3(G(0, 0), np.zeros(3),
+                                              gtsam.noiseModel.Isotropic.Sigma(3, sigma_b)))
+        else:
+            graph.add(F.gauss_markov_factor(G(0, k - 1), G(0, k), phi,
+                                            np.eye(3) * sigma_b**2 * (1 - phi**2)))
+        graph.add(F.antenna_factor(L(0), X(0), P(0, k)))
+        graph.add(F.biased_fix_factor(G(0, k), P(0, k), z[k], np.eye(3) * sigma_w**2))
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+    # By hand: z_k = p + e_k with cov(e) = sigma_b^2 phi^|i-j| + sigma_w^2 I, a weak prior on p.
+    idx = np.arange(n)
+    c = sigma_b**2 * phi ** np.abs(idx[:, None] - idx[None, :]) + sigma_w**2 * np.eye(n)
+    ones = np.ones(n)
+    w = np.linalg.solve(c, ones)
+    info = ones @ w + 1e-6  # the prior's 1/1e3^2
+    p_hat = (w @ z) / info
+    np.testing.assert_allclose(result.atPose3(X(0)).translation(), p_hat, atol=1e-5)
+    cov = gtsam.Marginals(graph, result).marginalCovariance(X(0))[3:, 3:]
+    np.testing.assert_allclose(np.diag(cov), [1.0 / info] * 3, rtol=1e-4)
+    # ...and it is larger than the white model's sigma_w^2 / n + sigma_b^2 / n would say.
+    assert 1.0 / info > (sigma_w**2 + sigma_b**2) / n
+
+
+def test_error_model_split_and_classes():
+    reported = np.diag([0.64, 0.64, 2.0])
+    code = error_model("auto", status=1)  # SBAS_FIX
+    assert code.name == "code"
+    white, bias = code.split(reported)
+    np.testing.assert_allclose(white + bias, reported)
+    np.testing.assert_allclose(bias, reported * CLASSES["code"].bias_fraction)
+    assert code.phi(code.time_constant) == pytest.approx(math.exp(-1.0))
+    assert error_model("auto", status=2).name == "rtk"  # GBAS_FIX
+    assert error_model("white", status=0) is None
+    custom = error_model("code", 0, bias_fraction=0.5, time_constant=10.0)
+    assert (custom.bias_fraction, custom.time_constant) == (0.5, 10.0)
