@@ -231,7 +231,7 @@ def simulate(
               f"  ground truth  {result.truth_tum}")
 
 
-DEFAULT_COMPARE = "ekf,ekf_rts,isam2,fixed_lag,batch"
+DEFAULT_COMPARE = "ekf,ekf_rts,ukf,isam2,fixed_lag,batch"
 
 
 def _compare(log: str, cfg, drops, names: list[str], reference: str | None, output: Path,
@@ -363,7 +363,8 @@ def demo(
 def node(
     ctx: typer.Context,
     config: ConfigOpt = None,
-    estimator: Annotated[str, typer.Option("--estimator", "-e", help="ekf | isam2 | fixed_lag")]
+    estimator: Annotated[str, typer.Option("--estimator", "-e",
+                                           help="ekf | ukf | isam2 | fixed_lag")]
     = "ekf",
     static_transforms: TransformsOpt = None,
     node_name: Annotated[

@@ -35,23 +35,44 @@ def scenario(request, tmp_path_factory):
     truth = reference_from_topic(sim.log, "/ground_truth")
     spec = sim.scenario.gnss
     gnss_error = math.sqrt(2 * (spec.horizontal_stddev**2 + spec.bias_horizontal_stddev**2))
-    ate = {}
+    ate, nees = {}, {}
     for name_ in ("ekf", "isam2"):
         est = make_estimator(name_, config, stream.frames)
         online = [s for m in measurements if (s := est.process(m)) is not None]
         smoothed = est.finish()
-        ate[name_] = evaluate(smoothed, truth).ate["rmse"]
+        metrics = evaluate(smoothed, truth)
+        ate[name_] = metrics.ate["rmse"]
         if name_ == "isam2":
-            ate["isam2 online"] = evaluate(Trajectory.from_states(online), truth).ate["rmse"]
+            nees["isam2 smoothed"] = metrics.nees_xy
+            online_metrics = evaluate(Trajectory.from_states(online), truth)
+            ate["isam2 online"] = online_metrics.ate["rmse"]
+            nees["isam2 online"] = online_metrics.nees_xy
             ate["recoveries"] = est.summary()["recoveries"]
-    return name, ate, gnss_error
+    return name, ate, gnss_error, nees
 
 
 def test_smoother_beats_gnss_noise_and_ekf(scenario):
-    name, ate, gnss_error = scenario
+    name, ate, gnss_error, _ = scenario
     print(f"\n{name} ({DURATION:.0f} s): ATE RMSE ekf {ate['ekf']:.3f} m, isam2 online "
           f"{ate['isam2 online']:.3f} m, isam2 smoothed {ate['isam2']:.3f} m "
           f"(GNSS error {gnss_error:.2f} m)")
     assert ate["recoveries"] == 0
     assert ate["isam2"] < gnss_error
     assert ate["isam2"] < ate["ekf"]
+
+
+def test_smoother_covariance_matches_its_errors(scenario):
+    """With the receiver's class default (graphloc.gnss_error: code, not the simulator's
+    bias parameters) the smoother is no longer overconfident: nine stamps in ten or more
+    inside the one-stamp 95 % bound of the horizontal NEES against the truth, online and
+    smoothed. With white GNSS errors (before the bias model) it was 0.13-0.17 on
+    04_gnss_odometry_long, NEES 44. The mean is not held to 2: a 60 s run sees about one
+    realization of a bias correlated over 60 s, and full-length runs of these scenarios
+    over seeds 1-3 gave means of 0.3-6.6; a mean far below that would be a covariance
+    ten times too large."""
+    name, _, _, nees = scenario
+    for kind, n in nees.items():
+        print(f"\n{name}: {kind} NEES x-y mean {n['mean']:.2f} (ideal 2), "
+              f"{n['in_95']:.1%} inside the 95 % bound")
+        assert n["in_95"] >= 0.85, kind
+        assert 0.1 <= n["mean"] <= 6.0, kind
