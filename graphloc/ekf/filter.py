@@ -250,6 +250,28 @@ def transition_points(xs: np.ndarray, dt: float) -> np.ndarray:
     return f.T
 
 
+def gated(y: np.ndarray, s_inv: np.ndarray, threshold: float, owner, nis: bool) -> bool:
+    """robot_localization's Mahalanobis gate on innovation ``y`` (``s_inv`` = S^-1): False
+    when y^T S^-1 y >= threshold^2. ``nis``: record it as ``owner.last_nis``, gated or not.
+    An infinite threshold passes everything (NaN distances included) without computing it."""
+    if not nis and threshold == math.inf:
+        return True
+    d2 = float(y.dot(s_inv.dot(y)))  # the squared Mahalanobis distance
+    if nis:
+        owner.last_nis = d2
+    return threshold == math.inf or not d2 >= threshold * threshold  # (NaN passes, as in rl)
+
+
+def corrected(x: np.ndarray, gain: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """x + K y, its angles wrapped to [-pi, pi]."""
+    x = x + gain.dot(y)
+    for a in ANGLES:
+        v = x.item(a)
+        if not -_PI <= v <= _PI:
+            x[a] = wrap(v)
+    return x
+
+
 def floored(rm: np.ndarray) -> np.ndarray:
     """R with robot_localization's floors: negative variances flip, tiny ones become FLOOR."""
     if min(rm.diagonal().tolist()) >= FLOOR:
@@ -350,18 +372,10 @@ class Filter:
             pht = p.dot(h.T)
             s = h.dot(pht) + rm
         s_inv = inverse(s)
-        if nis:
-            self.last_nis = float(y.dot(s_inv.dot(y)))
-        # (an infinite threshold passes everything, NaN distances included: no need to ask)
-        if threshold != math.inf and float(y.dot(s_inv.dot(y))) >= threshold * threshold:
+        if not gated(y, s_inv, threshold, self, nis):
             return False
         k = pht.dot(s_inv)
-        x = self.x + k.dot(y)
-        for a in ANGLES:
-            v = x.item(a)
-            if not -_PI <= v <= _PI:
-                x[a] = wrap(v)
-        self.x = x
+        self.x = corrected(self.x, k, y)
         # Joseph form (I - KH) P (I - KH)^T + K R K^T multiplied out (exact for any gain K,
         # no symmetry assumed): with A = I - KH, A P = P - K (H P) and
         # (A P) A^T + K R K^T = A P - (P H^T - K S) K^T   (S = H P H^T + R).

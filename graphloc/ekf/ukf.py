@@ -59,7 +59,9 @@ from graphloc.ekf.filter import (
     VX,
     Filter,
     N,
+    corrected,
     floored,
+    gated,
     inverse,
     rotated,
     transition_points,
@@ -267,20 +269,10 @@ class UnscentedFilter(Filter):
                 if not -_PI <= v <= _PI:
                     y[k] = wrap(v)
         s_inv = inverse(s)
-        if nis or threshold != math.inf:
-            d2 = float(y.dot(s_inv.dot(y)))  # the squared Mahalanobis distance
-            if nis:
-                self.last_nis = d2
-            # (an infinite threshold passes everything, NaN distances included)
-            if threshold != math.inf and d2 >= threshold * threshold:
-                return False
+        if not gated(y, s_inv, threshold, self, nis):
+            return False
         k = pxz.dot(s_inv)
-        x = self.x + k.dot(y)
-        for a in ANGLES:
-            v = x.item(a)
-            if not -_PI <= v <= _PI:
-                x[a] = wrap(v)
-        self.x = x
+        self.x = corrected(self.x, k, y)
         # P - K S K^T = P - K P_xz^T (K S = P_xz); ukf.cpp's letter: P - K P_zz K^T.
         p = self.P - (k.dot(pzz).dot(k.T) if self.letter else k.dot(pxz.T))
         p += p.T
