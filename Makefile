@@ -25,9 +25,17 @@ $(BIN)/graphloc: pyproject.toml
 demo: $(BIN)/graphloc
 	$(BIN)/graphloc demo -o demo-output
 
-# PYTEST_ARGS: a part of the suite, e.g. `make test PYTEST_ARGS=tests/ros`.
+# PYTEST_ARGS: a part of the suite, e.g. `make test PYTEST_ARGS=tests/ros`. The whole suite
+# runs in two passes: all but the live nodes spread over two cores (pytest-xdist, a module to
+# a worker, so a module's shared runs are made once), then the live nodes alone, whose
+# latency and replay figures a loaded machine would move.
 test: $(BIN)/graphloc ros1
+ifeq ($(strip $(PYTEST_ARGS)),)
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope --ignore=tests/ros --ignore=tests/ros2
+	$(BIN)/python -m pytest -q tests/ros tests/ros2
+else
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+endif
 
 # ROS 1 from Debian for tests/ros, installed when it can be (root on Debian). Where it
 # cannot, or apt-get fails, those tests are skipped and pytest's summary says why;
