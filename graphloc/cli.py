@@ -82,7 +82,8 @@ def _cli_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return fn(*args, **kwargs)
         except GraphlocError as exc:
-            console.print(f"[bold red]error:[/] {exc}", highlight=False)
+            # soft_wrap: a path stays in one piece, to copy, whatever the terminal's width
+            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             console.print("[yellow]interrupted[/]")
@@ -186,7 +187,7 @@ def run(
 def _warn_damage(stream) -> None:
     """What the stream could not read of a damaged log (it went on with the rest)."""
     for error in stream.errors:
-        console.print(f"[yellow]warning:[/] {error}", highlight=False)
+        console.print(f"[yellow]warning:[/] {error}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -452,7 +453,8 @@ def batch(
             nonlocal failed
             if not r.ok:
                 failed += 1
-                console.print(f"[red]failed[/] {t.label}: {r.error}", highlight=False)
+                console.print(f"[red]failed[/] {t.label}: {r.error}", highlight=False,
+                              soft_wrap=True)
             bar.update(task, advance=1,
                        description=f"{total} runs" + (f", {failed} failed" if failed else ""))
 

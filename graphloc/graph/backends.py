@@ -27,16 +27,16 @@ from graphloc.graph.factors import ALIGNMENT_CHARS, POINT_CHARS
 _POSE_CHARS = "x" + ALIGNMENT_CHARS + "z"  # poses, alignments, the fault hook's
 
 
-def relinearize_thresholds(cfg: GraphConfig) -> gtsam.ISAM2ThresholdMap:
-    """Per key kind and dimension: a pose relinearizes when its rotation moves by
-    ``relinearize_threshold`` rad or its translation by ``relinearize_translation_threshold``
-    m (default: the same number). Positions enter GNSS and odometry factors almost
-    linearly: relinearizing every keyframe a fix moves by 0.1 m (SBAS fixes at 2.5 Hz)
-    spent 5 ms an update on husky_bag1 for nothing the answer needed. The GNSS receiver's
-    points (bias, antenna, lever arm) enter only linear factors, or linearly: never."""
-    r = cfg.relinearize_threshold
-    t = r if cfg.relinearize_translation_threshold is None else \
-        cfg.relinearize_translation_threshold
+def relinearize_thresholds(cfg: GraphConfig) -> float | gtsam.ISAM2ThresholdMap:
+    """One threshold, or per key kind and dimension: a pose relinearizes when its rotation
+    moves by ``relinearize_threshold`` rad or its translation by
+    ``relinearize_translation_threshold`` m. Positions enter GNSS and odometry factors
+    almost linearly: relinearizing every keyframe a fix moves by 0.1 m (SBAS fixes at
+    2.5 Hz) spent 5 ms an update on husky_bag1 for nothing the answer needed. The GNSS
+    receiver's points (bias, antenna, lever arm) enter their factors linearly: never."""
+    if cfg.relinearize_translation_threshold is None:
+        return cfg.relinearize_threshold
+    r, t = cfg.relinearize_threshold, cfg.relinearize_translation_threshold
     m = gtsam.ISAM2ThresholdMap()
     for c in _POSE_CHARS:
         m.insert((c, np.array([r, r, r, t, t, t])))

@@ -1197,6 +1197,10 @@ class GraphSmoother:
                 kf.covariances[f"g{j}"] = cov
                 sigma = [math.nan] * 3 if cov is None else np.sqrt(np.diag(cov)).tolist()
                 hist.append((kf.t, kf.gnss_bias[j].tolist(), sigma))
+            elif f"g{j}" not in kf.covariances and j in self._last_bias:
+                # Between reads, the last one read: a rebuild's prior on this bias is then
+                # near its marginal, not the loose stationary covariance.
+                kf.covariances[f"g{j}"] = self._last_bias[j].covariances.get(f"g{j}")
         if self.cfg.covariances and self.backend.has_marginals:
             kf.covariances["x"] = self.backend.covariance(X(i))
             if self.imu is not None and self.cfg.velocity_bias_covariances:
