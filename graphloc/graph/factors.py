@@ -88,10 +88,6 @@ def gnss_factor(
                               model)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def antenna_factor(arm_key: int, pose_key: int, antenna_key: int,
                    sigma: float = 1e-4) -> gtsam.NonlinearFactor:
     """P = X * L: the antenna is the lever arm's point of base_link (held to ``sigma`` m)."""

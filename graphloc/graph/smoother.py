@@ -89,10 +89,10 @@ class Keyframe:
     omega: np.ndarray  # body angular velocity at the keyframe
     # source index -> world-from-source alignment at this keyframe (graphloc.alignment)
     alignment: dict[int, gtsam.Pose3] = field(default_factory=dict)
-    # receiver index -> its GNSS bias (ENU m; the solver's G(j, i) holds minus it) and its
-    # antenna P(j, i), at keyframes with that receiver's fixes
+    # receiver index -> its GNSS bias (ENU m; the solver's G(j, i) holds minus it), and the
+    # receivers with an antenna P(j, i) here, at keyframes with that receiver's fixes
     gnss_bias: dict[int, np.ndarray] = field(default_factory=dict)
-    antenna: dict[int, np.ndarray] = field(default_factory=dict)
+    antenna: set[int] = field(default_factory=set)
     covariances: dict[str, np.ndarray] = field(default_factory=dict)  # GTSAM order, per key kind
     factors: list[tuple[str, gtsam.NonlinearFactor]] = field(default_factory=list)
     state: State | None = None  # the online estimate, as returned
@@ -727,8 +727,8 @@ class GraphSmoother:
             self._arms[j] = np.asarray(arm, dtype=float)
             batch.values.insert(L(j), point3=self._arms[j])  # no stamp: never leaves
             batch.factors.append(("gnss arm prior", self._arm_prior(j), index))
-        kf.antenna[j] = kf.pose.transformFrom(self._arms[j])
-        batch.values.insert(key, point3=kf.antenna[j])
+        kf.antenna.add(j)
+        batch.values.insert(key, point3=kf.pose.transformFrom(self._arms[j]))
         batch.stamps[key] = kf.t
         batch.factors.append(("gnss antenna", F.antenna_factor(L(j), X(index), key), index))
         return key
@@ -749,12 +749,10 @@ class GraphSmoother:
         if j in kf.gnss_bias:
             return key
         model, cov = self.gnss_error[j], self._bias_cov[j]
-        last = self._last_bias.get(j)
-        # Chained to the last bias while the solver holds it: a fixed-lag window loses it
-        # after ``lag`` s (a margin against its own horizon), and then the stationary prior
+        last = self._held_bias(j, kf.t)
+        # Chained to the last bias while the solver holds it, else the stationary prior
         # stands in, as the chain over a long outage would nearly be.
-        if last is not None and (not self.backend.marginalizes
-                                 or kf.t - last.t < 0.8 * self.cfg.lag):
+        if last is not None:
             phi = model.phi(kf.t - last.t)
             value = phi * last.gnss_bias[j]
             batch.factors.append(("gnss bias", F.gauss_markov_factor(
@@ -768,14 +766,22 @@ class GraphSmoother:
         batch.stamps[key] = kf.t
         return key
 
+    def _held_bias(self, j: int, t: float) -> Keyframe | None:
+        """The keyframe with receiver j's last bias, if the solver still holds it at ``t``:
+        a fixed-lag window loses it after ``lag`` s (a margin against its own horizon)."""
+        last = self._last_bias.get(j)
+        if last is None or (self.backend.marginalizes and t - last.t >= 0.8 * self.cfg.lag):
+            return None
+        return last
+
     def _predicted_bias(self, j: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Receiver j's bias predicted to ``t``: (mean, covariance, its cross-covariance
         with the newest keyframe's position, both ENU), from the solver's joint marginal."""
         model, cov = self.gnss_error[j], self._bias_cov.get(j)
-        last = self._last_bias.get(j)
         if cov is None:
             return np.zeros(3), np.zeros((3, 3)), np.zeros((3, 3))
-        if last is None or (self.backend.marginalizes and self.kf.t - last.t >= 0.8 * self.cfg.lag):
+        last = self._held_bias(j, self.kf.t)
+        if last is None:
             return np.zeros(3), cov, np.zeros((3, 3))
         phi = model.phi(t - last.t)
         joint = self.backend.joint_covariance([X(self.kf.index), G(j, last.index)])
@@ -1187,8 +1193,6 @@ class GraphSmoother:
         if self.imu is not None:
             kf.velocity = self.backend.velocity(V(i))
             kf.bias = self.backend.bias(B(i))
-        for j in kf.antenna:
-            kf.antenna[j] = self.backend.point(P(j, i))
         for j in kf.gnss_bias:
             kf.gnss_bias[j] = -self.backend.point(G(j, i))
             hist = self.bias_history[j]
@@ -1372,8 +1376,8 @@ class GraphSmoother:
             values.insert(L(j), point3=arm)
             graph.add(self._arm_prior(j))
         for kf in window[1:]:  # (the oldest one's antenna factors stay out, as its others)
-            for j, p in kf.antenna.items():
-                values.insert(P(j, kf.index), point3=p)
+            for j in kf.antenna:  # P = X * L: from the pose, not read back each update
+                values.insert(P(j, kf.index), point3=kf.pose.transformFrom(self._arms[j]))
                 stamps[P(j, kf.index)] = kf.t
             for kind, f in kf.factors:
                 if kind == "gnss bias" and not values.exists(f.keys()[0]):
