@@ -51,8 +51,10 @@ ros1:
 	  || echo "apt-get could not install ROS 1: tests/ros skipped"; \
 	fi
 
+# ruff on the code, tests, benchmarks and notebook scripts; mypy on graphloc/ (pyproject.toml)
 lint: $(BIN)/graphloc
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 bench: $(BIN)/graphloc
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done

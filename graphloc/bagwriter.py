@@ -46,6 +46,9 @@ from graphloc.trajectory import State, Trajectory
 Format = Literal["mcap", "ros1", "sqlite3"]
 FORMATS: tuple[str, ...] = ("mcap", "ros1", "sqlite3")
 
+# A vector or quaternion as the writers take it: a tuple or a numpy array.
+Vector = Sequence[float] | np.ndarray
+
 IMU = "sensor_msgs/msg/Imu"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -142,26 +145,27 @@ class Messages:
             return self._header(seq=0, stamp=stamp, frame_id=frame_id)
         return self._header(stamp=stamp, frame_id=frame_id)
 
-    def _vector(self, v: Sequence[float]) -> Any:
+    def _vector(self, v: Vector) -> Any:
         return self._vec(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
-    def _quaternion(self, q: Sequence[float]) -> Any:
+    def _quaternion(self, q: Vector) -> Any:
         return self._quat(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
 
     def imu(
         self,
         t: float,
         frame_id: str,
-        angular_velocity: Sequence[float],
-        linear_acceleration: Sequence[float],
+        angular_velocity: Vector,
+        linear_acceleration: Vector,
         angular_velocity_covariance: np.ndarray | None = None,
         linear_acceleration_covariance: np.ndarray | None = None,
-        orientation: Sequence[float] | None = None,
+        orientation: Vector | None = None,
         orientation_covariance: np.ndarray | None = None,
     ) -> Any:
         """sensor_msgs/Imu; without ``orientation`` its covariance is marked -1 (not given)."""
         if orientation is None:
-            q, q_cov = (0.0, 0.0, 0.0, 1.0), _NO_ORIENTATION
+            q: Vector = (0.0, 0.0, 0.0, 1.0)
+            q_cov = _NO_ORIENTATION
         else:
             q, q_cov = orientation, _flat(orientation_covariance, 3)
         return self._imu(
@@ -201,10 +205,10 @@ class Messages:
         t: float,
         frame_id: str,
         child_frame_id: str,
-        position: Sequence[float],
-        orientation: Sequence[float],
-        linear_velocity: Sequence[float],
-        angular_velocity: Sequence[float],
+        position: Vector,
+        orientation: Vector,
+        linear_velocity: Vector,
+        angular_velocity: Vector,
         pose_covariance: np.ndarray | None = None,
         twist_covariance: np.ndarray | None = None,
     ) -> Any:

@@ -62,7 +62,7 @@ class Gnss:
     longitude: float  # degrees
     altitude: float  # metres above the WGS84 ellipsoid
     covariance: Matrix
-    status: FixStatus
+    status: FixStatus | int  # an int: a status NavSatStatus does not define
     position: Vector | None = None
 
 

@@ -65,7 +65,7 @@ class Trajectory:
         if not states:
             return cls.empty()
         covs = [s.pose_covariance for s in states]
-        cov = None if any(c is None for c in covs) else np.stack(covs)
+        cov = None if any(c is None for c in covs) else np.stack(covs)  # type: ignore[arg-type]
         return cls(
             t=np.array([s.t for s in states], dtype=float),
             position=np.stack([s.position for s in states]).astype(float),

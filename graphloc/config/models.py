@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -58,7 +58,7 @@ class Sensor(Model):
     name: str
     kind: SensorKind
     topic: str
-    fuse: tuple[bool, ...] = Field(default=None, validate_default=True)  # type: ignore[assignment]
+    fuse: tuple[bool, ...] = Field(default=None, validate_default=True)
     covariance: tuple[float, ...] | None = None  # variances overriding the message's
     frame: str | None = None  # overrides the messages' frame_id
     timeout: float | None = None  # s of silence before the sensor counts as timed out
@@ -102,11 +102,11 @@ class Sensor(Model):
 
     @field_validator("fuse", mode="before")
     @classmethod
-    def _fuse(cls, v: object, info) -> tuple[bool, ...]:  # noqa: ANN001
+    def _fuse(cls, v: Any, info) -> tuple[bool, ...]:  # noqa: ANN001
         if v is None:
             names = _DEFAULT_FUSE[info.data.get("kind", "odometry")]
             return tuple(f in names for f in STATE_FIELDS)
-        v = list(v)  # type: ignore[arg-type]
+        v = list(v)
         if all(isinstance(x, str) for x in v):
             unknown = [x for x in v if x not in STATE_FIELDS]
             if unknown:

@@ -23,7 +23,7 @@ _SENSOR_SUFFIXES = {
     "config": "fuse",
     "differential": "differential",
     "relative": "relative",
-    "rejection_threshold": None,  # old single threshold: pose and twist alike
+    "rejection_threshold": "rejection_threshold",  # the old single one: pose and twist alike
     "pose_rejection_threshold": "pose_rejection_threshold",
     "twist_rejection_threshold": "twist_rejection_threshold",
     "angular_velocity_rejection_threshold": "angular_velocity_rejection_threshold",

@@ -18,7 +18,7 @@ import numpy as np
 
 from graphloc.config import Frames, Sensor
 from graphloc.frames import Transform, matrix_to_quat, quat_to_matrix
-from graphloc.measurements import Measurement
+from graphloc.measurements import Ackermann, Measurement, Odometry, Pose
 from graphloc.sources.msgtypes import typestore
 from graphloc.sources.rosbag import CONVERTERS, MSGTYPES
 from graphloc.trajectory import State
@@ -37,10 +37,9 @@ def measurement_from_bytes(raw: bytes, sensor: Sensor) -> Measurement:
 
 def sensor_frames(m: Measurement) -> tuple[str, ...]:
     """The frames a measurement's values need a transform to base_link for."""
-    kind = type(m).__name__
-    if kind == "Odometry":
+    if isinstance(m, Odometry):
         return (m.child_frame_id,)  # its pose is in the world frame, its twist in the child
-    if kind in ("Pose", "Ackermann"):
+    if isinstance(m, Pose | Ackermann):
         return ()  # a pose is in a world frame; an Ackermann report is of the chassis
     return (m.frame_id,)
 

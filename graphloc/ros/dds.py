@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 # ddspy_take: the call under DataReader.take(), which always decodes with the binding's own
@@ -67,14 +67,14 @@ POLICY_NAMES = {2: "DURABILITY", 4: "DEADLINE", 6: "OWNERSHIP", 8: "LIVELINESS",
 _ALL_SAMPLES = SampleState.Any | ViewState.Any | InstanceState.Any
 
 
-def localhost_requested(env: dict[str, str] | None = None) -> bool:
+def localhost_requested(env: Mapping[str, str] | None = None) -> bool:
     """Did the ROS 2 environment ask for localhost-only discovery?"""
     env = os.environ if env is None else env
     return (env.get("ROS_LOCALHOST_ONLY") == "1"
             or env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() == "LOCALHOST")
 
 
-def domain_id(env: dict[str, str] | None = None) -> int:
+def domain_id(env: Mapping[str, str] | None = None) -> int:
     env = os.environ if env is None else env
     return int(env.get("ROS_DOMAIN_ID", "0") or 0)
 
@@ -95,7 +95,7 @@ def participant(domain: int, localhost: bool) -> tuple[DomainParticipant, str]:
     except DDSException as exc:
         raise GraphlocError(f"cannot join DDS domain {domain} ({how}): {exc}",
                             os.environ.get("CYCLONEDDS_URI")) from None
-    dp._graphloc_domain = keep  # the Domain entity must live as long as the participant
+    dp._graphloc_domain = keep  # type: ignore[attr-defined]  # the Domain entity must live as long as the participant
     return dp, how
 
 

@@ -25,10 +25,14 @@ from functools import cache
 from typing import Any
 
 from cyclonedds.idl import IdlMeta, IdlStruct
-from cyclonedds.idl import types as idl
+from cyclonedds.idl import types as _idl_types
 from rosbags.typesys.store import Nodetype
 
 from graphloc.sources.msgtypes import typestore
+
+# Cyclone's IDL types are subscripted at run time (array[T, n]); to a type checker they are
+# plain classes, so the module is typed loosely here.
+idl: Any = _idl_types
 
 # rosidl's mapping of ROS 2 primitive types to IDL (char is uint8 in ROS 2, byte an octet).
 _PRIMITIVES: dict[str, Any] = {
@@ -66,11 +70,14 @@ def type_hash_user_data(ros_type: str) -> bytes:
 
 
 @cache
-def dds_type(ros_type: str) -> type[IdlStruct]:
-    """The Cyclone DDS type of a ROS 2 message (nested types built and cached too)."""
+def dds_type(ros_type: str) -> Any:
+    """The Cyclone DDS type of a ROS 2 message (nested types built and cached too).
+
+    Built at run time from the message definition, so typed ``Any``: its fields are known
+    only then."""
     _, fields = typestore(2).fielddefs[ros_type]
     name = ros_type.split("/")[-1] + "_"
-    namespace = IdlMeta.__prepare__(name, (IdlStruct,), typename=dds_type_name(ros_type))
+    namespace: Any = IdlMeta.__prepare__(name, (IdlStruct,), typename=dds_type_name(ros_type))
     for fname, (node, desc) in fields:
         ftype, default = _field(node, desc)
         namespace["__annotations__"][fname] = ftype
@@ -93,8 +100,9 @@ def _field(node: Nodetype, desc: Any) -> tuple[Any, Any]:
     inner, zero = _field(inner_node, inner_desc)
     if node == Nodetype.ARRAY:
         if isinstance(zero, dataclasses.Field):  # an array of messages: one default each
+            make: Any = zero.default_factory
             return idl.array[inner, length], dataclasses.field(
-                default_factory=lambda: [zero.default_factory() for _ in range(length)])
+                default_factory=lambda: [make() for _ in range(length)])
         return idl.array[inner, length], dataclasses.field(default_factory=lambda: [zero] * length)
     seq = idl.sequence[inner, length] if length else idl.sequence[inner]
     return seq, dataclasses.field(default_factory=list)

@@ -277,7 +277,7 @@ def _write_log(log: Path, fmt: str, sc: Scenario, truth: Truth, chassis: Chassis
             w.add_topic(ch.topic, ch.msgtype)
             data = w.serialize_many(ch.msgtype, ch.build, sc.start_time + ch.t, **ch.columns)
             rows.append(data.shape[1])
-            views.append(memoryview(data).cast("B"))
+            views.append(data.data.cast("B"))
         progress(0.3)
         # Every message in stamp order; ties in channel order.
         times = np.concatenate([ch.t for ch in channels])

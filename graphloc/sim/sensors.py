@@ -63,11 +63,12 @@ class Mount(Model):
         return rpy_to_matrix(*np.radians(self.rpy_deg))
 
     def static_transform(self, base_link: str = "base_link") -> StaticTransform:
+        roll, pitch, yaw = np.radians(self.rpy_deg)
         return StaticTransform(
             parent=base_link,
             child=self.frame,
             translation=self.translation,
-            rpy=tuple(float(a) for a in np.radians(self.rpy_deg)),
+            rpy=(float(roll), float(pitch), float(yaw)),
         )
 
 

@@ -172,7 +172,8 @@ class _Progress:
     """How far the running manoeuvre has got: time, path length and heading change."""
 
     def __init__(self, t: float, yaw: float):
-        self.t0, self.yaw0, self.path, self.still_since = t, yaw, 0.0, None
+        self.t0, self.yaw0, self.path = t, yaw, 0.0
+        self.still_since: float | None = None  # since when the vehicle has stood still
 
     def done(self, m: Drive | Stop | Wait, t: float, yaw: float, speed: float) -> bool:
         eps = 1e-9

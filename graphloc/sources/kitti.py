@@ -151,10 +151,10 @@ class KittiSource:
         self.end_time = max(lasts) if lasts else math.nan
         self.dynamic_tf: list[str] = []
         # BodyP: the IMU's pose in the body frame (identity in this drive).
-        (tx, ty, tz), rpy = self.metadata.body_p_imu
+        (tx, ty, tz), (roll, pitch, yaw) = self.metadata.body_p_imu
         self.static_transforms = [
             StaticTransform(parent=config.frames.base_link_frame, child=s.frame or "imu_link",
-                            translation=(tx, ty, tz), rpy=rpy)
+                            translation=(tx, ty, tz), rpy=(roll, pitch, yaw))
             for s, _ in self.sensors if s.kind == "imu"
         ]
 
@@ -163,8 +163,9 @@ class KittiSource:
         return {name: dict(reasons) for name, reasons in self._skipped.items()}
 
     def messages(self) -> Iterator[Measurement]:
-        streams = [(self._imu if s.kind == "imu" else self._gps)(s, self._tables[p])
-                   for s, p in self.sensors]
+        streams: list[Iterator[Measurement]] = [
+            (self._imu if s.kind == "imu" else self._gps)(s, self._tables[p])
+            for s, p in self.sensors]
         # Both files are sorted by time: a merge gives stamp order.
         yield from heapq.merge(*streams, key=lambda m: m.t)
 

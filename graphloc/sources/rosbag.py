@@ -499,7 +499,7 @@ class RosbagSource:
             first = t if first is None else min(first, t)
             last = t if last is None else max(last, t)
             end += 1
-        if not topics:
+        if not topics or first is None or last is None:
             return False
         self.salvaged = True
         self.errors.append(f"the log's index is lost (a truncated recording?): read record "

@@ -215,7 +215,8 @@ def _override(m: Measurement, sensor: Sensor) -> Measurement:
         return dataclasses.replace(m, covariance=np.diag(c[:3]))
     if isinstance(m, Ackermann):
         return dataclasses.replace(m, speed_variance=c[0], steering_variance=c[1])
-    changes, i = {}, 0
+    changes: dict[str, Any] = {}
+    i = 0
     for _, values, cov_field in GROUPS[type(m)]:
         cov = getattr(m, cov_field)
         n = 3 if isinstance(m, Imu) else 6
@@ -225,7 +226,7 @@ def _override(m: Measurement, sensor: Sensor) -> Measurement:
     return dataclasses.replace(m, **changes)
 
 
-def _finite(*values: object) -> bool:
+def _finite(*values: Any) -> bool:
     return all(v is not None and bool(np.isfinite(v).all()) for v in values)
 
 
