@@ -19,8 +19,8 @@ import numpy as np
 from graphloc.config import Frames, Sensor
 from graphloc.frames import Transform, matrix_to_quat, quat_to_matrix
 from graphloc.measurements import Ackermann, Measurement, Odometry, Pose
+from graphloc.sources.decode import CONVERTERS, MSGTYPES
 from graphloc.sources.msgtypes import typestore
-from graphloc.sources.rosbag import CONVERTERS, MSGTYPES
 from graphloc.trajectory import State
 
 

@@ -40,7 +40,8 @@ from graphloc.ros.live import NODE_ESTIMATORS, LiveFilter, live_filter_for, prin
 from graphloc.ros.params import config_from_parameters
 from graphloc.ros.ros2_args import RosArgs, node_parameters, parse_ros_args
 from graphloc.ros.ros2_clock import RosClock, TfBuffer
-from graphloc.sources.rosbag import CONVERTERS, MSGTYPES, TF_MSGTYPE
+from graphloc.sources.decode import CONVERTERS, MSGTYPES
+from graphloc.sources.rosbag import TF_MSGTYPE
 
 ODOMETRY, TF_STAMPED = "nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped"
 TIME, CLOCK = "builtin_interfaces/msg/Time", "rosgraph_msgs/msg/Clock"

@@ -1,15 +1,17 @@
 """ROS logs through rosbags' AnyReader: ROS 1 ``.bag``, ROS 2 sqlite3 and MCAP.
 
 ``RosbagSource`` turns the configured topics into graphloc.measurements records, one per
-message, in the order the log stores them (arrival order; the Stream sorts by stamp). It
-never loads the log into memory: each ``messages()`` call opens the log and streams it.
-The values are taken as the message gives them; validation is the Stream's job.
+message (the converters in decode.py), in the order the log stores them (arrival order; the
+Stream sorts by stamp). It never loads the log into memory: each ``messages()`` call opens
+the log and streams it. The values are taken as the message gives them; validation is the
+Stream's job.
 
 A damaged log is read as far as it goes: a read error inside the log (a corrupt chunk)
 skips ahead in receive time past the damage, the messages the index promised but that could
 not be read are counted per sensor (``skipped()``, the Stream reports them as ``unreadable``)
-and each damage is described in ``errors``. A log that cannot be opened at all (its index
-lost to truncation) is a LogError. A log with no messages at all is an empty source.
+and each damage is described in ``errors``. A log rosbags cannot open (its index lost to
+truncation) is read record by record (salvage.py); one with nothing readable is a LogError.
+A log with no messages at all is an empty source.
 
 Static transforms come from ``/tf_static`` (all of it) and from ``/tf`` pairs that never
 change over the log (a robot's URDF published on /tf by an old robot_state_publisher);
@@ -35,29 +37,11 @@ from rosbags.serde import SerdeError
 
 from graphloc.config import Config, Sensor, StaticTransform
 from graphloc.errors import LogError
-from graphloc.measurements import (
-    Accel,
-    Ackermann,
-    FixStatus,
-    Gnss,
-    Imu,
-    Measurement,
-    Odometry,
-    Pose,
-    Twist,
-)
+from graphloc.measurements import Measurement
+from graphloc.sources.decode import CONVERTERS, MSGTYPES
 from graphloc.sources.msgtypes import typestore
+from graphloc.sources.salvage import scan_log
 
-# The message type each sensor kind reads (rosbags spells ROS 1 types the ROS 2 way too).
-MSGTYPES = {
-    "imu": "sensor_msgs/msg/Imu",
-    "gnss": "sensor_msgs/msg/NavSatFix",
-    "odometry": "nav_msgs/msg/Odometry",
-    "pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
-    "twist": "geometry_msgs/msg/TwistWithCovarianceStamped",
-    "accel": "geometry_msgs/msg/AccelWithCovarianceStamped",
-    "ackermann": "ackermann_msgs/msg/AckermannDriveStamped",
-}
 TF_TOPICS = ("/tf_static", "/tf")
 TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
 
@@ -65,104 +49,6 @@ TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
 # (A corrupt length field shows as OverflowError or struct.error deep in the readers.)
 _READ_ERRORS = (AnyReaderError, Reader1Error, Reader2Error, SerdeError, OSError, EOFError,
                 ValueError, KeyError, IndexError, AssertionError, OverflowError, struct.error)
-
-
-def _stamp(header: Any) -> float:
-    return header.stamp.sec + header.stamp.nanosec * 1e-9
-
-
-def _vec(v: Any) -> np.ndarray:
-    return np.array([v.x, v.y, v.z], dtype=float)
-
-
-def _quat(q: Any) -> np.ndarray:
-    return np.array([q.x, q.y, q.z, q.w], dtype=float)
-
-
-def _frame(header: Any, sensor: Sensor) -> str:
-    return (sensor.frame or header.frame_id).lstrip("/")
-
-
-def _imu(msg: Any, sensor: Sensor) -> Imu:
-    def group(cov: np.ndarray) -> np.ndarray | None:
-        # REP-145 / sensor_msgs/Imu: covariance[0] == -1 means "this field is not provided".
-        return None if cov[0] == -1 else np.asarray(cov, dtype=float).reshape(3, 3)
-
-    ocov = group(msg.orientation_covariance)
-    gcov = group(msg.angular_velocity_covariance)
-    acov = group(msg.linear_acceleration_covariance)
-    return Imu(
-        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
-        orientation=None if ocov is None else _quat(msg.orientation),
-        orientation_covariance=ocov,
-        angular_velocity=None if gcov is None else _vec(msg.angular_velocity),
-        angular_velocity_covariance=gcov,
-        linear_acceleration=None if acov is None else _vec(msg.linear_acceleration),
-        linear_acceleration_covariance=acov,
-    )
-
-
-def _gnss(msg: Any, sensor: Sensor) -> Gnss:
-    status = int(msg.status.status)
-    return Gnss(
-        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
-        latitude=float(msg.latitude), longitude=float(msg.longitude),
-        altitude=float(msg.altitude),
-        covariance=np.asarray(msg.position_covariance, dtype=float).reshape(3, 3),
-        status=FixStatus(status) if status in FixStatus._value2member_map_ else status,
-    )
-
-
-def _odometry(msg: Any, sensor: Sensor) -> Odometry:
-    pose, twist = msg.pose, msg.twist
-    return Odometry(
-        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
-        child_frame_id=msg.child_frame_id.lstrip("/"),
-        position=_vec(pose.pose.position), orientation=_quat(pose.pose.orientation),
-        pose_covariance=np.asarray(pose.covariance, dtype=float).reshape(6, 6),
-        linear_velocity=_vec(twist.twist.linear), angular_velocity=_vec(twist.twist.angular),
-        twist_covariance=np.asarray(twist.covariance, dtype=float).reshape(6, 6),
-    )
-
-
-def _pose(msg: Any, sensor: Sensor) -> Pose:
-    return Pose(
-        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
-        position=_vec(msg.pose.pose.position), orientation=_quat(msg.pose.pose.orientation),
-        covariance=np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6),
-    )
-
-
-def _twist(msg: Any, sensor: Sensor) -> Twist:
-    return Twist(
-        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
-        linear_velocity=_vec(msg.twist.twist.linear),
-        angular_velocity=_vec(msg.twist.twist.angular),
-        covariance=np.asarray(msg.twist.covariance, dtype=float).reshape(6, 6),
-    )
-
-
-def _accel(msg: Any, sensor: Sensor) -> Accel:
-    return Accel(
-        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
-        linear_acceleration=_vec(msg.accel.accel.linear),
-        angular_acceleration=_vec(msg.accel.accel.angular),
-        covariance=np.asarray(msg.accel.covariance, dtype=float).reshape(6, 6),
-    )
-
-
-def _ackermann(msg: Any, sensor: Sensor) -> Ackermann:
-    return Ackermann(
-        t=_stamp(msg.header), sensor=sensor.name, frame_id=_frame(msg.header, sensor),
-        speed=float(msg.drive.speed), steering_angle=float(msg.drive.steering_angle),
-        speed_variance=sensor.speed_stddev**2, steering_variance=sensor.steering_stddev**2,
-    )
-
-
-CONVERTERS: dict[str, Callable[[Any, Sensor], Measurement]] = {
-    "imu": _imu, "gnss": _gnss, "odometry": _odometry, "pose": _pose, "twist": _twist,
-    "accel": _accel, "ackermann": _ackermann,
-}
 
 
 def _norm_topic(topic: str) -> str:
@@ -249,148 +135,6 @@ def read_salvaging(
                 return
             skip *= 2
     errors.append("gave up skipping past damage")
-
-
-# ---------------------------------------------------------------- salvaging a truncated log
-# A recorder killed mid-write leaves a ROS 1 bag or an MCAP file without its index (ROS 1)
-# or summary and footer (MCAP), which rosbags needs to open it. Both formats are sequences
-# of self-describing records, so such a log is read front to back, record by record, up to
-# where the data breaks off. Raw records: (topic, msgtype, receive time ns, serialized bytes).
-
-RawRecord = tuple[str, str, int, bytes]
-
-
-def _ros1_fields(buf: bytes) -> dict[str, bytes]:
-    out, i = {}, 0
-    while i + 4 <= len(buf):
-        (n,) = struct.unpack_from("<I", buf, i)
-        name, _, value = buf[i + 4:i + 4 + n].partition(b"=")
-        out[name.decode("ascii", "replace")] = value
-        i += 4 + n
-    return out
-
-
-def _ros1_records(data: bytes) -> Iterator[tuple[dict[str, bytes], bytes]]:
-    """(header fields, data) of each complete record; stops where the data breaks off."""
-    i = 0
-    while i + 4 <= len(data):
-        (hlen,) = struct.unpack_from("<I", data, i)
-        if i + 8 + hlen > len(data):
-            return
-        header = _ros1_fields(data[i + 4:i + 4 + hlen])
-        (dlen,) = struct.unpack_from("<I", data, i + 4 + hlen)
-        start = i + 8 + hlen
-        if start + dlen > len(data) or "op" not in header:
-            return
-        yield header, data[start:start + dlen]
-        i = start + dlen
-
-
-def _decompress(kind: str, blob: bytes, size: int) -> bytes | None:
-    if kind in ("none", ""):
-        return blob
-    try:
-        if kind == "bz2":
-            import bz2
-
-            return bz2.decompress(blob)
-        if kind == "lz4":
-            import lz4.frame
-
-            return lz4.frame.decompress(blob)
-    except Exception:  # noqa: BLE001 - a damaged chunk: the caller stops there
-        return None
-    return None  # a compression we cannot read (e.g. zstd without zstandard)
-
-
-def _ros1_type(name: str) -> str:
-    pkg, _, typ = name.partition("/")
-    return name if "/msg/" in name else f"{pkg}/msg/{typ}"
-
-
-def scan_ros1(path: Path) -> Iterator[RawRecord]:
-    magic = b"#ROSBAG V2.0\n"
-    data = path.read_bytes()
-    if not data.startswith(magic):
-        return
-    conns: dict[int, tuple[str, str]] = {}
-
-    def walk(buf: bytes) -> Iterator[RawRecord]:
-        for header, body in _ros1_records(buf):
-            op = header["op"][:1]
-            if op == b"\x07":  # connection
-                (cid,) = struct.unpack("<I", header["conn"])
-                info = _ros1_fields(body)
-                conns[cid] = (header.get("topic", b"").decode(),
-                              _ros1_type(info.get("type", b"").decode()))
-            elif op == b"\x02":  # message data
-                (cid,) = struct.unpack("<I", header["conn"])
-                sec, nsec = struct.unpack("<II", header["time"])
-                if cid in conns:
-                    yield (*conns[cid], sec * 1_000_000_000 + nsec, body)
-            elif op == b"\x05":  # chunk
-                size = struct.unpack("<I", header.get("size", b"\0\0\0\0"))[0]
-                inner = _decompress(header.get("compression", b"none").decode(), body, size)
-                if inner is None:
-                    return
-                yield from walk(inner)
-
-    yield from walk(data[len(magic):])
-
-
-def _mcap_str(buf: bytes, i: int) -> tuple[str, int]:
-    (n,) = struct.unpack_from("<I", buf, i)
-    return buf[i + 4:i + 4 + n].decode("utf-8", "replace"), i + 4 + n
-
-
-def scan_mcap(path: Path) -> Iterator[RawRecord]:
-    magic = b"\x89MCAP0\r\n"
-    data = path.read_bytes()
-    if not data.startswith(magic):
-        return
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-
-    def walk(buf: bytes, i: int) -> Iterator[RawRecord]:
-        while i + 9 <= len(buf):
-            op = buf[i]
-            (n,) = struct.unpack_from("<Q", buf, i + 1)
-            body = buf[i + 9:i + 9 + n]
-            if len(body) < n:
-                return
-            i += 9 + n
-            if op == 0x03:  # schema: id, name, encoding, data
-                (sid,) = struct.unpack_from("<H", body, 0)
-                schemas[sid], _ = _mcap_str(body, 2)
-            elif op == 0x04:  # channel: id, schema id, topic, ...
-                cid, sid = struct.unpack_from("<HH", body, 0)
-                topic, _ = _mcap_str(body, 4)
-                channels[cid] = (topic, schemas.get(sid, ""))
-            elif op == 0x05:  # message: channel, sequence, log time, publish time, data
-                cid, _, log_time = struct.unpack_from("<HIQ", body, 0)
-                if cid in channels:
-                    yield (*channels[cid], log_time, bytes(body[22:]))
-            elif op == 0x06:  # chunk: start, end, size, crc, compression, records
-                size = struct.unpack_from("<Q", body, 16)[0]
-                kind, j = _mcap_str(body, 28)
-                (m,) = struct.unpack_from("<Q", body, j)
-                inner = _decompress(kind, body[j + 8:j + 8 + m], size)
-                if inner is None:
-                    return
-                yield from walk(inner, 0)
-            elif op == 0x02:  # footer: the end
-                return
-
-    yield from walk(data, len(magic))
-
-
-def scan_log(path: Path) -> Iterator[RawRecord]:
-    """The raw records of a ROS 1 bag or MCAP file read front to back, index or not."""
-    if path.is_file() and path.suffix == ".bag":
-        return scan_ros1(path)
-    if path.is_file() and path.suffix == ".mcap":
-        return scan_mcap(path)
-    return iter(())
 
 
 def _tf_transforms(
