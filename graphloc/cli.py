@@ -92,16 +92,15 @@ def _cli_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
-def _load(log: str, config: Path | None, transforms: Path | None, node: str | None):
-    from graphloc.config import load_config
+def _experiment(log: str, config: Path | None, transforms: Path | None, node: str | None,
+                drop: list[str] | None, **options: Any):
+    """The experiment the options describe: the configuration read, then the drops."""
+    from graphloc.experiment import Experiment
 
-    if config is None:
-        if log != "kitti":
-            raise GraphlocError("a configuration is needed: --config FILE", key="--config")
-        from graphloc.sources.kitti import kitti_config_path
-
-        config = kitti_config_path()
-    return load_config(config, static_transforms=transforms, node=node)
+    exp = Experiment.from_files(log, config, static_transforms=transforms, node=node,
+                                **options)
+    exp.drops = _drops(drop)
+    return exp
 
 
 def _drops(drop: list[str] | None):
@@ -146,42 +145,28 @@ def run(
     horizontal: HorizontalOpt = False,
 ) -> None:
     """Run one estimator over a log and write its trajectories, odometry bag and summary."""
-    from graphloc.estimator import make_estimator
-    from graphloc.evaluation.compare import StreamedReference
-    from graphloc.pipeline import run_estimator
-    from graphloc.sources import open_stream
-
     if estimator not in ESTIMATORS:
         raise GraphlocError(f"unknown estimator; choose from {', '.join(ESTIMATORS)}",
                             key="--estimator")
-    cfg = _load(log, config, static_transforms, node)
-    stream = open_stream(log, cfg, drops=_drops(drop))
-    ref = StreamedReference(reference, log)  # a file or topic is read now: fails first
-    # Streaming: no state is kept in memory, the files are written as states come (an
-    # hour-long log runs in flat memory with ekf and fixed_lag).
-    est = make_estimator(estimator, cfg, stream.frames, keep_history=False)
+    exp = _experiment(log, config, static_transforms, node, drop, reference=reference,
+                      horizontal=horizontal)
     with progress_bar(console) as bar:
-        span = max(stream.end_time - stream.start_time, 1e-9) if stream.end_time else None
-        task = bar.add_task(f"{estimator} on {Path(log).name}", total=span)
-        t0 = stream.start_time
+        task: list[Any] = []
 
-        def tick(t: float) -> None:
-            bar.update(task, completed=t - t0)
+        def started(span: float | None) -> None:
+            task.append(bar.add_task(f"{estimator} on {Path(log).name}", total=span))
 
-        result = run_estimator(
-            ref.watch(stream), est, output, progress=tick,
-            frames=(cfg.frames.world_frame, cfg.frames.base_link_frame),
-            stream_report=lambda: stream.report.to_dict(), keep_states=False, bags=bags,
-        )
-    print_run(result, out)
+        # Streaming: no state is kept in memory, the files are written as states come.
+        outcome = exp.run(estimator, output, bags=bags, on_start=started,
+                          progress=lambda s: bar.update(task[0], completed=s))
+    print_run(outcome.run, out)
     if reference is not None:
         from graphloc.evaluation.report import write_report
 
-        measured = ref.measure(result, stream, cfg.frames.base_link_frame,
-                               horizontal=horizontal or cfg.two_d_mode)
+        measured = outcome.measure()
         write_report(measured, output)
         print_comparison(measured, output, out, notes=False)
-    _warn_damage(stream)
+    _warn_damage(outcome.stream)
 
 
 def _warn_damage(stream) -> None:
@@ -235,28 +220,24 @@ def simulate(
 DEFAULT_COMPARE = "ekf,ekf_rts,ukf,isam2,fixed_lag,batch"
 
 
-def _compare(log: str, cfg, drops, names: list[str], reference: str | None, output: Path,
-             align: bool, bags: bool, horizontal: bool = False):
+def _compare(exp, names: list[str], output: Path, bags: bool):
     """Read the log once, run every estimator on it, measure and write the report."""
-    from graphloc.evaluation.compare import compare_log
-
     with progress_bar(console) as bar:
-        read = bar.add_task(f"read {Path(log).name}", total=None)
+        read = bar.add_task(f"read {Path(exp.log).name}", total=None)
         tasks: dict[str, Any] = {}
 
         def on_read(span: float) -> None:
             bar.update(read, total=1, completed=1)
             tasks.update({n: bar.add_task(n, total=span) for n in names})
 
-        result, stream = compare_log(
-            log, cfg, names, reference, output, drops=drops, align=align, bags=bags,
-            horizontal=horizontal, on_read=on_read,
-            progress=lambda name, s: bar.update(tasks[name], completed=s))
+        outcome = exp.compare(names, output, bags=bags, on_read=on_read,
+                              progress=lambda name, s: bar.update(tasks[name], completed=s))
+    result = outcome.comparison
     if result.reference_why:
         out.print(f"reference: {result.reference_why}; --reference to choose",
                   highlight=False)
     print_comparison(result, output, out)
-    _warn_damage(stream)
+    _warn_damage(outcome.stream)
     return result
 
 
@@ -302,13 +283,15 @@ def compare(
     horizontal: HorizontalOpt = False,
 ) -> None:
     """Run several estimators on the same stream; metrics, plots and report.md."""
-    cfg = _load(log, config, static_transforms, node)
+    exp = _experiment(log, config, static_transforms, node, None, reference=reference,
+                      align=align, horizontal=horizontal)
     names = [n.strip() for n in estimators.split(",") if n.strip()]
     if animate:
         from graphloc.evaluation.animate import ffmpeg_exe
 
         ffmpeg_exe()  # missing: say so now, not after the runs
-    _compare(log, cfg, _drops(drop), names, reference, output, align, bags, horizontal)
+    exp.drops = _drops(drop)
+    _compare(exp, names, output, bags)
     if animate:
         from graphloc.evaluation.replay import Replay
 
@@ -344,10 +327,9 @@ def demo(
     animate: Annotated[bool, typer.Option(help="the replay of the outage, at 5x")] = True,
 ) -> None:
     """The KITTI drive shipped with gtsam, GPS withheld for 60 s: every estimator compared."""
-    cfg = _load("kitti", None, None, None)
+    exp = _experiment("kitti", None, None, None, [DEMO_OUTAGE], reference="gnss")
     out.print(f"KITTI drive with GNSS withheld over {DEMO_OUTAGE} s; reference: every fix")
-    _compare("kitti", cfg, _drops([DEMO_OUTAGE]), DEFAULT_COMPARE.split(","), "gnss", output,
-             align=False, bags=bags)
+    _compare(exp, DEFAULT_COMPARE.split(","), output, bags)
     if animate:
         import importlib.util
 

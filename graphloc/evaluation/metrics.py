@@ -13,13 +13,10 @@ not estimated): ATE and RPE of the trajectories projected onto the x-y plane as 
 NEES of x, y against the 2x2 horizontal block of the covariance (2 dof). The 3-D figures
 are kept beside them.
 
-Association: the estimate is interpolated at the reference's stamps (linear in position,
-slerp in orientation: evo's ``PoseTrajectory3D.interpolate``), so a 1 Hz reference against a
-10-100 Hz estimate needs no ``max_diff`` to tune. Reference stamps outside the estimate's time
-span are left out (no extrapolation). Inside a gap of the estimate longer than ``max_gap``
-the last estimate before the stamp is held, not interpolated: an estimator that falls
-silent during a GNSS outage is charged with the estimate it last gave, not credited with a
-straight line to the one it gave after the outage.
+The parts, each in its own module: ``association`` puts the estimate at the reference's
+stamps (interpolated, held across its gaps, projected onto x-y, SE(3)-aligned) as evo's
+trajectories; ``consistency`` has the NEES and its chi-square band; ``reference`` makes a
+reference of GNSS fixes. Their names are importable from here as well.
 
 A reference without orientation (GNSS fixes) has NaN orientation rows. All metrics here are
 translation metrics; the only one that touches orientation is RPE, which expresses each
@@ -34,221 +31,40 @@ Errors are estimate minus reference, in the world frame, in metres. Quaternions 
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from evo.core import filters, geometry
 from evo.core.metrics import APE, RPE, PoseRelation, Unit
-from evo.core.trajectory import PoseTrajectory3D
-from scipy.stats import chi2
 
 from graphloc.diagnostics import CHI2_95
-from graphloc.measurements import FixStatus, Gnss
+from graphloc.evaluation.association import (
+    Matched,
+    align_se3,
+    associate,
+    has_orientation,
+    position_errors,
+    project_xy,
+    to_evo,
+)
+from graphloc.evaluation.consistency import ErrorSeries, inside_sigma, mean_band, nees_position
+from graphloc.evaluation.reference import reference_from_gnss
 from graphloc.trajectory import Trajectory
+
+__all__ = [  # the figures here; the rest re-exported from where they moved
+    "CHI2_95", "DEFAULT_DELTAS", "ErrorSeries", "Matched", "Metrics", "Window", "align_se3",
+    "associate", "ate", "evaluate", "has_orientation", "inside_sigma", "mean_band",
+    "nees_position", "position_errors", "project_xy", "reference_from_gnss",
+    "rpe_per_distance", "stats", "timing", "to_evo", "window_errors", "window_masks",
+]
 
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max")
 DEFAULT_DELTAS = (10.0, 50.0, 100.0)  # RPE segment lengths (m)
 RPE_MAX_POSES = 2000  # RPE over all pairs is O(N^2): thin a dense reference to this many
 
 Window = tuple[float, float]
-
-
-# --- conversions -------------------------------------------------------------------------
-
-
-def has_orientation(trajectory: Trajectory) -> bool:
-    """False for a position-only reference (GNSS fixes): its orientation rows are NaN."""
-    return len(trajectory) > 0 and bool(np.all(np.isfinite(trajectory.orientation)))
-
-
-def to_evo(trajectory: Trajectory, name: str | None = None) -> PoseTrajectory3D:
-    """graphloc Trajectory -> evo PoseTrajectory3D (quaternions xyzw -> wxyz)."""
-    q = trajectory.orientation
-    if not has_orientation(trajectory):
-        q = np.tile([0.0, 0.0, 0.0, 1.0], (len(trajectory), 1))
-    return PoseTrajectory3D(
-        positions_xyz=np.asarray(trajectory.position, dtype=float),
-        orientations_quat_wxyz=np.asarray(q, dtype=float)[:, [3, 0, 1, 2]],
-        timestamps=np.asarray(trajectory.t, dtype=float),
-        name=name,
-    )
-
-
-def reference_from_gnss(fixes: Iterable[object], sensor: str | None = None) -> Trajectory:
-    """GNSS fixes (e.g. those withheld from the estimators) as a position-only reference.
-
-    Keeps ``Gnss`` measurements with a local ENU ``position`` and a fix (optionally only
-    those of ``sensor``), sorted by time. Orientation is unknown (NaN); the fixes' ENU
-    covariance becomes the position block of ``pose_covariance``, so NEES can account for
-    the reference's own noise. The positions are the antenna's: pass its lever arm as
-    ``body_point`` to ``evaluate`` to compare like with like.
-    """
-    kept = [
-        f
-        for f in fixes
-        if isinstance(f, Gnss)
-        and f.position is not None
-        and f.status != FixStatus.NO_FIX
-        and (sensor is None or f.sensor == sensor)
-    ]
-    kept.sort(key=lambda f: f.t)
-    n = len(kept)
-    if n == 0:
-        return Trajectory.empty()
-    cov = np.full((n, 6, 6), np.nan)  # rotation block: unknown
-    cov[:, :3, :3] = np.stack([np.asarray(f.covariance, dtype=float) for f in kept])
-    if not np.all(np.isfinite(cov[:, :3, :3])):
-        cov = None
-    z3 = np.zeros((n, 3))
-    return Trajectory(
-        t=np.array([f.t for f in kept], dtype=float),
-        position=np.stack([np.asarray(f.position, dtype=float) for f in kept]),
-        orientation=np.full((n, 4), np.nan),
-        linear_velocity=z3,
-        angular_velocity=z3.copy(),
-        pose_covariance=cov,
-    )
-
-
-# --- association and alignment -----------------------------------------------------------
-
-
-@dataclass
-class Matched:
-    """Reference and estimate at the same stamps, as evo trajectories, with covariances."""
-
-    ref: PoseTrajectory3D
-    est: PoseTrajectory3D
-    est_cov: np.ndarray | None  # (M, 3, 3) estimate position covariance, world frame
-    ref_cov: np.ndarray | None  # (M, 3, 3) reference position covariance, if it has one
-    ref_has_orientation: bool
-    held: int = 0  # stamps in a gap of the estimate, given its last state before the gap
-    alignment: np.ndarray | None = None  # 4x4 SE(3) applied to the estimate, if aligned
-
-    @property
-    def t(self) -> np.ndarray:
-        return self.ref.timestamps
-
-    def __len__(self) -> int:
-        return len(self.ref.timestamps)
-
-
-def associate(
-    reference: Trajectory,
-    estimate: Trajectory,
-    max_gap: float = 2.0,
-    body_point: np.ndarray | None = None,
-) -> Matched:
-    """Interpolate ``estimate`` at the stamps of ``reference`` (see the module docstring).
-
-    ``body_point`` (3,) moves the estimate from base_link to a point fixed in base_link
-    (e.g. the GNSS antenna, to compare with raw fixes): p + R p_body. Its covariance is
-    interpolated element-wise (a convex blend of covariances stays one); the rotation's
-    contribution to a moved point's covariance is ignored.
-    """
-    if len(estimate) < 2:
-        raise ValueError(f"the estimate has {len(estimate)} states; interpolation needs 2")
-    order = np.argsort(estimate.t, kind="stable")
-    estimate = estimate.slice(order)
-    te, tr = estimate.t, np.asarray(reference.t, dtype=float)
-
-    idx = np.clip(np.searchsorted(te, tr, side="left"), 1, len(te) - 1)
-    keep = (tr >= te[0]) & (tr <= te[-1])
-    if not np.any(keep):
-        raise ValueError(
-            "no reference stamp falls inside the estimate's time span "
-            f"[{te[0]:.3f}, {te[-1]:.3f}] s (reference: [{tr.min():.3f}, {tr.max():.3f}] s)"
-        )
-    t, idx = tr[keep], idx[keep]
-    # In a gap longer than max_gap, hold the last estimate before t (what a consumer had
-    # then) instead of interpolating across it: an outage is measured, not bridged.
-    on_sample = (te[idx] == t) | (te[idx - 1] == t)
-    hold = (te[idx] - te[idx - 1] > max_gap) & ~on_sample
-    query = np.where(hold, te[idx - 1], t)
-
-    interpolated = to_evo(estimate).interpolate(query)
-    positions = interpolated.positions_xyz
-    if body_point is not None:
-        rot = np.array(interpolated.poses_se3)[:, :3, :3]
-        positions = positions + rot @ np.asarray(body_point, dtype=float)
-    est = PoseTrajectory3D(
-        positions_xyz=positions,
-        orientations_quat_wxyz=interpolated.orientations_quat_wxyz,
-        timestamps=t,
-    )
-
-    est_cov = None
-    if estimate.pose_covariance is not None:
-        p = estimate.pose_covariance[:, :3, :3]
-        dt = te[idx] - te[idx - 1]
-        frac = np.where(dt > 0, (query - te[idx - 1]) / np.where(dt > 0, dt, 1.0), 0.0)
-        frac = np.clip(frac, 0.0, 1.0)[:, None, None]
-        est_cov = (1 - frac) * p[idx - 1] + frac * p[idx]
-
-    ref_ok = has_orientation(reference)
-    ref_q = (
-        np.asarray(reference.orientation)[keep][:, [3, 0, 1, 2]]
-        if ref_ok
-        else est.orientations_quat_wxyz  # borrowed: see the module docstring
-    )
-    ref = PoseTrajectory3D(
-        positions_xyz=np.asarray(reference.position, dtype=float)[keep],
-        orientations_quat_wxyz=ref_q,
-        timestamps=t,
-    )
-    ref_cov = None
-    if reference.pose_covariance is not None:
-        ref_cov = np.asarray(reference.pose_covariance)[keep][:, :3, :3]
-    return Matched(ref, est, est_cov, ref_cov, ref_ok, held=int(hold.sum()))
-
-
-def project_xy(matched: Matched) -> Matched:
-    """Reference and estimate projected onto the x-y plane: z = 0, each orientation reduced
-    to its yaw, covariances cut to their x-y block (z row and column zero).
-
-    The same as evo's ``PosePath3D.project(Plane.XY)`` (yaw = the z angle of the static
-    xyz Euler decomposition), vectorized: evo's loops in Python over every pose, and a
-    50 Hz ground truth has tens of thousands.
-    """
-
-    def flat(traj: PoseTrajectory3D) -> PoseTrajectory3D:
-        w, x, y, z = np.asarray(traj.orientations_quat_wxyz, dtype=float).T
-        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        q = np.zeros((len(yaw), 4))
-        q[:, 0], q[:, 3] = np.cos(yaw / 2), np.sin(yaw / 2)
-        p = np.array(traj.positions_xyz, dtype=float)
-        p[:, 2] = 0.0
-        return PoseTrajectory3D(positions_xyz=p, orientations_quat_wxyz=q,
-                                timestamps=np.array(traj.timestamps))
-
-    def cut(cov: np.ndarray | None) -> np.ndarray | None:
-        if cov is None:
-            return None
-        out = np.zeros_like(cov)
-        out[:, :2, :2] = cov[:, :2, :2]
-        return out
-
-    return Matched(flat(matched.ref), flat(matched.est), cut(matched.est_cov),
-                   cut(matched.ref_cov), matched.ref_has_orientation, matched.held,
-                   matched.alignment)
-
-
-def align_se3(matched: Matched) -> Matched:
-    """Umeyama SE(3) alignment of the estimate onto the reference (evo), positions only.
-
-    Rotates the estimate's covariances with it. Raises evo's GeometryException when the
-    matched positions are collinear (a straight drive), where the rotation is undefined.
-    """
-    est = copy.deepcopy(matched.est)
-    r, t, _ = est.align(matched.ref)
-    cov = None if matched.est_cov is None else r @ matched.est_cov @ r.T
-    transform = np.eye(4)
-    transform[:3, :3], transform[:3, 3] = r, t
-    return Matched(matched.ref, est, cov, matched.ref_cov, matched.ref_has_orientation,
-                   matched.held, transform)
-
 
 # --- the metrics -------------------------------------------------------------------------
 
@@ -268,12 +84,6 @@ def stats(errors: np.ndarray) -> dict[str, float] | None:
     }
     out["count"] = int(e.size)
     return out
-
-
-def position_errors(matched: Matched) -> np.ndarray:
-    """(M, 3) estimate minus reference, world frame (after alignment, if aligned)."""
-    return matched.est.positions_xyz - matched.ref.positions_xyz
-
 
 def ate(matched: Matched) -> dict[str, float]:
     """Absolute trajectory error on translation: evo's APE, translation part (m)."""
@@ -351,67 +161,6 @@ def window_errors(
         "outside": stats(errors[~inside]),
     }
 
-
-def _nees(e: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """e_k^T S_k^-1 e_k per row; NaN where S_k is not finite and positive definite."""
-    out = np.full(len(e), np.nan)
-    ok = np.all(np.isfinite(s), axis=(1, 2))
-    ok[ok] = np.all(np.linalg.eigvalsh(s[ok]) > 0, axis=1)
-    out[ok] = np.einsum("ni,ni->n", e[ok], np.linalg.solve(s[ok], e[ok][:, :, None])[:, :, 0])
-    return out
-
-
-def mean_band(dof: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    """The two-sided ``level`` band of the mean of ``n`` independent chi-square(``dof``)
-    samples: [chi2.ppf(a, n dof), chi2.ppf(1 - a, n dof)] / n with a = (1 - level) / 2.
-
-    Bar-Shalom's test of a filter's consistency. Errors are correlated from one stamp to
-    the next, so their mean spreads wider than this: a strict test for long runs (the band
-    narrows as 1 / sqrt(n)); the fraction inside the one-sample bound is the robust one.
-    """
-    a = (1.0 - level) / 2.0
-    lo, hi = chi2.ppf([a, 1.0 - a], n * dof) / n
-    return float(lo), float(hi)
-
-
-def nees_position(matched: Matched, dims: tuple[int, ...] = (0, 1, 2)) -> dict[str, float] | None:
-    """Normalized estimation error squared of the position over ``dims`` (0, 1, 2 = x y z).
-
-    NEES_k = e_k^T S_k^-1 e_k with S = the estimate's covariance, plus the reference's when it
-    has one (withheld GNSS fixes are noisy and independent of the estimate), cut to ``dims``
-    (the block, not the block of the inverse: the other axes are marginalized, not held).
-    Its mean is len(dims) for a consistent estimator, inside ``band_95`` (``mean_band``),
-    and it stays inside the chi-square 95% bound 95% of the time (``in_95``). Samples whose
-    S is not positive definite are skipped (counted). None when the estimate has no
-    covariance.
-    """
-    if matched.est_cov is None:
-        return None
-    d = list(dims)
-    s = matched.est_cov[:, d][:, :, d]
-    if matched.ref_cov is not None:
-        s = s + matched.ref_cov[:, d][:, :, d]
-    nees = _nees(position_errors(matched)[:, d], s)
-    ok = np.isfinite(nees)
-    skipped = int((~ok).sum())
-    if not np.any(ok):
-        return {"count": 0, "skipped": skipped}
-    bound = CHI2_95[len(d)]
-    mean, count = float(np.mean(nees[ok])), int(ok.sum())
-    band = mean_band(len(d), count)
-    return {
-        "mean": mean,
-        "median": float(np.median(nees[ok])),
-        "in_95": float(np.mean(nees[ok] <= bound)),
-        "bound_95": bound,
-        "band_95": list(band),
-        "mean_in_band": band[0] <= mean <= band[1],
-        "dof": len(d),
-        "count": count,
-        "skipped": skipped,
-    }
-
-
 def timing(latencies: np.ndarray, wall_time: float, log_duration: float) -> dict[str, Any]:
     """Real-time factor (log seconds per second of estimator time) and update latencies."""
     lat = np.asarray(latencies, dtype=float)
@@ -424,31 +173,7 @@ def timing(latencies: np.ndarray, wall_time: float, log_duration: float) -> dict
         "updates": int(lat.size),
     }
 
-
 # --- everything for one trajectory -------------------------------------------------------
-
-
-@dataclass
-class ErrorSeries:
-    """Per-stamp errors for plots: t (M,), error (M, 3), estimate covariance (M, 3, 3)."""
-
-    t: np.ndarray
-    error: np.ndarray
-    covariance: np.ndarray | None
-
-
-def inside_sigma(series: ErrorSeries, n_sigma: float = 3.0) -> np.ndarray | None:
-    """(3,) fraction of stamps whose error on x, y, z lies within +/- n_sigma of that axis's
-    own sigma (0.9973 per axis at 3 sigma for a consistent Gaussian estimate); None without
-    covariances. Stamps with a non-finite variance are left out."""
-    if series.covariance is None:
-        return None
-    var = np.diagonal(series.covariance, axis1=1, axis2=2)
-    ok = np.isfinite(var) & (var >= 0)
-    inside = np.abs(series.error) <= n_sigma * np.sqrt(np.where(ok, var, 0.0))
-    counts = ok.sum(axis=0)
-    return np.where(counts > 0, (inside & ok).sum(axis=0) / np.maximum(counts, 1), np.nan)
-
 
 @dataclass
 class Metrics:

@@ -22,8 +22,8 @@ import numpy as np
 
 from graphloc.diagnostics import NisStats, sensor_innovations
 from graphloc.evaluation import plots
-from graphloc.evaluation.compare import ComparisonResult
 from graphloc.evaluation.metrics import Metrics, has_orientation, mean_band, timing
+from graphloc.evaluation.result import ComparisonResult
 from graphloc.sources.stream import StreamReport
 from graphloc.trajectory import Trajectory, write_tum
 

@@ -14,6 +14,7 @@ from graphloc.config import Config, load_config
 from graphloc.config.models import Drop
 from graphloc.errors import ConfigError, LogError
 from graphloc.sources.kitti import KittiSource, kitti_config_path
+from graphloc.sources.reference import ground_truth_topic, reference_from_topic
 from graphloc.sources.rosbag import RosbagSource
 from graphloc.sources.stream import SensorCounts, Source, Stream, StreamReport, parse_drop
 
@@ -53,7 +54,9 @@ __all__ = [
     "Source",
     "Stream",
     "StreamReport",
+    "ground_truth_topic",
     "open_source",
     "open_stream",
     "parse_drop",
+    "reference_from_topic",
 ]
