@@ -7,90 +7,34 @@ nothing of it in a pipe or a file.
 
 from __future__ import annotations
 
-import functools
 import json
-import shutil
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 
+from graphloc.cli_common import (
+    BagsOpt,
+    ConfigOpt,
+    DropOpt,
+    EstimatorOpt,
+    HorizontalOpt,
+    LogArg,
+    NodeOpt,
+    OutOpt,
+    SpeedOpt,
+    TransformsOpt,
+    _cli_errors,
+    app,
+    console,
+    out,
+)
 from graphloc.errors import GraphlocError
 from graphloc.estimator import ESTIMATORS
 from graphloc.terminal import print_batch, print_comparison, print_run, progress_bar
 
-app = typer.Typer(
-    add_completion=True,  # --install-completion / --show-completion (bash, zsh, fish, pwsh)
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    help="Localize an Ackermann vehicle: factor-graph smoothing against a robot_localization EKF.",
-)
-console = Console(stderr=True)
-out = Console(width=max(shutil.get_terminal_size().columns, 120))  # the tables' width
-
-LogArg = Annotated[str, typer.Argument(help="ROS 1 .bag, ROS 2 bag folder, .mcap, or 'kitti'")]
-ConfigOpt = Annotated[
-    Path | None,
-    typer.Option("--config", "-c", help="graphloc YAML or robot_localization parameter file"),
-]
-TransformsOpt = Annotated[
-    Path | None,
-    typer.Option("--static-transforms", help="YAML with a static_transforms: list"),
-]
-NodeOpt = Annotated[
-    str | None, typer.Option("--node", help="node name in a multi-node parameter file")
-]
-DropOpt = Annotated[
-    list[str] | None,
-    typer.Option("--drop", help="withhold SENSOR (or '*') from START to END s: SENSOR:START-END"),
-]
-EstimatorOpt = Annotated[str, typer.Option("--estimator", "-e", help=" | ".join(ESTIMATORS))]
-OutOpt = Annotated[Path, typer.Option("--output", "-o", help="output folder")]
-SpeedOpt = Annotated[float, typer.Option(help="replay speed-up: s of log per s of video")]
-BagsOpt = Annotated[bool, typer.Option(
-    "--bags/--no-bags", help="also write each run's <estimator>.mcap (nav_msgs/Odometry) and "
-    "<estimator>.online.csv (with variances): the heavy outputs, at the IMU's rate")]
-HorizontalOpt = Annotated[bool, typer.Option(
-    "--horizontal", help="also measure ATE, RPE and NEES in x-y (always so when the "
-    "configuration has two_d_mode: the height is not estimated)")]
-
-
-def _version(value: bool) -> None:
-    if value:
-        from graphloc import __version__
-
-        out.print(f"graphloc {__version__}", highlight=False)
-        raise typer.Exit()
-
-
-@app.callback()
-def _main(
-    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
-                                          help="print the version and exit")] = False,
-) -> None:
-    """Localize an Ackermann vehicle: factor-graph smoothing against a robot_localization EKF."""
-
-
-def _cli_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn our errors into one line and exit code 2; unexpected ones into one line too."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except GraphlocError as exc:
-            # soft_wrap: a path stays in one piece, to copy, whatever the terminal's width
-            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-            raise typer.Exit(2) from None
-        except KeyboardInterrupt:
-            console.print("[yellow]interrupted[/]")
-            raise typer.Exit(130) from None
-
-    return wrapper
-
+__all__ = ["app", "main"]
 
 def _experiment(log: str, config: Path | None, transforms: Path | None, node: str | None,
                 drop: list[str] | None, **options: Any):

@@ -138,7 +138,7 @@ def test_compare_without_reference_takes_the_ground_truth_and_leaves_out_the_bag
 
 
 def test_default_reference_order_withheld_then_every_fix(husky_bag):
-    from graphloc.evaluation.compare import default_reference
+    from graphloc.evaluation.reference import default_reference
     from graphloc.measurements import FixStatus, Gnss
 
     def fix(t):

@@ -19,11 +19,11 @@ from graphloc.evaluation import (
     load_reference,
     write_report,
 )
-from graphloc.evaluation.compare import reference_from_topic
 from graphloc.evaluation.metrics import mean_band
 from graphloc.frames import FrameTree
 from graphloc.measurements import FixStatus, Gnss
 from graphloc.pipeline import RunResult
+from graphloc.sources.reference import reference_from_topic
 from graphloc.trajectory import State, Trajectory, read_tum, write_tum
 
 DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
