@@ -232,7 +232,8 @@ class StreamedReference:
         windows; without a reference, a result with no metrics."""
         reference, body = self.trajectory, None
         if self.gnss:
-            reference = load_reference(self.spec, self.log, stream.withheld, self.fixes)
+            # (self.gnss: spec is 'withheld' or 'gnss', with its sensor)
+            reference = load_reference(str(self.spec), self.log, stream.withheld, self.fixes)
             body = gnss_lever_arm(list(stream.withheld) + self.fixes, stream.frames,
                                   base_link, self.sensor)
         result = evaluate_runs({run.name: run}, reference,

@@ -15,7 +15,6 @@ drive's smoothers against 4 MB of TUM); ``bags=False`` leaves both out, as ``com
 
 from __future__ import annotations
 
-import json
 import time
 from array import array
 from collections.abc import Callable, Iterable, Sequence
@@ -27,6 +26,7 @@ import numpy as np
 
 from graphloc.bagwriter import ODOMETRY, BagWriter
 from graphloc.estimator import OFFLINE, Estimator
+from graphloc.jsonfile import write_json
 from graphloc.measurements import Measurement
 from graphloc.trajectory import State, Trajectory, TrajectoryFile, TrajectoryWriter, read_tum
 
@@ -112,7 +112,7 @@ class _Outputs:
             self.smoothed.close()
         path = self.dir / f"{self.name}.summary.json"
         self.files["summary"] = str(path)
-        path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+        write_json(path, summary)
 
 
 class _TumFile(TrajectoryFile):
@@ -127,14 +127,6 @@ class _TumFile(TrajectoryFile):
         for f in Trajectory.__slots__:
             object.__setattr__(self, f, getattr(loaded, f))
         return getattr(self, name)
-
-
-def _json_default(o: object) -> object:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 def run_estimator(
@@ -208,7 +200,7 @@ def run_estimator(
         final_position = written.last.position  # type: ignore[union-attr]
     elif smoothed is not None and len(smoothed):
         final_position = smoothed.position[-1]
-    duration = 0.0 if t_first is None else float(t_last - t_first)
+    duration = 0.0 if t_first is None or t_last is None else float(t_last - t_first)
     lat = np.array(latencies, dtype=float)
     summary: dict[str, Any] = {
         "estimator": estimator.name,

@@ -4,7 +4,6 @@ tasks.json."""
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -12,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from graphloc.distributed.tasks import TaskResult
+from graphloc.jsonfile import write_json
 
 
 @dataclass
@@ -66,9 +66,9 @@ def write_results(batch: BatchResult) -> dict[str, str]:
         pq.write_table(table, files["parquet"])
     files["report"] = str(batch.out_dir / "report.md")
     Path(files["report"]).write_text(report_markdown(batch, columns), encoding="utf-8")
-    (batch.out_dir / "tasks.json").write_text(json.dumps(
-        [{**asdict(r.task), "error": r.error, "seconds": r.seconds, "worker": r.worker}
-         for r in batch.results], indent=2, default=str) + "\n")
+    write_json(batch.out_dir / "tasks.json",
+               [{**asdict(r.task), "error": r.error, "seconds": r.seconds, "worker": r.worker}
+                for r in batch.results])
     return files
 
 
@@ -105,8 +105,8 @@ def report_markdown(batch: BatchResult, columns: Sequence[str] | None = None) ->
         lines.append("")
     if batch.failures:
         lines += ["## Failures", "", "| log | params | estimator | error |", "|---|---|---|---|"]
-        for r in batch.failures:
-            t = r.task
-            lines.append(f"| {_cell(t.log)} | {t.params_id} | {t.estimator} | {_cell(r.error)} |")
+        for f in batch.failures:
+            t = f.task
+            lines.append(f"| {_cell(t.log)} | {t.params_id} | {t.estimator} | {_cell(f.error)} |")
         lines.append("")
     return "\n".join(lines)

@@ -22,6 +22,7 @@ from graphloc.config import load_config
 from graphloc.distributed.grid import Grid, apply_overrides, expand_grid
 from graphloc.errors import ConfigError, GraphlocError
 from graphloc.estimator import ESTIMATORS
+from graphloc.jsonfile import write_json
 
 DEFAULT_PARAMS_ID = "default"
 ProgressCallback = Callable[["Task", "TaskResult"], None]
@@ -95,9 +96,8 @@ def _run(task: Task) -> list[dict[str, Any]]:
     config = apply_overrides(load_config(task.config), task.params)
     out = Path(task.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "params.json").write_text(json.dumps(
-        {"log": task.log, "config": task.config, "params": task.params}, indent=2,
-        default=str) + "\n")
+    write_json(out / "params.json",
+               {"log": task.log, "config": task.config, "params": task.params})
     # A worker's memory should not grow with its log: the states are written, not kept
     # (read back from the CSVs to be measured).
     outcome = Experiment(task.log, config, task.drops, task.reference, task.align,
@@ -113,16 +113,8 @@ def _run(task: Task) -> list[dict[str, Any]]:
         rows.append(row)
         if ev.metrics is not None:
             path = out / f"{task.estimator}.{ev.kind}.metrics.json"
-            path.write_text(json.dumps(ev.metrics.to_dict(), indent=2, default=_plain) + "\n")
+            write_json(path, ev.metrics.to_dict())
     return rows
-
-
-def _plain(o: Any) -> Any:
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    if hasattr(o, "item"):
-        return o.item()
-    return str(o)
 
 
 def _base_row(task: Task) -> dict[str, Any]:
@@ -203,7 +195,8 @@ def _config_for(log: str, config: str | Path | Mapping[str, str | Path] | None) 
 
 def _stems(logs: Sequence[str]) -> list[str]:
     """One output folder name per log: its stem, numbered where stems repeat."""
-    out, seen = [], {}
+    out: list[str] = []
+    seen: dict[str, int] = {}
     for log in logs:
         p = Path(log.rstrip("/"))
         stem = p.stem if p.suffix in (".bag", ".mcap", ".db3") else p.name

@@ -185,7 +185,7 @@ class ReplayFigure:
             self.trails[label].set_data(*tr.xy[tr.t <= t].T)
             ell = self.ellipses[label]
             ell.set_visible(i is not None and tr.cov_xy is not None)
-            if ell.get_visible():
+            if i is not None and tr.cov_xy is not None:  # visible
                 ell.width, ell.height, ell.angle = ellipse_3sigma(tr.cov_xy[i])
                 ell.set_center(tr.xy[i])
             done = tr.err_t <= t

@@ -8,6 +8,7 @@ fraction of stamps whose error per axis lies inside +/- 3 sigma, for the plots.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
@@ -38,7 +39,7 @@ def mean_band(dof: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def nees_position(matched: Matched, dims: tuple[int, ...] = (0, 1, 2)) -> dict[str, float] | None:
+def nees_position(matched: Matched, dims: tuple[int, ...] = (0, 1, 2)) -> dict[str, Any] | None:
     """Normalized estimation error squared of the position over ``dims`` (0, 1, 2 = x y z).
 
     NEES_k = e_k^T S_k^-1 e_k with S = the estimate's covariance, plus the reference's when it

@@ -15,6 +15,7 @@ by a global figure manager: nothing to close, safe inside a long CLI run.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -62,8 +63,9 @@ def plot_trajectories(
         if windows:
             inside = np.any(window_masks(reference.t, windows), axis=0)
             if np.any(inside):
+                x, y = reference.position[inside, :2].T
                 ax.scatter(
-                    *reference.position[inside, :2].T, s=14, color="tab:red", zorder=5,
+                    x, y, s=14, color="tab:red", zorder=5,
                     label="reference in dropout",
                 )
     for color, (label, traj) in zip(_colors(len(trajectories)), trajectories.items(), strict=True):
@@ -177,10 +179,11 @@ def plot_consistency(
                 # The errors set the scale, unless the band is the wider: then a band far
                 # wider than its errors (too cautious) shows as such.
                 scale = max(scale, float(np.nanmedian(bound)))
-                ok = frac is not None and np.isfinite(frac[row])
-                title += (f": {100 * frac[row]:.1f} % inside (ideal {100 * INSIDE_3SIGMA:.1f})"
+                share = math.nan if frac is None else float(frac[row])  # inside 3 sigma
+                ok = math.isfinite(share)
+                title += (f": {100 * share:.1f} % inside (ideal {100 * INSIDE_3SIGMA:.1f})"
                           if ok else ": no variance")
-                color = "tab:red" if ok and frac[row] < INSIDE_WARN else "black"
+                color = "tab:red" if ok and share < INSIDE_WARN else "black"
             else:
                 title, color = title + ": no covariance", "black"
             ax.plot(t, e, color="0.15", lw=0.8, label="error")

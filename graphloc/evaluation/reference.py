@@ -58,10 +58,9 @@ def reference_from_gnss(fixes: Iterable[object], sensor: str | None = None) -> T
     n = len(kept)
     if n == 0:
         return Trajectory.empty()
-    cov = np.full((n, 6, 6), np.nan)  # rotation block: unknown
-    cov[:, :3, :3] = np.stack([np.asarray(f.covariance, dtype=float) for f in kept])
-    if not np.all(np.isfinite(cov[:, :3, :3])):
-        cov = None
+    full = np.full((n, 6, 6), np.nan)  # rotation block: unknown
+    full[:, :3, :3] = np.stack([np.asarray(f.covariance, dtype=float) for f in kept])
+    cov = full if np.all(np.isfinite(full[:, :3, :3])) else None
     z3 = np.zeros((n, 3))
     return Trajectory(
         t=np.array([f.t for f in kept], dtype=float),

@@ -68,7 +68,7 @@ class Replay:
         return start, end
 
     def save(self, path: str | Path) -> Path:
-        arrays: dict[str, np.ndarray] = {
+        arrays: dict[str, Any] = {
             "labels": np.array([tr.label for tr in self.tracks]),
             "windows": np.array(self.windows, dtype=float).reshape(-1, 2),
             "log_start": np.array(self.t0),

@@ -13,7 +13,6 @@ Files in the output folder:
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from graphloc.diagnostics import NisStats, sensor_innovations
 from graphloc.evaluation import plots
 from graphloc.evaluation.metrics import Metrics, has_orientation, mean_band, timing
 from graphloc.evaluation.result import ComparisonResult
+from graphloc.jsonfile import write_json
 from graphloc.sources.stream import StreamReport
 from graphloc.trajectory import Trajectory, write_tum
 
@@ -57,7 +57,7 @@ def write_report(result: ComparisonResult, out_dir: str | Path) -> dict[str, str
     files["report_md"] = str(out / "report.md")
     result.files.update(files)
     doc = metrics_document(result)
-    (out / "metrics.json").write_text(json.dumps(_jsonable(doc), indent=2) + "\n")
+    write_json(out / "metrics.json", doc)
     (out / "report.md").write_text(markdown(result))
     return files
 
@@ -122,6 +122,11 @@ def metrics_document(result: ComparisonResult) -> dict[str, Any]:
 # --- Markdown ----------------------------------------------------------------------------
 
 
+def _rpe_pct(rpe: dict[str, float] | None) -> float | None:
+    """An RPE entry's mean error in percent of the distance, None where there was none."""
+    return None if rpe is None else rpe["mean_pct"]
+
+
 def _f(value: float | None, digits: int = 3) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "–"
@@ -145,7 +150,7 @@ def _accuracy_table(measured: dict[str, Metrics]) -> str:
             [label, str(m.matched)]
             + [_f(a[k]) for k in ("rmse", "mean", "median", "max", "std")]
             + [_f(m.final_drift)]
-            + [_f(None if m.rpe[d] is None else m.rpe[d]["mean_pct"], 2) for d in deltas]
+            + [_f(_rpe_pct(m.rpe[d]), 2) for d in deltas]
         )
     return _table(header, rows)
 
@@ -178,7 +183,7 @@ def _horizontal_table(measured: dict[str, Metrics]) -> str:
         rows.append(
             [label] + [_f(a.get(k)) for k in ("rmse", "mean", "max")]
             + [_f(m.ate["rmse"]), _f(m.final_drift_xy)]
-            + [_f(None if rpe.get(d) is None else rpe[d]["mean_pct"], 2) for d in deltas]
+            + [_f(_rpe_pct(rpe.get(d)), 2) for d in deltas]
         )
     return _table(header, rows)
 
@@ -247,7 +252,7 @@ def _timing_table(result: ComparisonResult) -> str:
 def _input_notes(result: ComparisonResult) -> list[str]:
     """What the stream did not pass on (besides the dropout windows), and why: the same for
     every run, which all read one stream."""
-    stream = next((r.summary["stream"] for r in result.runs.values()
+    stream: dict[str, Any] = next((r.summary["stream"] for r in result.runs.values()
                    if r.summary.get("stream")), {})
     dropped = [f"{name}: {n} {reason}" for name, c in stream.items()
                for reason, n in c.get("dropped", {}).items() if reason != "withheld"]
@@ -262,7 +267,8 @@ def _input_notes(result: ComparisonResult) -> list[str]:
 def _alignment_section(result: ComparisonResult) -> list[str]:
     """Each run's estimated heading offsets (IMU yaw reference to ENU) and the warnings
     the estimators raised (the fixes' NIS is in the consistency section)."""
-    rows, notes = [], []
+    rows: list[list[str]] = []
+    notes: list[str] = []
     for name, run in result.runs.items():
         est = run.summary.get("estimator_summary", {})
         for sensor, a in est.get("alignment", {}).items():
@@ -358,20 +364,3 @@ def markdown(result: ComparisonResult) -> str:
         for name in dict.fromkeys(e.estimator for e in result.evaluated if e.metrics):
             parts.append(f"\n![{name}: error against +/- 3 sigma](consistency_{name}.png)\n")
     return "\n".join(parts)
-
-
-def _jsonable(o: Any) -> Any:
-    """numpy scalars and arrays to Python, non-finite floats to null."""
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, np.generic):
-        return _jsonable(o.item())
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if o is None or isinstance(o, str | int | bool):
-        return o
-    return str(o)

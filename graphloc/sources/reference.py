@@ -11,6 +11,7 @@ with the trajectory (GNSS fixes as a reference, the default order, the metrics) 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,12 +61,13 @@ def reference_from_topic(log: str | Path, topic: str) -> Trajectory:
                     topic,
                 )
             for conn, _, raw in reader.messages(connections=conns):
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg: Any = reader.deserialize(raw, conn.msgtype)
                 stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
                 if conn.msgtype == "geometry_msgs/msg/PoseStamped":
                     pose, cov = msg.pose, None
                 else:
-                    pose, cov = msg.pose.pose, np.asarray(msg.pose.covariance, float).reshape(6, 6)
+                    pose = msg.pose.pose
+                    cov = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
                 p, q = pose.position, pose.orientation
                 rows.append((stamp, [p.x, p.y, p.z, q.x, q.y, q.z, q.w], cov))
     except LogError:
@@ -79,7 +81,7 @@ def reference_from_topic(log: str | Path, topic: str) -> Trajectory:
     covs = [r[2] for r in rows]
     cov = None
     if all(c is not None and np.all(np.isfinite(c)) for c in covs):
-        cov = np.stack(covs)
+        cov = np.stack(covs)  # type: ignore[arg-type]  # (none is None)
     z3 = np.zeros((len(rows), 3))
     return Trajectory(
         np.array([r[0] for r in rows]), data[:, :3], data[:, 3:], z3, z3.copy(), cov
