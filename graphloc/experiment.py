@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from graphloc.config import Config, load_config
 from graphloc.config.models import Drop
 from graphloc.errors import GraphlocError
@@ -40,7 +42,9 @@ from graphloc.evaluation.reference import (
 from graphloc.evaluation.result import ComparisonResult
 from graphloc.measurements import Gnss, Measurement
 from graphloc.pipeline import RunResult, run_estimator
-from graphloc.sources import KITTI, Stream, open_stream
+from graphloc.sources import KITTI, Stream, open_stream, parse_drop
+
+CONFIG_USED = "config.used.yaml"  # written beside every run's outputs
 
 __all__ = ["Experiment", "Outcome", "StreamedReference", "load_experiment_config"]
 
@@ -97,6 +101,25 @@ class Experiment:
     def open_stream(self) -> Stream:
         return open_stream(self.log, self.config, drops=self.drops)
 
+    def save_config(self, out_dir: str | Path) -> Path:
+        """The configuration as used, beside the outputs: ``config.used.yaml``, graphloc's
+        own form (a robot_localization file read, overrides and ``--drop`` applied), which
+        ``--config`` takes back to repeat the run."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        drops = tuple(self.config.stream.drops) + tuple(
+            d if isinstance(d, Drop) else parse_drop(d) for d in self.drops)
+        used = self.config.model_copy(
+            update={"stream": self.config.stream.model_copy(update={"drops": drops})})
+        doc = used.model_dump(mode="json", exclude_defaults=True, exclude={"source"})
+        path = out / CONFIG_USED
+        path.write_text(
+            f"# The configuration graphloc ran {self.log} with, read from "
+            f"{self.config.source or 'defaults'}\n"
+            f"# (graphloc's own form; `--config {CONFIG_USED}` repeats the run).\n"
+            + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
+        return path
+
     def compare(
         self,
         names: Sequence[str],
@@ -127,6 +150,8 @@ class Experiment:
         if reference is None:
             reference, why = default_reference(self.log, stream.withheld, measurements)
         ref = load_reference(reference, self.log, stream.withheld, measurements)
+        if out_dir is not None:  # (a reference that cannot be had has failed first)
+            self.save_config(out_dir)
         kind, _, sensor = reference.partition(":")
         body = (gnss_lever_arm(list(stream.withheld) + measurements, stream.frames,
                                self.config.frames.base_link_frame, sensor or None)
@@ -164,6 +189,8 @@ class Experiment:
         """
         stream = self.open_stream()
         ref = StreamedReference(self.reference, self.log)  # a file or topic is read now
+        if out_dir is not None:
+            self.save_config(out_dir)
         streaming = out_dir is not None
         est = make_estimator(name, self.config, stream.frames, keep_history=not streaming)
         t0 = stream.start_time

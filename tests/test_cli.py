@@ -12,6 +12,7 @@ from rosbags.highlevel import AnyReader
 from typer.testing import CliRunner
 
 from graphloc.cli import app
+from graphloc.config import load_config
 from graphloc.trajectory import read_csv, read_tum
 
 runner = CliRunner()
@@ -173,7 +174,11 @@ def test_run_no_bags_writes_the_tum_and_summary_only(tmp_path):
     result = runner.invoke(app, ["run", str(log), "-c", str(config), "-o", str(out),
                                  "--no-bags"])
     assert result.exit_code == 0, result.output
-    assert sorted(p.name for p in out.iterdir()) == ["ekf.online.tum", "ekf.summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "config.used.yaml", "ekf.online.tum", "ekf.summary.json"]
+    # The configuration saved beside the outputs is the one used: it loads back to it.
+    used = load_config(out / "config.used.yaml").model_dump(exclude={"source"})
+    assert used == load_config(config).model_dump(exclude={"source"})
     summary = json.loads((out / "ekf.summary.json").read_text())
     tum = read_tum(out / "ekf.online.tum")
     assert summary["online_states"] == len(tum) > 100
