@@ -3,6 +3,7 @@ husky_bag1.bag converted once per session to ROS 2 sqlite3 and MCAP."""
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 
 import pytest
@@ -93,21 +94,57 @@ def husky_streams(husky_bags: dict[str, Path], husky_config, husky_stream):
 
 
 class FaultyAtFixes:
-    """A GraphSmoother that injects a degenerate factor (its ``inject_fault`` test hook)
-    at the given GNSS fix numbers (1 = the first fix); otherwise the smoother itself."""
+    """A GraphSmoother whose next update after the given GNSS fix numbers (1 = the first
+    fix) carries a degenerate factor (``inject_fault``); otherwise the smoother itself."""
 
     def __init__(self, smoother, at_fixes: set[int]):
         self.smoother, self.at, self.n = smoother, at_fixes, 0
+        self.inject_fault = fault_hook(smoother)
 
     def process(self, m):
         if isinstance(m, Gnss):
             self.n += 1
             if self.n in self.at:
-                self.smoother.inject_fault()
+                self.inject_fault()
         return self.smoother.process(m)
 
     def __getattr__(self, name):
         return getattr(self.smoother, name)
+
+
+def fault_hook(smoother):
+    """The fault-injection hook, installed on ``smoother``'s solver: each call of the
+    returned ``inject_fault()`` makes the next update carry a pose with no rotation
+    constraint, which makes GTSAM raise 'Indeterminate linear system'. The factor belongs
+    to no keyframe, so the smoother's recovery leaves it (and its value) out of its
+    retries, and no rebuild keeps it."""
+    import gtsam
+    import numpy as np
+
+    from graphloc.graph.records import NewFactor
+
+    solver, pending = smoother.solver, [0]
+    commit = solver.commit
+
+    def faulty_commit(update):
+        if pending[0]:
+            pending[0] -= 1
+            z = gtsam.symbol("z", len(smoother.history.keyframes) + solver.recoveries)
+            update.new_values.insert(z, gtsam.Pose3())
+            update.new_timestamps[z] = update.t
+            update.new_factors.append(NewFactor(FaultKind.FAULT, gtsam.PoseTranslationPrior3D(
+                z, np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1.0)), None))
+        commit(update)
+
+    def inject_fault() -> None:
+        pending[0] += 1
+
+    solver.commit = faulty_commit
+    return inject_fault
+
+
+class FaultKind(Enum):
+    FAULT = "fault"  # counted under summary()["factors"]["fault"]
 
 
 @pytest.fixture(scope="session")

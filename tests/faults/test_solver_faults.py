@@ -1,8 +1,9 @@
 """Solver faults: the smoother's recovery path triggered on purpose, on every backend.
 
-``GraphSmoother.inject_fault()`` (the smoother's test hook) puts a degenerate factor into
-the next update, which makes GTSAM raise "Indeterminate linear system". Every backend
-rebuilds its solver from the smoother's window and carries on (batch: its online iSAM2).
+The fault hook (tests/conftest.py ``fault_hook``, installed on the smoother's solver by
+``faulty_at_fixes``) puts a degenerate factor into the next update, which makes GTSAM raise
+"Indeterminate linear system". Every backend rebuilds its solver from the smoother's window
+and carries on (batch: its online iSAM2).
 tests/graph/test_graph_recovery.py checks isam2 and fixed_lag on KITTI; here every backend
 on the husky bag (batch_fixed_lag too), through the pipeline: the recoveries are counted
 in the run summary, the run reaches the end of the log, the outputs are complete, and the

@@ -1,0 +1,139 @@
+"""Heading sources' offsets to ENU: the alignment variables A(j, i).
+
+Where a GNSS receiver makes the world ENU, every IMU whose yaw is fused is aligned to it by
+an estimated world-from-reference pose A(j, i) per keyframe, a random walk in yaw: its
+reference is not ENU (a magnetometer's, its own start-up's). Created at the source's first
+factor, from the estimate then, so an unknown offset needs no guess. (Pose and odometry
+sources: not yet, their frames are taken as the world's.)
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from graphloc.config import Config, Sensor
+from graphloc.graph import factors as F
+from graphloc.graph.backends import Backend
+from graphloc.graph.factors import A, X
+from graphloc.graph.inputs import fuses_any
+from graphloc.graph.records import Keyframe, Kind, Update
+
+
+class Alignments:
+    def __init__(self, config: Config, sensors: dict[str, Sensor], gnss_configured: bool):
+        self.cfg = config.graph
+        self.aligned: dict[str, int] = {}  # sensor name -> source index j
+        if gnss_configured:
+            for s in config.sensors:
+                if s.kind == "imu" and fuses_any(s, ("yaw",)):
+                    self.aligned[s.name] = len(self.aligned)
+        self.sources = {j: sensors[n] for n, j in self.aligned.items()}
+        self.history: dict[int, list[tuple[float, float, float]]] = {j: [] for j in self.sources}
+        self.smoothed: dict[int, list[tuple[float, float]]] = {}
+
+    def start(self, j: int, kf: Keyframe, update: Update, measured: gtsam.Pose3) -> None:
+        """Source j's first measurement: its alignment A(j, i) starts here, where the
+        estimate puts it (A = X measured^-1, yaw and position only), with its prior."""
+        if j in kf.alignment:
+            return
+        src = self.sources[j]
+        a = kf.pose.compose(measured.inverse())
+        offset = a.rotation().yaw() if src.yaw_offset is None else src.yaw_offset
+        yaw_sigma = self.cfg.init_alignment_yaw_sigma if src.yaw_offset is None \
+            else src.yaw_offset_sigma
+        moves = fuses_any(src, ("x", "y"))
+        value = gtsam.Pose3(gtsam.Rot3.Rz(offset), np.asarray(a.translation()) * [1, 1, 0]
+                            if moves else np.zeros(3))
+        kf.alignment[j] = value
+        update.new_values.insert(A(j, kf.index), pose3=value)
+        update.new_timestamps[A(j, kf.index)] = kf.t
+        tight = self.cfg.alignment_fixed_sigma
+        free = self.cfg.init_alignment_position_sigma if moves else tight
+        sig = np.array([tight, tight, yaw_sigma, free, free, tight])
+        update.add(Kind.ALIGNMENT_PRIOR, gtsam.PriorFactorPose3(
+            A(j, kf.index), value, gtsam.noiseModel.Diagonal.Sigmas(sig)), kf.index)
+
+    def extend(self, prev: Keyframe, kf: Keyframe, update: Update) -> None:
+        """Every started alignment goes on to the new keyframe: a random walk in yaw (and in
+        position for a source that measures one), nothing else."""
+        dt = max(kf.t - prev.t, 1e-3)
+        tight = self.cfg.alignment_fixed_sigma
+        for j, a in prev.alignment.items():
+            src = self.sources[j]
+            kf.alignment[j] = a
+            update.new_values.insert(A(j, kf.index), pose3=a)
+            update.new_timestamps[A(j, kf.index)] = kf.t
+            yaw = max(src.yaw_offset_random_walk * math.sqrt(dt), tight)
+            pos = max(src.position_offset_random_walk * math.sqrt(dt), tight) \
+                if fuses_any(src, ("x", "y")) else tight
+            sig = np.array([tight, tight, yaw, pos, pos, tight])
+            update.add(Kind.ALIGNMENT, gtsam.BetweenFactorPose3(
+                A(j, prev.index), A(j, kf.index), gtsam.Pose3(),
+                gtsam.noiseModel.Diagonal.Sigmas(sig)), kf.index)
+
+    def factor(self, j: int, kf: Keyframe, measured: gtsam.Pose3, cov_rpy: np.ndarray,
+               rot_mask: tuple, cov_xyz: np.ndarray | None = None,
+               pos_mask: tuple = (False, False, False)) -> gtsam.NonlinearFactor:
+        guess = kf.alignment[j].inverse().compose(kf.pose)
+        return F.aligned_pose_factor(A(j, kf.index), X(kf.index), measured, cov_rpy, rot_mask,
+                                     cov_xyz, pos_mask, guess)
+
+    def read_back(self, kf: Keyframe, backend: Backend) -> None:
+        i = kf.index
+        for j in kf.alignment:
+            hist = self.history[j]
+            # Read once a period: a new keyframe's alignment starts from the last one read
+            # (a first guess; the solver keeps its own), and each read walks the tree.
+            if not hist or kf.t - hist[-1][0] >= self.cfg.alignment_record_period:
+                kf.alignment[j] = backend.pose(A(j, i))
+                # Its marginal once a period (one more call; the history is for people).
+                cov = backend.covariance(A(j, i)) if self.cfg.covariances else None
+                kf.covariances[f"a{j}"] = cov
+                sigma = math.degrees(math.sqrt(cov[2, 2])) if cov is not None else math.nan
+                hist.append((kf.t, math.degrees(kf.alignment[j].rotation().yaw()), sigma))
+
+    def prior_covariance(self, kf: Keyframe, j: int) -> np.ndarray:
+        """A(j, i)'s last marginal, else its start-up sigmas (a rebuild's prior)."""
+        ca = kf.covariances.get(f"a{j}")
+        if ca is None:
+            ca = np.diag([self.cfg.alignment_fixed_sigma**2] * 2
+                         + [self.cfg.init_alignment_yaw_sigma**2]
+                         + [self.cfg.init_alignment_position_sigma**2] * 3)
+        return ca
+
+    def record_smoothed(self, values: gtsam.Values | None, keyframes) -> None:
+        """The smoothed offsets (isam2, batch), one per ``alignment_record_period``."""
+        if values is None or not self.aligned:
+            return
+        for j in self.sources:
+            rows: list[tuple[float, float]] = []
+            for kf in keyframes:
+                if kf is None or not values.exists(A(j, kf.index)):
+                    continue
+                if not rows or kf.t - rows[-1][0] >= self.cfg.alignment_record_period:
+                    rows.append((kf.t, math.degrees(values.atPose3(A(j, kf.index))
+                                                    .rotation().yaw())))
+            self.smoothed[j] = rows
+
+    def summary(self, latest: Keyframe | None, sensors: dict[str, Sensor]) -> dict[str, Any]:
+        """Each aligned source's offset to ENU: the newest estimate and its sigma (deg, m),
+        and its history (t, yaw offset deg, sigma deg) as estimated online."""
+        out = {}
+        for name, j in self.aligned.items():
+            hist = self.history[j]
+            entry: dict[str, Any] = {"sensor": name, "estimated": bool(hist)}
+            if hist:
+                entry.update(yaw_offset_deg=hist[-1][1], yaw_offset_sigma_deg=hist[-1][2],
+                             history=[list(h) for h in hist])
+                if self.smoothed.get(j):
+                    entry["smoothed"] = [list(h) for h in self.smoothed[j]]
+                if latest is not None and j in latest.alignment and fuses_any(
+                        sensors[name], ("x", "y")):
+                    entry["position_offset_m"] = list(np.asarray(
+                        latest.alignment[j].translation()))
+            out[name] = entry
+        return out
