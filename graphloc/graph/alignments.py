@@ -1,4 +1,4 @@
-"""Heading sources' offsets to ENU: the alignment variables A(j, i).
+"""Orientation priors, and heading sources' offsets to ENU: the alignment variables A(j, i).
 
 Where a GNSS receiver makes the world ENU, every IMU whose yaw is fused is aligned to it by
 an estimated world-from-reference pose A(j, i) per keyframe, a random walk in yaw: its
@@ -10,6 +10,7 @@ sources: not yet, their frames are taken as the world's.)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import gtsam
@@ -19,7 +20,7 @@ from graphloc.config import Config, Sensor
 from graphloc.graph import factors as F
 from graphloc.graph.backends import Backend
 from graphloc.graph.factors import A, X
-from graphloc.graph.inputs import fuses_any
+from graphloc.graph.inputs import Orientation, fuses_any
 from graphloc.graph.records import Keyframe, Kind, Update
 
 
@@ -34,6 +35,23 @@ class Alignments:
         self.sources = {j: sensors[n] for n, j in self.aligned.items()}
         self.history: dict[int, list[tuple[float, float, float]]] = {j: [] for j in self.sources}
         self.smoothed: dict[int, list[tuple[float, float]]] = {}
+
+    def add_orientations(self, kf: Keyframe, update: Update,
+                         orientations: dict[str, Orientation],
+                         count: Callable[[str, str], None]) -> None:
+        """The orientations held (fresh ones) as priors on the new keyframe ``kf``: plain, or
+        through the source's alignment to ENU."""
+        for name, o in orientations.items():
+            if kf.t - o.t <= max(self.cfg.keyframe_period, 0.2):
+                j = self.aligned.get(name)
+                if j is None:
+                    update.add(Kind.ORIENTATION, F.rotation_prior(
+                        X(kf.index), o.rotation, o.cov, o.mask, kf.pose.rotation()), kf.index)
+                else:
+                    self.start(j, kf, update, gtsam.Pose3(o.rotation, np.zeros(3)))
+                    update.add(Kind.ALIGNED_ORIENTATION, self.factor(
+                        j, kf, gtsam.Pose3(o.rotation, np.zeros(3)), o.cov, o.mask), kf.index)
+                count(name, "orientation prior")
 
     def start(self, j: int, kf: Keyframe, update: Update, measured: gtsam.Pose3) -> None:
         """Source j's first measurement: its alignment A(j, i) starts here, where the

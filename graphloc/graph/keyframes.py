@@ -3,6 +3,22 @@ that makes keyframes, and the factors that chain a new keyframe to the last.
 
 Inputs are held from their stamp to the next sample (zero-order hold), so the motion
 between keyframes can be cut at any time (graph.preintegration).
+
+Keyframes. A keyframe is made when a measurement arrives ``keyframe_period`` or more after
+the last one, and at every GNSS fix (absolute pose likewise) unless the last keyframe is
+closer than ``min_keyframe_gap``: then the fix is attached to that keyframe, moved back by
+the motion preintegrated since it (a sub-centimetre-uncertain shift over < 0.05 s), because
+a 0.01 s keyframe gap makes a near-degenerate IMU factor (notes).
+
+IMU. Samples are moved into base_link by the preintegrator (lever arm with the angular
+acceleration term, which GTSAM's body_P_sensor leaves out). A sample is measured for
+``imu_max_hold_samples`` periods. An IMU that falls silent for longer (a dropout) gets a
+keyframe where it fell silent; its last sample is then held through the outage with the
+loose ``imu_outage_*_sigma`` noise densities (the vehicle goes on as it went, as far as the
+other sensors agree), and its first sample after the outage starts a keyframe.
+``nonholonomic_sigma``: a factor between consecutive measured keyframes that keeps base_link
+on the chord of its path, not across it (a car does not slide sideways or jump;
+factors.nonholonomic_factor).
 """
 
 from __future__ import annotations

@@ -10,21 +10,8 @@ receivers' bias, antenna and lever-arm states), alignments (heading sources' off
 ENU), commit (the backend, read-back and recovery), history (the window and the smoothed
 states).
 
-Keyframes. A keyframe is made when a measurement arrives ``keyframe_period`` or more after
-the last one, and at every GNSS fix (absolute pose likewise) unless the last keyframe is
-closer than ``min_keyframe_gap``: then the fix is attached to that keyframe, moved back by
-the motion preintegrated since it (a sub-centimetre-uncertain shift over < 0.05 s), because
-a 0.01 s keyframe gap makes a near-degenerate IMU factor (notes).
-
-IMU. Samples are moved into base_link by the preintegrator (lever arm with the angular
-acceleration term, which GTSAM's body_P_sensor leaves out). A sample is measured for
-``imu_max_hold_samples`` periods. An IMU that falls silent for longer (a dropout) gets a
-keyframe where it fell silent; its last sample is then held through the outage with the
-loose ``imu_outage_*_sigma`` noise densities (the vehicle goes on as it went, as far as the
-other sensors agree), and its first sample after the outage starts a keyframe.
-``nonholonomic_sigma``: a factor between consecutive measured keyframes that keeps base_link
-on the chord of its path, not across it (a car does not slide sideways or jump;
-factors.nonholonomic_factor).
+The core step is ``_keyframe``; the module docs of keyframes (when keyframes are made, the
+IMU through an outage), startup, gnss and commit (recovery) say what each part does.
 """
 
 from __future__ import annotations
@@ -402,7 +389,7 @@ class GraphSmoother:
         kf.insert_into(update.new_values, update.new_timestamps, self.solver.with_imu)
         self.motion.add_factors(prev, kf, update)
         self.alignments.extend(prev, kf, update)
-        self._add_orientations(kf, update)
+        self.alignments.add_orientations(kf, update, self.motion.orientations, self._count)
         if self.config.two_d_mode:
             update.add(Kind.PLANAR, F.planar_prior(
                 X(kf.index), pose, self._z0, self.cfg.planar_z_sigma,
@@ -412,22 +399,6 @@ class GraphSmoother:
         self.solver.commit(update)
         self.motion.reset(self.kf.bias)
         return self.kf.state
-
-    def _add_orientations(self, kf: Keyframe, update: Update) -> None:
-        """The orientations held (fresh ones), as priors on the keyframe, or through the
-        source's alignment to ENU."""
-        for name, o in self.motion.orientations.items():
-            if kf.t - o.t <= max(self.cfg.keyframe_period, 0.2):
-                j = self.alignments.aligned.get(name)
-                if j is None:
-                    update.add(Kind.ORIENTATION, F.rotation_prior(
-                        X(kf.index), o.rotation, o.cov, o.mask, kf.pose.rotation()), kf.index)
-                else:
-                    measured = gtsam.Pose3(o.rotation, np.zeros(3))
-                    self.alignments.start(j, kf, update, measured)
-                    update.add(Kind.ALIGNED_ORIENTATION, self.alignments.factor(
-                        j, kf, gtsam.Pose3(o.rotation, np.zeros(3)), o.cov, o.mask), kf.index)
-                self._count(name, "orientation prior")
 
     def _accept(self, update: Update, kf: Keyframe) -> None:
         """The solver read ``kf`` back: its update's factors are counted and kept with their
