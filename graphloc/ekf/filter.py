@@ -17,36 +17,46 @@ Correction of the fields ``idx`` with measurement z and covariance Rm:
 
 with covariance entries below NEGLIGIBLE flushed to zero now and then (slow subnormals).
 
-Hot loops use Python floats for the scalar trigonometry and a handful of small numpy ops:
-the filter runs hundreds of times faster than real time on one core.
+The prediction's arithmetic and the small inverse are the fast paths of fastpath.py (Python
+floats for the scalar trigonometry, a handful of small numpy ops); that module lists every
+speed trick of the EKF and what checks it.
 """
 
 from __future__ import annotations
 
 import math
-import struct
-import warnings
-from math import cos as _cos  # (module globals: a cheaper lookup in transition())
-from math import sin as _sin
-from math import tan as _tan
 
 import numpy as np
 
-# A singular S makes the raw kernel warn before inverse() hands it to np.linalg.inv, which
-# raises LinAlgError: the warning says nothing the exception does not.
-warnings.filterwarnings("ignore", "invalid value encountered in inv", RuntimeWarning,
-                        module=__name__)
+from graphloc.ekf.fastpath import EYE, inverse, transition
+from graphloc.ekf.state import (
+    ANGLES,
+    AX,
+    AY,
+    AZ,
+    PITCH,
+    ROLL,
+    VPITCH,
+    VROLL,
+    VX,
+    VY,
+    VYAW,
+    VZ,
+    YAW,
+    N,
+    X,
+    Y,
+    Z,
+    wrap,
+)
+from graphloc.frames import apply_rows, rpy_rotate_many, rpy_rows_and_derivatives
 
-try:  # numpy's own inverse kernel, without np.linalg.inv's ~8 us of argument checks
-    from numpy.linalg._umath_linalg import inv as _lapack_inv
-except ImportError:  # pragma: no cover - another numpy layout: the public function
-    _lapack_inv = None
-
-N = 15
-X, Y, Z, ROLL, PITCH, YAW, VX, VY, VZ, VROLL, VPITCH, VYAW, AX, AY, AZ = range(N)
-ANGLES = (ROLL, PITCH, YAW)
+__all__ = [  # (the state layout and the fast paths, as the tests and the UKF read them here)
+    "ANGLES", "AX", "AY", "AZ", "FLOOR", "PITCH", "ROLL", "VPITCH", "VROLL", "VX", "VY", "VYAW",
+    "VZ", "YAW", "N", "X", "Y", "Z", "Filter", "corrected", "floored", "gated", "inverse",
+    "rotated", "transition", "transition_points", "wrap",
+]
 _PI = math.pi
-_TAU = 2.0 * math.pi
 FLOOR = 1e-9  # robot_localization's floor for measurement variances
 # Covariance entries below NEGLIGIBLE (in any unit: 40 orders under any variance or
 # correlation that matters) are set to zero at every FLUSH_EVERY-th correction. Couplings
@@ -60,169 +70,12 @@ NEGLIGIBLE = 1e-60
 FLUSH_EVERY = 4
 
 
-def wrap(a: float) -> float:
-    """An angle in [-pi, pi] (robot_localization's clampRotation)."""
-    if -_PI <= a <= _PI:
-        return a
-    return (a + _PI) % _TAU - _PI
-
-
-def rotation_and_derivatives(
-    roll: float, pitch: float, yaw: float
-) -> tuple[list[list[float]], list[list[float]], list[list[float]], list[list[float]]]:
-    """R = Rz Ry Rx and its derivatives with respect to roll, pitch and yaw (row lists)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    r = [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-    d_roll = [
-        [0.0, cy * sp * cr + sy * sr, -cy * sp * sr + sy * cr],
-        [0.0, sy * sp * cr - cy * sr, -sy * sp * sr - cy * cr],
-        [0.0, cp * cr, -cp * sr],
-    ]
-    d_pitch = [
-        [-cy * sp, cy * cp * sr, cy * cp * cr],
-        [-sy * sp, sy * cp * sr, sy * cp * cr],
-        [-cp, -sp * sr, -sp * cr],
-    ]
-    d_yaw = [
-        [-sy * cp, -sy * sp * sr - cy * cr, -sy * sp * cr + cy * sr],
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [0.0, 0.0, 0.0],
-    ]
-    return r, d_roll, d_pitch, d_yaw
-
-
-def _mv(m: list[list[float]], v: tuple[float, float, float]) -> list[float]:
-    return [m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
-            m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
-            m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2]]
-
-
-# Flat positions in F of the entries the prediction fills (the rest is the identity).
-_F_ENTRIES = (
-    [(i, j) for i in range(3) for j in (ROLL, PITCH, YAW)]
-    + [(i, VX + j) for i in range(3) for j in range(3)]
-    + [(i, AX + j) for i in range(3) for j in range(3)]
-    + [(ROLL, ROLL), (ROLL, PITCH), (ROLL, VROLL), (ROLL, VPITCH), (ROLL, VYAW),
-       (PITCH, ROLL), (PITCH, VPITCH), (PITCH, VYAW),
-       (YAW, ROLL), (YAW, PITCH), (YAW, VPITCH), (YAW, VYAW),
-       (VX, AX), (VY, AY), (VZ, AZ)]
-)
-_F_FLAT = np.array([i * N + j for i, j in _F_ENTRIES], dtype=np.intp)
-# The entries as packed doubles: numpy reads them ~0.2 us faster from those bytes than it
-# converts a list of Python floats (the same bits either way).
-_F_PACK = struct.Struct(f"{len(_F_ENTRIES)}d").pack
-_EYE = np.eye(N)
-
-
-def inverse(s: np.ndarray) -> np.ndarray:
-    """S^-1; closed form up to 3x3 (numpy's inv costs more than the maths at this size)."""
-    m = s.shape[0]
-    if m == 1:
-        return 1.0 / s
-    if m == 2:
-        (a, b), (c, d) = s.tolist()
-        det = a * d - b * c
-        if det != 0.0:
-            return np.array([[d, -b], [-c, a]]) / det
-    if m == 3:
-        (a, b, c), (d, e, f), (g, h, i) = s.tolist()
-        ca, cb, cc = e * i - f * h, f * g - d * i, d * h - e * g
-        det = a * ca + b * cb + c * cc
-        if det != 0.0:
-            return np.array([[ca, c * h - b * i, b * f - c * e],
-                             [cb, a * i - c * g, c * d - a * f],
-                             [cc, b * g - a * h, a * e - b * d]]) / det
-    if _lapack_inv is not None:
-        # the kernel np.linalg.inv calls (same bits); S is float64, as P and R are, so no
-        # signature= is needed to pick the double one (~0.2 us)
-        out = _lapack_inv(s)
-        if out.item(0) == out.item(0):  # a singular S comes back as NaN: let numpy raise
-            return out
-    return np.linalg.inv(s)
-
-
-def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """The predicted state after dt (angles wrapped) and the Jacobian F of the prediction.
-
-    ``out``: an F from an earlier call to fill in place (only its non-constant entries are
-    written; the rest stays the identity). Without it F is a new array."""
-    px, py, pz, r, p, y, vx, vy, vz, wr, wp, wy, ax, ay, az = x.tolist()
-    # rotation_and_derivatives and _mv written out: this runs once per message. Products
-    # are formed left to right as there, so the numbers are the same to the last bit.
-    cr, sr = _cos(r), _sin(r)
-    cp, sp = _cos(p), _sin(p)
-    cy, sy = _cos(y), _sin(y)
-    cysp, sysp, cycp, sycp = cy * sp, sy * sp, cy * cp, sy * cp
-    r00, r01, r02 = cycp, cysp * sr - sy * cr, cysp * cr + sy * sr
-    r10, r11, r12 = sycp, sysp * sr + cy * cr, sysp * cr - cy * sr
-    r20, r21, r22 = -sp, cp * sr, cp * cr
-    h = 0.5 * dt * dt
-    d0, d1, d2 = vx * dt + ax * h, vy * dt + ay * h, vz * dt + az * h  # body displacement
-    m0 = r00 * d0 + r01 * d1 + r02 * d2  # R d
-    m1 = r10 * d0 + r11 * d1 + r12 * d2
-    tp = _tan(p)
-    cpi = 1.0 / cp
-    srtp, crtp = sr * tp, cr * tp
-    srwp_crwy = sr * wp + cr * wy
-    crwp_srwy = cr * wp - sr * wy
-    r1 = r + dt * (wr + srtp * wp + crtp * wy)
-    p1 = p + dt * crwp_srwy
-    y1 = y + dt * (sr * cpi * wp + cr * cpi * wy)
-    new = np.array([
-        px + m0, py + m1, pz + (r20 * d0 + r21 * d1 + r22 * d2),
-        r1 if -_PI <= r1 <= _PI else wrap(r1),
-        p1 if -_PI <= p1 <= _PI else wrap(p1),
-        y1 if -_PI <= y1 <= _PI else wrap(y1),
-        vx + ax * dt, vy + ay * dt, vz + az * dt,
-        wr, wp, wy, ax, ay, az,
-    ])
-    # d(R d)/d(roll, pitch, yaw): dR/droll = R [e_x]x (columns R2, -R1), dR/dyaw = [e_z]x R
-    values = [
-        r02 * d1 + -r01 * d2, -cysp * d0 + cycp * sr * d1 + cycp * cr * d2, -m1,
-        r12 * d1 + -r11 * d2, -sysp * d0 + sycp * sr * d1 + sycp * cr * d2, m0,
-        r22 * d1 + -r21 * d2, -cp * d0 + -sp * sr * d1 + -sp * cr * d2, 0.0,
-        r00 * dt, r01 * dt, r02 * dt, r10 * dt, r11 * dt, r12 * dt,
-        r20 * dt, r21 * dt, r22 * dt,
-        r00 * h, r01 * h, r02 * h, r10 * h, r11 * h, r12 * h,
-        r20 * h, r21 * h, r22 * h,
-        # roll' = roll + dt (wr + sr tp wp + cr tp wy)
-        1.0 + dt * (crtp * wp - srtp * wy), dt * srwp_crwy * cpi * cpi,
-        dt, dt * sr * tp, dt * cr * tp,
-        # pitch' = pitch + dt (cr wp - sr wy)
-        dt * (-sr * wp - cr * wy), dt * cr, -dt * sr,
-        # yaw' = yaw + dt (sr wp + cr wy) / cp
-        dt * crwp_srwy * cpi, dt * srwp_crwy * tp * cpi,
-        dt * sr * cpi, dt * cr * cpi,
-        dt, dt, dt,
-    ]
-    f = _EYE.copy() if out is None else out
-    f.put(_F_FLAT, np.frombuffer(_F_PACK(*values)))
-    return new, f
-
-
-def _rotate(c: np.ndarray, s: np.ndarray, v0, v1, v2) -> tuple:  # noqa: ANN001
-    """R(roll, pitch, yaw) v for many angle triples at once: c, s the cosines and sines
-    (rows roll, pitch, yaw), v0..v2 the components (arrays or scalars). R = Rz Ry Rx, applied
-    as its three plane rotations (fewer array operations than its nine entries)."""
-    cr, cp, cy = c
-    sr, sp, sy = s
-    a1, a2 = cr * v1 - sr * v2, sr * v1 + cr * v2  # Rx
-    b0, b2 = cp * v0 + sp * a2, cp * a2 - sp * v0  # Ry
-    return cy * b0 - sy * a1, sy * b0 + cy * a1, b2  # Rz
-
-
 def rotated(xs: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R(roll, pitch, yaw) v for every row of ``xs`` (states) and one 3-vector v: the
-    rotation of rotation_and_derivatives(), vectorized over the rows."""
+    rotation of graphloc.frames.rpy_rows(), vectorized over the rows (as plane rotations:
+    frames.rpy_rotate_many)."""
     ang = xs[:, ROLL:VX].T
-    return np.array(_rotate(np.cos(ang), np.sin(ang), v[0], v[1], v[2])).T
+    return np.array(rpy_rotate_many(np.cos(ang), np.sin(ang), v[0], v[1], v[2])).T
 
 
 def transition_points(xs: np.ndarray, dt: float) -> np.ndarray:
@@ -234,7 +87,7 @@ def transition_points(xs: np.ndarray, dt: float) -> np.ndarray:
     f = xs.T.copy()  # one row per field: each a contiguous run over the points
     c, s = np.cos(f[ROLL:VX]), np.sin(f[ROLL:VX])
     d = f[VX:VZ + 1] * dt + f[AX:] * (0.5 * dt * dt)  # body displacement v dt + a dt^2 / 2
-    m0, m1, m2 = _rotate(c, s, d[0], d[1], d[2])
+    m0, m1, m2 = rpy_rotate_many(c, s, d[0], d[1], d[2])
     f[X] += m0
     f[Y] += m1
     f[Z] += m2
@@ -292,7 +145,7 @@ class Filter:
         self.time = math.nan  # robot_localization's lastMeasurementTime
         self.initialized = False
         self.dynamic_process_noise = dynamic_process_noise
-        self._F = _EYE.copy()  # the Jacobian, refilled in place by every prediction
+        self._F = EYE.copy()  # the Jacobian, refilled in place by every prediction
         self._Ft = self._F.T  # a view: follows the refills
         # The last R that correct() found floored already (sensors hand out the same cached
         # R for a repeated covariance, and nothing writes into an R): saves re-checking it.
@@ -340,9 +193,10 @@ class Filter:
         if lever is None:
             return y, None
         arm, rows = lever
-        rot, d_r, d_p, d_y = rotation_and_derivatives(*self.x[ROLL:VX].tolist())
+        rot, d_r, d_p, d_y = rpy_rows_and_derivatives(*self.x[ROLL:VX].tolist())
         t = tuple(arm.tolist())
-        ra, ga, gb, gc = _mv(rot, t), _mv(d_r, t), _mv(d_p, t), _mv(d_y, t)
+        ra, ga = apply_rows(rot, t), apply_rows(d_r, t)
+        gb, gc = apply_rows(d_p, t), apply_rows(d_y, t)
         h = np.zeros((len(idx), N))
         h[np.arange(len(idx)), idx] = 1.0
         for k in rows:
@@ -400,8 +254,8 @@ class Filter:
         x[idx] = z
         if lever is not None:  # the antenna was measured: base_link sits a lever arm away
             arm, rows = lever
-            rot, *_ = rotation_and_derivatives(*self.x[ROLL:VX].tolist())
-            ra = _mv(rot, tuple(arm.tolist()))
+            rot, *_ = rpy_rows_and_derivatives(*self.x[ROLL:VX].tolist())
+            ra = apply_rows(rot, tuple(arm.tolist()))
             for k in rows:
                 x[idx[k]] -= ra[int(idx[k])]
         self.x = x

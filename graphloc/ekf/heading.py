@@ -24,6 +24,8 @@ import numpy as np
 
 from graphloc.alignment import OffsetFilter, Track, track_heading, wrap
 from graphloc.config import Config
+from graphloc.ekf.state import VX, YAW
+from graphloc.measurements import Gnss, Imu, Measurement
 
 
 class HeadingAligner:
@@ -99,3 +101,56 @@ class HeadingAligner:
                              history=[list(h) for h in self.history[name]])
             out[name] = entry
         return out
+
+
+class HeadingSteps:
+    """FilterNode's side of the alignment (a part of that class: node.py): each message
+    feeds the aligner before it is queued."""
+
+    def _align(self, m: Measurement) -> None:
+        """Heading alignment (ekf.heading): an aligned IMU's yaw goes in offset by the
+        current estimate; a fix feeds the track, which sets the yaw the first time."""
+        h = self.heading
+        if type(m) is Imu and m.sensor in h.filters:
+            self.models.yaw_offsets[m.sensor] = h.offset(m.sensor, m.t)
+        elif type(m) is Gnss and m.position is not None:
+            f = self.filter
+            if f.initialized and not self._passes_gate(m):
+                return  # the gate will reject it: no track through a jump
+            arm = self._antenna_arm(m)
+            w, c, s = f.x[VX + 5], math.cos(f.x[YAW]), math.sin(f.x[YAW])
+            lever = (-w * arm[1], w * arm[0])  # w x arm (yaw rate only), base_link
+            track = h.on_fix(m.t, m.position, m.covariance, bool(f.x[VX] < 0.0),
+                             self.models.source_yaw, np.array([c * lever[0] - s * lever[1],
+                                                               s * lever[0] + c * lever[1]]))
+            if track is not None and not h.heading_known and f.initialized:
+                # The heading is known at last: yaw, and the horizontal position the filter
+                # reached with a made-up one, start again from the track (its newest fix,
+                # smoothed; base_link a lever arm behind the antenna).
+                f.reset_state(YAW, track.yaw, max(track.yaw_sigma, 0.05) ** 2)
+                arm = self._antenna_arm(m)
+                c, s = math.cos(track.yaw), math.sin(track.yaw)
+                base = track.position[:2] - np.array([c * arm[0] - s * arm[1],
+                                                      s * arm[0] + c * arm[1]])
+                for i in (0, 1):
+                    f.reset_state(i, float(base[i]), float(m.covariance[i, i]))
+                h.heading_known = True
+
+    def _antenna_arm(self, m: Gnss) -> np.ndarray:
+        frame = (self.config.sensor(m.sensor).frame or m.frame_id).lstrip("/")
+        return self.models.mount(self.models.base, frame or self.models.base).translation
+
+    def _passes_gate(self, m: Gnss) -> bool:
+        """The fix's horizontal position against the filter's, moved on to its stamp, as the
+        sensor's gate will judge it at the tick (lever arm left out: a heading aid)."""
+        threshold = self.config.sensor(m.sensor).pose_rejection_threshold
+        if not math.isfinite(threshold):
+            return True
+        x, p = self.filter.x, self.filter.P
+        dt = max(m.t - self.filter.time, 0.0)
+        c, s = math.cos(x[YAW]), math.sin(x[YAW])
+        vx, vy = x[VX], x[VX + 1]
+        d = m.position[:2] - (x[:2] + dt * np.array([c * vx - s * vy, s * vx + c * vy]))
+        cov = p[:2, :2] + m.covariance[:2, :2]
+        return float(d @ np.linalg.solve(cov, d)) <= threshold * threshold
+

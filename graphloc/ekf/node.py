@@ -11,16 +11,18 @@ with an empty queue predicts up to the tick time once the filter has been silent
 lever arms from the filter's current rates) when the stream delivers it and fused at the
 first tick at or after its stamp.
 
-Per measurement (filter_base's processMeasurement): the first one initializes the fields
-it measures; later ones predict to their stamp when it is ahead of the filter (dt > 0),
-and one older than the filter is corrected without prediction (time does not move back).
+Per measurement (filter_base's processMeasurement, processing.py): the first one initializes
+the fields it measures; later ones predict to their stamp when it is ahead of the filter
+(dt > 0), and one older than the filter is corrected without prediction (time does not move
+back). With GNSS the heading is aligned first (heading.py). This module is the node's timer,
+queue and publication; FilterNode is made of those and the two parts named.
 
 One speed-up departs from ekf_node's letter, not its answers: the parts of one message
 (an IMU's orientation, rates and acceleration) that no gate can reject are fused in one
 stacked update. With a selection H and independent noise that equals fusing them in turn
 (tests/ekf/test_filter.py checks it); with a finite threshold they go one by one. The
 commonest message, an IMU's ungated rates and accelerations, comes stacked from the sensor
-models (SensorModels.stacked_imu) once the filter is initialized. The UKF on
+models (fastpath.DirectImu) once the filter is initialized. The UKF on
 robot_localization's letter does not stack: there the first update after a prediction uses
 the predicted sigma points and the next ones regenerate them, so the order of the parts
 matters (ukf.py).
@@ -30,60 +32,24 @@ from __future__ import annotations
 
 import heapq
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from graphloc.config import Config
-from graphloc.diagnostics import NisStats
-from graphloc.ekf.filter import ROLL, VX, YAW, Filter
-from graphloc.ekf.heading import HeadingAligner
+from graphloc.ekf.fastpath import StackedParts
+from graphloc.ekf.filter import ROLL, VX, Filter
+from graphloc.ekf.heading import HeadingAligner, HeadingSteps
+from graphloc.ekf.processing import MeasurementSteps, SensorStats, Update
 from graphloc.ekf.rts import RtsHistory
-from graphloc.ekf.sensors import TWO_D_FIELDS, Part, SensorModels, stack
+from graphloc.ekf.sensors import SensorModels
 from graphloc.ekf.ukf import UnscentedFilter
-from graphloc.frames import FrameTree
-from graphloc.measurements import Gnss, Imu, Measurement
+from graphloc.frames import FrameTree, rpy_to_quat
+from graphloc.measurements import Measurement
 from graphloc.trajectory import State, Trajectory
 
-_MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
 
-
-# One update (a part, or parts of a message stacked), and the parts it is made of: fused one
-# by one if the filter is not initialized or some value is NaN/Inf. None: known to be clean.
-_Update = tuple[Part, list[Part] | None]
-
-
-def rpy_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll), as tf2's setRPY."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-         cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy]
-    if q[3] < 0:  # (the sign on floats: one array, not two)
-        q = [-q[0], -q[1], -q[2], -q[3]]
-    return np.array(q)
-
-
-@dataclass(slots=True)
-class SensorStats:
-    timeout: float
-    messages: int = 0
-    fused: int = 0
-    rejected: int = 0
-    nan_fields_dropped: int = 0
-    older_than_filter: int = 0
-    timeout_ticks: int = 0
-    longest_silence: float = 0.0
-    last_stamp: float | None = None
-    by_part: dict[str, int] = field(default_factory=dict)
-    innovations: NisStats | None = None  # GNSS fixes' NIS (diagnostics)
-    rejecting_since: float | None = None  # the gate's first rejection of a run of them
-    reacquired: int = 0  # fixes let in after the gate rejected all for too long
-
-
-class FilterNode:
+class FilterNode(HeadingSteps, MeasurementSteps):
     """robot_localization's node around a 15-state filter core (``rts=True``: plus an RTS
     smoother, which needs the core's Jacobians: the EKF's). ``stack``: fuse the ungated
     parts of a message in one update (see the module docstring)."""
@@ -105,10 +71,10 @@ class FilterNode:
         self.withheld_before_heading = 0  # published states held back: heading unknown
         self.period = 1.0 / ekf.frequency
         self.sensor_timeout = ekf.timeout
-        self._queue: list[tuple[float, int, list[_Update]]] = []  # (stamp, seq, updates)
+        self._queue: list[tuple[float, int, list[Update]]] = []  # (stamp, seq, updates)
         self._seq = 0
         self._messages = 0
-        self._joint_cache: dict[tuple[int, ...], tuple[list[np.ndarray], Part]] = {}
+        self._stacked = StackedParts()  # a message's ungated parts as one update (fastpath)
         self._t0: float | None = None
         self._k = 0  # next tick: t0 + k * period
         self._last_published = -math.inf
@@ -155,7 +121,7 @@ class FilterNode:
         stacked = (self.models.stacked_imu(m, self.filter.x)
                    if self.filter.initialized and self._stack else None)
         if stacked is not None:
-            updates: list[_Update] = [(stacked, None)]
+            updates: list[Update] = [(stacked, None)]
         else:
             parts = self.models.parts(m, self.filter.x)
             if not parts:
@@ -232,69 +198,6 @@ class FilterNode:
             **self.filter.summary(),
         }
 
-    def _align(self, m: Measurement) -> None:
-        """Heading alignment (ekf.heading): an aligned IMU's yaw goes in offset by the
-        current estimate; a fix feeds the track, which sets the yaw the first time."""
-        h = self.heading
-        if type(m) is Imu and m.sensor in h.filters:
-            self.models.yaw_offsets[m.sensor] = h.offset(m.sensor, m.t)
-        elif type(m) is Gnss and m.position is not None:
-            f = self.filter
-            if f.initialized and not self._passes_gate(m):
-                return  # the gate will reject it: no track through a jump
-            arm = self._antenna_arm(m)
-            w, c, s = f.x[VX + 5], math.cos(f.x[YAW]), math.sin(f.x[YAW])
-            lever = (-w * arm[1], w * arm[0])  # w x arm (yaw rate only), base_link
-            track = h.on_fix(m.t, m.position, m.covariance, bool(f.x[VX] < 0.0),
-                             self.models.source_yaw, np.array([c * lever[0] - s * lever[1],
-                                                               s * lever[0] + c * lever[1]]))
-            if track is not None and not h.heading_known and f.initialized:
-                # The heading is known at last: yaw, and the horizontal position the filter
-                # reached with a made-up one, start again from the track (its newest fix,
-                # smoothed; base_link a lever arm behind the antenna).
-                f.reset_state(YAW, track.yaw, max(track.yaw_sigma, 0.05) ** 2)
-                arm = self._antenna_arm(m)
-                c, s = math.cos(track.yaw), math.sin(track.yaw)
-                base = track.position[:2] - np.array([c * arm[0] - s * arm[1],
-                                                      s * arm[0] + c * arm[1]])
-                for i in (0, 1):
-                    f.reset_state(i, float(base[i]), float(m.covariance[i, i]))
-                h.heading_known = True
-
-    def _antenna_arm(self, m: Gnss) -> np.ndarray:
-        frame = (self.config.sensor(m.sensor).frame or m.frame_id).lstrip("/")
-        return self.models.mount(self.models.base, frame or self.models.base).translation
-
-    def _reacquire(self, update: Part, st: SensorStats) -> bool:
-        """After the gate rejected every fix for gnss_gate_reacquire s, the next goes in."""
-        wait = self.config.ekf.gnss_gate_reacquire
-        if wait is None:
-            return False
-        if st.rejecting_since is None:
-            st.rejecting_since = update.t
-            return False
-        if update.t - st.rejecting_since < wait:
-            return False
-        self.filter.correct(update.idx, update.z, update.R, math.inf, update.angle_pos,
-                            update.lever)
-        st.reacquired += 1
-        st.rejecting_since = None
-        return True
-
-    def _passes_gate(self, m: Gnss) -> bool:
-        """The fix's horizontal position against the filter's, moved on to its stamp, as the
-        sensor's gate will judge it at the tick (lever arm left out: a heading aid)."""
-        threshold = self.config.sensor(m.sensor).pose_rejection_threshold
-        if not math.isfinite(threshold):
-            return True
-        x, p = self.filter.x, self.filter.P
-        dt = max(m.t - self.filter.time, 0.0)
-        c, s = math.cos(x[YAW]), math.sin(x[YAW])
-        vx, vy = x[VX], x[VX + 1]
-        d = m.position[:2] - (x[:2] + dt * np.array([c * vx - s * vy, s * vx + c * vy]))
-        cov = p[:2, :2] + m.covariance[:2, :2]
-        return float(d @ np.linalg.solve(cov, d)) <= threshold * threshold
-
     # -- ekf_node's timer -------------------------------------------------------------------------
     def _tick_time(self) -> float:
         return self._t0 + self._k * self.period  # type: ignore[operator]
@@ -334,133 +237,6 @@ class FilterNode:
             return state
         return None
 
-    # -- filter_base::processMeasurement -----------------------------------------------------
-    def _updates(self, parts: list[Part]) -> list[_Update]:
-        """The updates a message's parts make, in order. The consecutive parts that no gate
-        can reject are fused in one update: with a linear H and independent noise that equals
-        fusing them one after another (the gates are what makes the order matter), at a third
-        of the cost. A gated part (or one with a lever arm) goes alone. Formed when the
-        message is queued: the parts do not change while they wait."""
-        if len(parts) == 1:
-            return [(parts[0], parts)]
-        if not self._stack:
-            return [(part, [part]) for part in parts]
-        out: list[_Update] = []
-        group: list[Part] = []
-        for part in parts:
-            if part.threshold == math.inf and part.lever is None:
-                group.append(part)
-                continue
-            if group:
-                out.append((self._stacked(group), group))
-                group = []
-            out.append((part, [part]))
-        if group:
-            out.append((self._stacked(group), group))
-        return out
-
-    def _stacked(self, parts: list[Part]) -> Part:
-        """Ungated, lever-free parts as one update (sensors.stack), its fields and R cached by
-        the identities of the parts' R, which the sensor models cache per layout. An entry
-        holds its R arrays: while it exists no other array can take their ids."""
-        if len(parts) == 1:
-            return parts[0]
-        key = tuple([id(p.R) for p in parts])
-        hit = self._joint_cache.get(key)
-        if hit is None:
-            if len(self._joint_cache) > 1024:
-                self._joint_cache.clear()
-            stacked = stack(parts)
-            self._joint_cache[key] = ([p.R for p in parts], stacked)
-            return stacked
-        values: tuple[float, ...] = ()
-        for p in parts:
-            values += p.values
-        return hit[1].again(parts[0].t, values)
-
-    def _process(self, update: Part, parts: list[Part] | None) -> None:
-        """One update (a part, or parts of one message stacked): predict to its stamp if it
-        is ahead, then correct. ``parts``: what it is made of, for _process_unclean when the
-        filter is not initialized or a value is NaN/Inf (None: known not to be the case)."""
-        f = self.filter
-        if parts is not None and not (f.initialized and math.isfinite(sum(update.values))):
-            self._process_unclean(parts)
-            return
-        t = update.t
-        dt = t - f.time
-        if dt > 0:
-            self._predict(dt)
-        elif dt < 0:
-            self.stats[update.sensor].older_than_filter += len(update.groups)
-        gnss = update.groups == ("gnss",)  # its innovations are kept (diagnostics)
-        fused = f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
-                          update.lever, gnss)
-        if gnss:
-            st = self.stats[update.sensor]
-            if st.innovations is None:
-                # two_d_mode's pseudo-measurements (z, roll, pitch... held at 0) are not the
-                # fix's: their innovations stay ~0, and counting them would make the mean
-                # look 4x too small (9 dof where a fix has 2).
-                two_d = TWO_D_FIELDS if self.config.two_d_mode else ()
-                st.innovations = NisStats(sum(1 for i in update.idx if i not in two_d))
-            st.innovations.add(f.last_nis)
-            if fused:
-                st.rejecting_since = None
-            else:
-                fused = self._reacquire(update, st)
-        if fused:
-            self._count(update)
-        else:
-            self.stats[update.sensor].rejected += len(update.groups)
-        if dt >= 0:
-            f.time = t
-
-    def _process_unclean(self, parts: list[Part]) -> None:
-        """_process before the filter is initialized or with NaN/Inf fields in z: those
-        fields are dropped, and the first part left initializes the filter."""
-        f = self.filter
-        clean = []
-        for part in parts:
-            if not math.isfinite(sum(part.values)):  # NaN or Inf somewhere: drop those fields
-                finite = np.isfinite(part.z)
-                self.stats[part.sensor].nan_fields_dropped += int((~finite).sum())
-                part = _subset(part, finite)
-            if part is not None:
-                clean.append(part)
-        if not clean:
-            return
-        if not f.initialized:
-            first = clean.pop(0)
-            f.initialize(first.idx, first.z, first.R, first.lever)
-            f.time = first.t
-            if self._history is not None:
-                self._history.open()
-            self._count(first)
-            if not clean:
-                return
-        if not self._stack:
-            for part in clean:
-                self._process(part, None)
-            return
-        self._process(self._stacked(clean), None)
-
-    def _predict(self, dt: float) -> None:
-        if dt > _MAX_DELTA:
-            dt = 0.01
-        h = self._history
-        if h is not None:
-            h.close(self.filter.x, self.filter.P)
-        jac, scale = self.filter.predict(dt)
-        if h is not None:
-            h.open(jac, dt, scale, self.filter.x)
-
-    def _count(self, update: Part) -> None:
-        """The update was fused: each part stacked in it counts."""
-        st = self.stats[update.sensor]
-        st.fused += len(update.groups)
-        for group in update.groups:
-            st.by_part[group] = st.by_part.get(group, 0) + 1
-
     # -- output -----------------------------------------------------------------------------------
     def _state(self) -> State:
         return self._make_state(self.filter.time, self.filter.x, self.filter.P)
@@ -472,7 +248,7 @@ class FilterNode:
             t=float(t),
             # Views: the filter replaces x and P at every step, never writes into them.
             position=x[:3],
-            orientation=rpy_quaternion(roll, pitch, yaw),
+            orientation=rpy_to_quat(roll, pitch, yaw),
             linear_velocity=x[VX:VX + 3],
             angular_velocity=x[VX + 3:VX + 6],
             pose_covariance=p[:6, :6],
@@ -529,20 +305,3 @@ def _trajectory(states: list[State]) -> Trajectory:
         angular_velocity=np.array([s.angular_velocity for s in states], dtype=float),
         pose_covariance=np.array([s.pose_covariance for s in states], dtype=float),
     )
-
-
-def _subset(part: Part, keep: np.ndarray) -> Part | None:
-    """The part without the fields whose values are NaN/Inf (None when nothing is left)."""
-    pos = np.flatnonzero(keep)
-    if len(pos) == 0:
-        return None
-    remap = {int(old): new for new, old in enumerate(pos)}
-    angle_pos = None
-    if part.angle_pos is not None:
-        angle_pos = tuple(remap[k] for k in part.angle_pos if k in remap) or None
-    lever = None
-    if part.lever is not None:
-        rows = [remap[int(k)] for k in part.lever[1] if int(k) in remap]
-        lever = (part.lever[0], np.array(rows, dtype=np.intp)) if rows else None
-    return Part(part.t, part.sensor, part.groups, part.idx[pos], tuple(part.z[pos].tolist()),
-                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever)

@@ -13,20 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from graphloc.ekf.filter import _EYE, _F_FLAT, ANGLES, wrap
-
-try:  # numpy's own solve kernel, without np.linalg.solve's argument checks (same bits)
-    from numpy.linalg._umath_linalg import solve as _lapack_solve
-except ImportError:  # pragma: no cover - another numpy layout
-    _lapack_solve = None
-
-
-def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    if _lapack_solve is not None:
-        out = _lapack_solve(a, b, signature="dd->d")
-        if out.item(0) == out.item(0):  # a singular a comes back as NaN: let numpy raise
-            return out
-    return np.linalg.solve(a, b)
+from graphloc.ekf.fastpath import EYE, F_FLAT
+from graphloc.ekf.state import ANGLES, wrap
 
 
 class RtsHistory:
@@ -56,7 +44,7 @@ class RtsHistory:
     def open(self, f: np.ndarray | None = None, dt: float = 0.0, q_scale: float = 1.0,
              x_prior: np.ndarray | None = None) -> None:
         """Start a node: the first (at initialization) or one reached by a prediction."""
-        self.f.append(None if f is None else f.take(_F_FLAT) if self.compact else f.copy())
+        self.f.append(None if f is None else f.take(F_FLAT) if self.compact else f.copy())
         self.dt.append(dt)
         self.q_scale.append(q_scale)
         self.x_prior.append(None if x_prior is None else x_prior.copy())
@@ -81,7 +69,7 @@ class RtsHistory:
         xs: list[np.ndarray] = [np.empty(0)] * n
         ps: list[np.ndarray] = [np.empty(0)] * n
         xs[-1], ps[-1] = self.x_post[-1], self.p_post[-1]
-        f_full = _EYE.copy()  # compact F filled in place: the identity elsewhere
+        f_full = EYE.copy()  # compact F filled in place: the identity elsewhere
         f_full_t = f_full.T  # a view: follows the refills
         pi = np.pi
         # ndarray.dot rather than @ on these 15x15s: the same BLAS product (same bits), with
@@ -89,7 +77,7 @@ class RtsHistory:
         for k in range(n - 2, -1, -1):
             f = self.f[k + 1]
             if self.compact:
-                f_full.put(_F_FLAT, f)
+                f_full.put(F_FLAT, f)
                 f, f_t = f_full, f_full_t
             else:
                 f_t = f.T
@@ -99,7 +87,7 @@ class RtsHistory:
             q = self.Q if scale == 1.0 else self._q(k + 1)
             p_prior = fp.dot(f_t) + self.dt[k + 1] * q
             try:
-                c = _solve(p_prior, fp).T  # P_k F^T P_prior^-1 (P_prior symmetric)
+                c = np.linalg.solve(p_prior, fp).T  # P_k F^T P_prior^-1 (P_prior symmetric)
             except np.linalg.LinAlgError:
                 c = (np.linalg.pinv(p_prior) @ fp).T
             d = xs[k + 1] - self.x_prior[k + 1]

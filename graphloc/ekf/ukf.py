@@ -48,7 +48,6 @@ it; meanwhile the node predicts linearized, as the EKF (Ukf._predict in node.py 
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 
@@ -67,15 +66,6 @@ from graphloc.ekf.filter import (
     transition_points,
     wrap,
 )
-
-# The raw Cholesky kernel (below) returns NaN for a matrix that is not positive definite
-# and warns first; the NaN is what the repair looks at.
-warnings.filterwarnings("ignore", "invalid value encountered in cholesky_lo", RuntimeWarning)
-
-try:  # numpy's own Cholesky kernel, without np.linalg.cholesky's ~20 us of argument checks
-    from numpy.linalg._umath_linalg import cholesky_lo as _lapack_cholesky
-except ImportError:  # pragma: no cover - another numpy layout: the public function
-    _lapack_cholesky = None
 
 _PI = math.pi
 _TAU = 2.0 * math.pi
@@ -113,11 +103,9 @@ def wrap_array(a: np.ndarray) -> np.ndarray:
 
 def cholesky(a: np.ndarray) -> np.ndarray:
     """The lower Cholesky factor of a; NaN everywhere when a is not positive definite."""
-    if _lapack_cholesky is not None:
-        return _lapack_cholesky(a, signature="d->d")
-    try:  # pragma: no cover - another numpy layout
+    try:
         return np.linalg.cholesky(a)
-    except np.linalg.LinAlgError:  # pragma: no cover
+    except np.linalg.LinAlgError:
         return np.full_like(a, np.nan)
 
 

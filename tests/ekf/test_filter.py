@@ -8,6 +8,7 @@ import pytest
 from graphloc.config import Config, Sensor, StaticTransform
 from graphloc.ekf import Ekf
 from graphloc.ekf import filter as ekf_filter
+from graphloc.ekf.fastpath import DirectImu
 from graphloc.ekf.filter import (
     PITCH,
     ROLL,
@@ -23,7 +24,8 @@ from graphloc.ekf.filter import (
     transition,
     wrap,
 )
-from graphloc.ekf.sensors import SensorModels, stack
+from graphloc.ekf.parts import stack
+from graphloc.ekf.sensors import SensorModels
 from graphloc.frames import FrameTree
 from graphloc.measurements import Imu
 
@@ -233,10 +235,9 @@ def test_dynamic_process_noise_scales_the_pose_block_by_the_squared_speed():
     np.testing.assert_allclose(np.diag(scaled), [2.5] * 6 + [0.1] * 9)
 
 
-@pytest.mark.filterwarnings("ignore:invalid value encountered in inv")  # the raw kernel's
 def test_large_inverse_is_numpys_and_a_singular_one_raises():
-    # Above 3x3 inverse() calls numpy's LAPACK kernel directly: the same bits as np.linalg.inv,
-    # and a singular S still raises rather than filling the filter with NaN.
+    # Above 3x3 inverse() is np.linalg.inv, and a singular S raises rather than filling the
+    # filter with NaN.
     rng = np.random.default_rng(8)
     a = rng.normal(size=(8, 8))
     s = a @ a.T + np.eye(8)
@@ -310,9 +311,10 @@ def _imu_message(t, rng, cov=1e-3):
 
 
 def test_stacked_imu_is_the_stack_of_its_parts():
-    # SensorModels.stacked_imu, the direct path of an ungated IMU's rates and accelerations,
-    # hands over the very update parts() and stacking would: a miss builds it from the
-    # parts, a hit (the same covariances) computes z with the same helpers.
+    # fastpath.DirectImu (SensorModels.stacked_imu), the direct path of an ungated IMU's
+    # rates and accelerations, hands over the very update parts() and stacking would: a
+    # miss builds it from the parts, a hit (the same covariances) computes z with the same
+    # helpers.
     config, frames = _imu_setup()
     rng = np.random.default_rng(12)
     fast, ref = SensorModels(config, frames), SensorModels(config, frames)
@@ -342,7 +344,7 @@ def test_ekf_with_stacked_imu_equals_the_general_path(monkeypatch):
     for m in stream:
         fast.process(m)
     fast.finish()
-    monkeypatch.setattr(SensorModels, "stacked_imu", lambda self, m, x: None)
+    monkeypatch.setattr(DirectImu, "__call__", lambda self, m, x: None)
     ref = Ekf(config, frames)
     for m in stream:
         ref.process(m)

@@ -15,12 +15,12 @@ from graphloc.ekf.filter import (
     YAW,
     Filter,
     rotated,
-    rotation_and_derivatives,
     transition,
     transition_points,
 )
 from graphloc.ekf.ukf import UnscentedFilter, Weights, cholesky, moments, sigma_points
 from graphloc.estimator import make_estimator
+from graphloc.frames import rpy_to_matrix
 from graphloc.measurements import FixStatus, Gnss
 
 
@@ -105,7 +105,7 @@ def test_sigma_point_propagation_is_the_ekf_motion_model_row_by_row():
         np.testing.assert_allclose(d, 0.0, atol=1e-12)
     arm = np.array([1.0, -0.5, 2.0])  # and the rotation the antenna's lever arm takes
     for row, r in zip(pts, rotated(pts, arm), strict=True):
-        np.testing.assert_allclose(r, np.array(rotation_and_derivatives(*row[ROLL:VX])[0]) @ arm,
+        np.testing.assert_allclose(r, rpy_to_matrix(*row[ROLL:VX]) @ arm,
                                    atol=1e-12)
 
 

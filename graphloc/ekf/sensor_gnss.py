@@ -1,0 +1,42 @@
+"""GNSS parts: a fix measures the antenna, at p + R(rpy) t_lever (the lever arm of the
+receiver's frame in base_link); robot_localization takes GNSS through navsat_transform's
+odometry instead. Fixes below the sensor's ``min_fix_status`` are skipped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graphloc.config import Sensor
+from graphloc.ekf.parts import TWO_D_FIELDS, Part
+from graphloc.ekf.state import N, X, Z
+from graphloc.measurements import Gnss
+
+
+class GnssModel:
+    """SensorModels' GNSS preparation (a part of that class: sensors.py)."""
+
+    def _gnss(self, s: Sensor, m: Gnss, frame: str, out: list[Part]) -> None:
+        if m.position is None:
+            self._skip(s.name, "no_position")
+            return
+        if int(m.status) < s.min_fix_status:
+            self._skip(s.name, "below_min_fix_status")
+            return
+        if not self._groups[s.name].position or not self._newer(s.name, "pose", m.t):
+            return
+        mount = self.mount(self.base, frame)
+        key = (s.name, "gnss")
+        lay = self._layouts.get(key)
+        if lay is None:
+            lay = self.layout(key, tuple(s.fuse[0:3]) + (False,) * 12)
+        z15 = np.zeros(N)
+        z15[X:X + 3] = m.position
+        forced = TWO_D_FIELDS if self.two_d else ()
+        rows = np.array([k for k, i in enumerate(lay.idx) if i <= Z and i not in forced],
+                        dtype=np.intp)
+        lever = None
+        if len(rows) and np.any(mount.translation != 0.0):
+            lever = (mount.translation, rows)
+        out.append(self._part(s, m.t, "gnss", lay, z15, self._covariance(lay, X, m.covariance),
+                              self._threshold(s, "pose"), lever))

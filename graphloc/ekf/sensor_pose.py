@@ -1,0 +1,127 @@
+"""Pose parts: an odometry pose, a PoseWithCovariance, an IMU's orientation.
+
+robot_localization's preparation, kept to the letter:
+
+- a pose is turned from its frame into the world frame (p_w = R p + t, R_w = R R_pose), its
+  covariance with blockdiag(R, R);
+- an IMU's orientation has the mount's roll, pitch, yaw subtracted (each wrapped), then the
+  angle vector is turned by the mount's yaw only (and its covariance likewise);
+- ``_differential``: consecutive poses become a body velocity (the change in the previous
+  pose's frame over dt), with the two covariances summed; it wins over ``_relative``, which
+  takes each pose relative to the first one.
+
+With heading alignment (ekf.heading) an aligned IMU's yaw goes in offset by the current
+estimate, the offset's variance added to the yaw's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from graphloc.config import Sensor
+from graphloc.ekf.layout import rotate_mask
+from graphloc.ekf.parts import Part
+from graphloc.ekf.state import AX, ROLL, VX, N, wrap
+from graphloc.frames import (
+    apply_rows,
+    mul_rows,
+    quat_rows,
+    quat_rpy,
+    rows_rpy,
+    rpy_rows,
+    rpy_to_matrix,
+    transpose_rows,
+)
+
+
+class PoseModels:
+    """SensorModels' pose preparation (a part of that class: sensors.py)."""
+
+    def _pose(self, s: Sensor, t: float, frame: str, position: np.ndarray | None,
+              orientation: np.ndarray, cov: np.ndarray, mask6: tuple[bool, ...], imu: bool,
+              x: np.ndarray, out: list[Part],
+              yaw_offset: tuple[float, float] | None = None) -> None:
+        differential = s.differential
+        relative = s.relative and not differential  # differential wins
+        # cov: 6x6 over the pose, or (an IMU's) 3x3 over the orientation alone
+        start = 0 if cov.shape[0] == 6 else ROLL
+        key = (s.name, "pose", frame)
+        lay_key = key + (differential, mask6)
+        lay = self._layouts.get(lay_key)
+        if imu:
+            mount = self.mount(self.base, frame)
+            cov_rot: np.ndarray | None = mount.yaw_rot6 if start == 0 else mount.yaw_rot6[:3, :3]
+        elif differential:
+            # ekf_node takes a differential pose "in the target frame": no transform at all.
+            mount = None
+            cov_rot = None
+        else:
+            mount = self.mount(self.world, frame)
+            cov_rot = mount.rot6 if start == 0 else mount.rotation
+        if lay is None:
+            rot_mask = np.eye(3) if mount is None else (
+                rpy_to_matrix(0.0, 0.0, mount.rpy[2]) if imu else mount.rotation)
+            m6 = rotate_mask(rot_mask, mask6[:3]) + rotate_mask(rot_mask, mask6[3:])
+            mask15 = (m6 + (False,) * 9) if not differential else (
+                (False,) * 6 + m6 + (False,) * 3)
+            lay = self.layout(lay_key, mask15)
+
+        if imu:
+            # Subtract the mount's angles, then turn the angle vector by the mount's yaw.
+            r, p, y = quat_rpy(orientation)
+            ro, po, yo = mount.rpy  # type: ignore[union-attr]
+            a = (wrap(r - ro), wrap(p - po), wrap(y - yo))
+            cy, sy = math.cos(yo), math.sin(yo)
+            if s.name in self.yaw_offsets:
+                self.source_yaw[s.name] = (t, a[2])
+            yaw = a[2]
+            if yaw_offset is not None:
+                # ENU yaw = the reference's + the offset; its uncertainty joins the yaw's
+                # (the mount's yaw turn leaves the yaw-yaw entry as it is).
+                yaw = wrap(yaw + yaw_offset[0])
+                cov = cov.copy()
+                cov[2, 2] += yaw_offset[1]
+            rot = rpy_rows(cy * a[0] - sy * a[1], sy * a[0] + cy * a[1], yaw)
+            pos: tuple[float, ...] = (0.0, 0.0, 0.0)
+        else:
+            rot = quat_rows(orientation)
+            pos = tuple(np.asarray(position, dtype=float).tolist())
+
+        if differential:
+            prev = self._previous.get(s.name)
+            self._previous[s.name] = (pos, rot, cov, t)
+            if prev is None:
+                self._skip(s.name, "differential_first")
+                return
+            p0, r0, c0, t0 = prev
+            dt = t - t0
+            if not dt > 0:
+                self._skip(s.name, "differential_zero_dt")
+                return
+            # The pose change in the previous pose's frame, as a body velocity.
+            r0t = transpose_rows(r0)
+            dp = apply_rows(r0t, (pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2]))
+            dr = rows_rpy(mul_rows(r0t, rot))
+            z15 = [0.0] * N
+            z15[VX:AX] = [v / dt for v in (*dp, *dr)]
+            both = cov + c0 if cov_rot is None else cov_rot.dot(cov + c0).dot(cov_rot.T)
+            r = self._covariance(lay, VX + start, both * dt, cache=False)
+            out.append(self._part(s, t, "pose", lay, z15, r, self._threshold(s, "pose")))
+            return
+
+        if relative:
+            p0, r0 = self._initial.setdefault(s.name, (pos, rot))
+            r0t = transpose_rows(r0)
+            pos = apply_rows(r0t, (pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2]))
+            rot = mul_rows(r0t, rot)
+        if not imu:
+            pos = tuple(a + b for a, b in zip(apply_rows(mount.rows, pos),  # type: ignore[union-attr]
+                                              mount.t, strict=True))  # type: ignore[union-attr]
+            rot = mul_rows(mount.rows, rot)  # type: ignore[union-attr]
+        z15 = [0.0] * N
+        z15[:6] = (*pos, *rows_rpy(rot))
+        out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
+                              self._threshold(s, "pose")))
+
