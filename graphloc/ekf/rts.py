@@ -16,6 +16,8 @@ import numpy as np
 from graphloc.ekf.fastpath import EYE, F_FLAT
 from graphloc.ekf.state import ANGLES, wrap
 
+CHUNK = 256  # nodes whose gains are solved in one call (~1 MB of 15x15s)
+
 
 class RtsHistory:
     """The forward run, lean: float64 arrays appended to lists. Per node a 15x15 covariance,
@@ -62,44 +64,69 @@ class RtsHistory:
         return q
 
     def smooth(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Smoothed means and covariances of every node."""
+        """Smoothed means and covariances of every node, CHUNK nodes at a time backwards:
+        the chunk's predicted covariances and gains first (they depend on the forward run
+        only: one batched solve for the chunk), then the recursion through it."""
         n = len(self.x_post)
         if n == 0:
             return [], []
         xs: list[np.ndarray] = [np.empty(0)] * n
         ps: list[np.ndarray] = [np.empty(0)] * n
         xs[-1], ps[-1] = self.x_post[-1], self.p_post[-1]
+        pi = np.pi
+        for hi in range(n - 1, 0, -CHUNK):  # nodes hi - 1 down to lo
+            lo = max(hi - CHUNK, 0)
+            nodes = range(hi - 1, lo - 1, -1)
+            priors, gains = self._priors_and_gains(nodes)
+            # ndarray.dot rather than @ on these 15x15s: the same BLAS product (same bits),
+            # with less call overhead (~0.3 us a product, four per node)
+            for k, p_prior, c in zip(nodes, priors, gains, strict=True):
+                d = xs[k + 1] - self.x_prior[k + 1]
+                for a in ANGLES:
+                    v = d.item(a)
+                    if not -pi <= v <= pi:
+                        d[a] = wrap(v)
+                x = self.x_post[k] + c.dot(d)
+                for a in ANGLES:
+                    v = x.item(a)
+                    if not -pi <= v <= pi:
+                        x[a] = wrap(v)
+                xs[k] = x
+                ps[k] = self.p_post[k] + c.dot(ps[k + 1] - p_prior).dot(c.T)
+        return xs, ps
+
+    def _priors_and_gains(self, nodes: range) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """For each node k: P_(k+1|k) = F P_k F^T + dt Q and the gain C = P_k F^T
+        P_(k+1|k)^-1, as solve(P_(k+1|k), F P_k)^T (P_(k+1|k) symmetric), all the nodes' in
+        one np.linalg.solve: the LAPACK call of a solve each, without the wrapper's ~10 us a
+        call. Should one P_(k+1|k) be singular, each goes alone, the singular ones by the
+        pseudo-inverse."""
         f_full = EYE.copy()  # compact F filled in place: the identity elsewhere
         f_full_t = f_full.T  # a view: follows the refills
-        pi = np.pi
-        # ndarray.dot rather than @ on these 15x15s: the same BLAS product (same bits), with
-        # less call overhead (~0.3 us a product, four per node)
-        for k in range(n - 2, -1, -1):
+        priors, fps = [], []
+        for k in nodes:
             f = self.f[k + 1]
             if self.compact:
                 f_full.put(F_FLAT, f)
                 f, f_t = f_full, f_full_t
             else:
                 f_t = f.T
-            pk = self.p_post[k]
-            fp = f.dot(pk)
+            fp = f.dot(self.p_post[k])
             scale = self.q_scale[k + 1]
             q = self.Q if scale == 1.0 else self._q(k + 1)
-            p_prior = fp.dot(f_t) + self.dt[k + 1] * q
-            try:
-                c = np.linalg.solve(p_prior, fp).T  # P_k F^T P_prior^-1 (P_prior symmetric)
-            except np.linalg.LinAlgError:
-                c = (np.linalg.pinv(p_prior) @ fp).T
-            d = xs[k + 1] - self.x_prior[k + 1]
-            for a in ANGLES:
-                v = d.item(a)
-                if not -pi <= v <= pi:
-                    d[a] = wrap(v)
-            x = self.x_post[k] + c.dot(d)
-            for a in ANGLES:
-                v = x.item(a)
-                if not -pi <= v <= pi:
-                    x[a] = wrap(v)
-            xs[k] = x
-            ps[k] = pk + c.dot(ps[k + 1] - p_prior).dot(c.T)
-        return xs, ps
+            priors.append(fp.dot(f_t) + self.dt[k + 1] * q)
+            fps.append(fp)
+        try:
+            solved = np.linalg.solve(np.array(priors), np.array(fps))
+        except np.linalg.LinAlgError:
+            return priors, [_gain(p, fp) for p, fp in zip(priors, fps, strict=True)]
+        # (each gain a matrix of its own, as a solve of one would give: the products with it
+        # then see the same memory layout)
+        return priors, [g.copy().T for g in solved]
+
+
+def _gain(p_prior: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(p_prior, fp).T
+    except np.linalg.LinAlgError:
+        return (np.linalg.pinv(p_prior) @ fp).T
