@@ -5,16 +5,21 @@ not the bag reader's. ekf, ekf_rts, ukf (robot_localization's letter, the defaul
 ukf_textbook (``ekf.ukf_letter: false``) run in turn on the same measurements in the same
 run, so ``ukf_time_ratio`` (UKF wall time / EKF wall time) holds on a loaded machine too.
 Run: ``.venv/bin/python benchmarks/bench_ekf.py``; writes benchmarks/results/ekf.json.
+``--out PATH`` writes elsewhere, ``--repeats N`` (default 3) sets the runs per estimator, of
+which the best counts. The graphloc timed is whichever Python imports (``PYTHONPATH``): the
+same script times another checkout, e.g. the tree before a refactor, for a comparison.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
 import time
 from pathlib import Path
 
+import graphloc
 from graphloc.config import load_config
 from graphloc.ekf import Ekf, Ukf
 from graphloc.sources import open_stream
@@ -73,11 +78,17 @@ def bench(name: str, log: str | Path, config_path: Path, static: Path | None = N
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "ekf.json")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    print(f"graphloc from {Path(graphloc.__file__).parent}")
     load_before = os.getloadavg()[0]
     results = {
+        "graphloc": str(Path(graphloc.__file__).parent),
         "husky": bench("husky", DATA / "husky_bag1.bag", DATA / "husky_bag1_ekf.yaml",
-                       DATA / "husky_bag1_expected.yaml"),
-        "kitti": bench("kitti", "kitti", ROOT / "config" / "kitti.yaml"),
+                       DATA / "husky_bag1_expected.yaml", repeats=args.repeats),
+        "kitti": bench("kitti", "kitti", ROOT / "config" / "kitti.yaml", repeats=args.repeats),
         "target_rtf": TARGET_RTF,
         "target_ukf_rtf": TARGET_UKF_RTF,
         "python": platform.python_version(),
@@ -87,7 +98,7 @@ def main() -> None:
     }
     print(f"load average (1 min) {load_before:.2f} before, {os.getloadavg()[0]:.2f} after "
           f"on {os.cpu_count()} cores")
-    path = ROOT / "benchmarks" / "results" / "ekf.json"
+    path = args.out
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {path}")
