@@ -1,7 +1,7 @@
 """The EKF's fast paths, in one place: what departs from the plain reading of the maths
 for speed, why, and what checks that it changes no number.
 
-The filter runs once per message (~100 us a message on the KITTI drive), so Python's
+The filter runs once per message (tens of microseconds a message), so Python's
 per-call overheads are most of its cost: a 3x3 numpy array, or a numpy.linalg wrapper
 around a LAPACK call, costs more than the arithmetic in it. Every path here gives the same
 bits as the plain one it replaces.
@@ -14,7 +14,11 @@ In this module:
   packed as bytes: numpy reads those faster than a list of floats). Checked against a
   plain implementation from the formulas (tests/ekf/reference.py) to 1e-12, and against
   finite differences (tests/ekf/test_fastpath.py, test_filter.py).
-- ``inverse``: S^-1 in closed form up to 3x3, numpy's inv above (tests/ekf/test_filter.py).
+- ``inverse``: S^-1 in closed form up to 3x3, np.linalg.inv above (tests/ekf/test_fastpath.py).
+  numpy's wrappers (argument checks, an errstate context) cost ~8 us a call on top of the
+  LAPACK kernel they call; graphloc no longer calls numpy's private kernels directly, so an
+  update of more than 3 fields pays that (the KITTI drive's IMU, 6 fields, every message).
+  The RTS smoother's solves depend on the forward run only and go in batches (rts.py).
 - ``Memo``: the bounded caches of what a sensor repeats: the sensor models' R per layout
   and covariance bytes (SensorModels._covariance), the stacked updates' fields and R.
 - ``StackedParts``: the ungated parts of one message as one update (parts.stack), cached by

@@ -13,6 +13,10 @@ is not fused (roll, pitch and rates are).
 Until something tells the heading (an aligned IMU with a prior offset, a pose or odometry
 yaw, or the first track), the filter's yaw is made up: the node publishes nothing and says
 so in the summary. The first track sets the yaw and its variance (correlations cleared).
+
+``HeadingAligner`` keeps the offsets and the track; ``HeadingSteps`` is the node's side (a
+part of FilterNode): each message feeds the aligner before it is queued, and a fix the gate
+would reject makes no track.
 """
 
 from __future__ import annotations
