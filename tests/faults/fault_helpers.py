@@ -407,6 +407,22 @@ class Outcome:
     error: BaseException | None
 
 
+# BatchFixedLagSmoother has no marginal covariance in this GTSAM wheel: graphloc inverts its
+# window's dense information matrix at every keyframe (graph/backends.py), which costs the
+# cube of the window. Over the default 5 s window it ran the fault suite's 130 s drive in
+# 122 s against fixed_lag's 6.5 s; the suite gives it a 2 s window, as test_graph_husky does
+# (its solver and recovery are what the cells test, not the window's length).
+BATCH_FIXED_LAG_WINDOW = 2.0
+
+
+def config_for(estimator: str, config: Config) -> Config:
+    """``config`` as the suite runs ``estimator`` with it (see BATCH_FIXED_LAG_WINDOW)."""
+    if estimator != "batch_fixed_lag":
+        return config
+    return config.model_copy(update={"graph": config.graph.model_copy(
+        update={"lag": BATCH_FIXED_LAG_WINDOW})})
+
+
 def run_all(stream: Stream, out_dir: Path, estimators: Iterable[str] = ESTIMATORS,
             ms: Sequence[Measurement] | None = None) -> dict[str, Outcome]:
     """Every estimator over ``stream`` (read once), its outputs written to ``out_dir``.
@@ -416,7 +432,7 @@ def run_all(stream: Stream, out_dir: Path, estimators: Iterable[str] = ESTIMATOR
     out: dict[str, Outcome] = {}
     for name in estimators:
         try:
-            est = make_estimator(name, stream.config, stream.frames)
+            est = make_estimator(name, config_for(name, stream.config), stream.frames)
             r = run_estimator(ms, est, out_dir, stream_report=stream.report.to_dict)
             out[name] = Outcome(r, None)
         except Exception as exc:  # noqa: BLE001 - reported by the test

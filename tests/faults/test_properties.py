@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from fault_helpers import EXAMPLES, ListSource
+from fault_helpers import EXAMPLES, ListSource, config_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -132,7 +132,7 @@ def test_random_streams_through_every_estimator(draw):
     passed = list(stream)
     problems = []
     for name in ESTIMATORS:
-        est = make_estimator(name, config, stream.frames)
+        est = make_estimator(name, config_for(name, config), stream.frames)
         try:
             r = run_estimator(passed, est)
         except Exception as exc:  # noqa: BLE001 - every estimator is checked, then reported

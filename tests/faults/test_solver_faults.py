@@ -14,7 +14,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fault_helpers import FAULT_AT, WINDOW, check_files, check_finite, reference_error
+from fault_helpers import (
+    FAULT_AT,
+    WINDOW,
+    check_files,
+    check_finite,
+    config_for,
+    reference_error,
+)
 
 from graphloc.estimator import make_estimator
 from graphloc.measurements import Gnss
@@ -100,7 +107,8 @@ def sim_5hz(tmp_path_factory):
 def test_no_recovery_needed_on_a_clean_drive(sim_5hz, backend):
     """A clean drive never needs the recovery path, and the smoother follows the truth."""
     stream, ms, truth = sim_5hz
-    r = run_estimator(ms, make_estimator(backend, stream.config, stream.frames))
+    r = run_estimator(ms, make_estimator(backend, config_for(backend, stream.config),
+                                         stream.frames))
     s = r.summary["estimator_summary"]
     err = np.sqrt(np.mean(np.sum((r.final.position[:, :2] - truth(r.final.t)[:, :2]) ** 2, 1)))
     print(f"{backend}: {s['recoveries']} recoveries, error to the truth {err:.2f} m")

@@ -53,6 +53,12 @@ def test_ackermann_and_gnss_with_lever_arm(backend):
     speed, steering = 5.0, 0.05
     config = _config(Sensor(name="chassis", kind="ackermann", topic="/a"),
                      Sensor(name="gps", kind="gnss", topic="/fix"))
+    if backend == "batch_fixed_lag":
+        # Its covariance is a dense inversion of the whole window at every keyframe (the
+        # cube of the window: over 5 s, the slowest test of the suite); a 2 s window, as
+        # the husky and fault tests give it.
+        config = config.model_copy(update={"graph": config.graph.model_copy(
+            update={"lag": 2.0})})
     smoother = GraphSmoother(config, FrameTree(config.static_transforms), backend)
     truth = _drive(speed=speed, steering=steering)
     fixes_at = {round(t, 2) for t, _ in truth if abs(t - round(t)) < 1e-9}
