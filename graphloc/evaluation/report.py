@@ -24,7 +24,7 @@ from graphloc.evaluation import plots
 from graphloc.evaluation.metrics import Metrics, has_orientation, mean_band, timing
 from graphloc.evaluation.result import ComparisonResult
 from graphloc.jsonfile import write_json
-from graphloc.sources.stream import StreamReport
+from graphloc.sources.checks import StreamReport
 from graphloc.trajectory import Trajectory, write_tum
 
 

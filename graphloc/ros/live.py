@@ -14,7 +14,7 @@ without predicting, as ekf_node does; counted as the issue ``late_fused``), with
 ``late="drop"`` (estimators that need stamp order: the smoothers) it is dropped and counted.
 A window of ~0.05 s keeps them in order at the cost of that much latency.
 
-Validation is the offline Stream's own (graphloc.sources.stream.validate and the sensor's
+Validation is the offline Stream's own (graphloc.sources.checks.validate and the sensor's
 covariance override), with the Stream's drop reasons; GNSS fixes get their ENU position about
 the configured datum or the first valid fix, as offline.
 
@@ -48,7 +48,7 @@ from graphloc.estimator import Estimator, make_estimator
 from graphloc.frames import FrameTree, Transform
 from graphloc.measurements import Measurement
 from graphloc.ros.convert import sensor_frames
-from graphloc.sources.stream import MessageChecks, StreamReport
+from graphloc.sources.checks import MessageChecks, StreamReport
 from graphloc.trajectory import State
 
 EstimatorFactory = Callable[[Config, FrameTree], Estimator]

@@ -13,10 +13,11 @@ from pathlib import Path
 from graphloc.config import Config, load_config
 from graphloc.config.models import Drop
 from graphloc.errors import ConfigError, LogError
+from graphloc.sources.checks import SensorCounts, StreamReport
 from graphloc.sources.kitti import KittiSource, kitti_config_path
 from graphloc.sources.reference import ground_truth_topic, reference_from_topic
 from graphloc.sources.rosbag import RosbagSource
-from graphloc.sources.stream import SensorCounts, Source, Stream, StreamReport, parse_drop
+from graphloc.sources.stream import Source, Stream, parse_drop
 
 KITTI = "kitti"
 

@@ -23,8 +23,8 @@ from rosbags.typesys import get_types_from_msg
 from graphloc.bagwriter import BagWriter
 from graphloc.errors import LogError
 from graphloc.sources import open_stream
+from graphloc.sources.checks import StreamReport
 from graphloc.sources.msgtypes import typestore
-from graphloc.sources.stream import StreamReport
 from graphloc.trajectory import read_csv, read_tum
 
 

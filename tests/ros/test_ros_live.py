@@ -17,9 +17,9 @@ from graphloc.measurements import Imu, Measurement, Odometry
 from graphloc.ros.convert import measurement_from_bytes, ros1_type, sensor_frames
 from graphloc.ros.live import LiveFilter
 from graphloc.ros.params import config_from_parameters
+from graphloc.sources.checks import validate
 from graphloc.sources.msgtypes import typestore
 from graphloc.sources.rosbag import RosbagSource
-from graphloc.sources.stream import validate
 from graphloc.trajectory import State
 
 
