@@ -26,7 +26,7 @@ speeds m/s, distances m, angles degrees. The sections (all but ``description`` a
 - ``ground_truth``: topic, rate and frame of /ground_truth.
 
 Every sensor takes ``dropouts: [{start, end}, ...]``. The keys and defaults are the
-fields of the models below and in ``graphloc.sim.sensors`` / ``graphloc.sim.vehicle``.
+fields of the models below and in ``graphloc.sim.specs`` / ``graphloc.sim.vehicle``.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from graphloc.config import Datum
 from graphloc.config.base import Model
 from graphloc.config.loader import read_yaml, validation_error
 from graphloc.errors import ConfigError
-from graphloc.sim.sensors import ChassisSpec, GnssSpec, ImuSpec
+from graphloc.sim.specs import ChassisSpec, GnssSpec, ImuSpec
 from graphloc.sim.vehicle import Drive, Manoeuvre, VehicleSpec, Wait
 
 MANOEUVRES = ("drive", "turn", "reverse", "stop", "wait")
