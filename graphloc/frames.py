@@ -94,12 +94,13 @@ def rows_rpy(r: Rows | np.ndarray) -> Vec3:
 
 def mul_rows(a: Rows, b: Rows) -> Rows:
     """The product a b."""
-    return tuple(tuple(a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]
-                       for j in range(3)) for i in range(3))  # type: ignore[return-value]
+    # (to mypy tuple() of a generator has any length: the rows are not 3-tuples)
+    return tuple(tuple(a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]  # type: ignore[misc]
+                       for j in range(3)) for i in range(3))
 
 
 def transpose_rows(a: Rows) -> Rows:
-    return tuple(zip(*a, strict=True))  # type: ignore[return-value]
+    return tuple(zip(*a, strict=True))
 
 
 def apply_rows(a: Rows, v: tuple[float, ...]) -> Vec3:
@@ -147,9 +148,9 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     else:
         s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
         q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4, (r[1, 0] - r[0, 1]) / s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+    out = np.array(q)
+    out /= np.linalg.norm(out)
+    return -out if out[3] < 0 else out
 
 
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -163,9 +163,10 @@ class Filter:
         q[:6, :6] *= scale
         return q, scale
 
-    def predict(self, dt: float) -> tuple[np.ndarray, float]:
+    def predict(self, dt: float) -> tuple[np.ndarray | None, float]:
         """Advance by dt; returns F (valid until the next prediction, which refills it) and
-        the pose-block noise scale (for a smoother)."""
+        the pose-block noise scale (for a smoother). (None for F: a core without one, the
+        UKF's.)"""
         self.x, f = transition(self.x, dt, self._F)
         if self.dynamic_process_noise:
             q, scale = self.process_noise()

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,10 @@ from graphloc.alignment import OffsetFilter, Track, track_heading, wrap
 from graphloc.config import Config
 from graphloc.ekf.state import VX, YAW
 from graphloc.measurements import Gnss, Imu, Measurement
+
+if TYPE_CHECKING:
+    from graphloc.ekf.filter import Filter
+    from graphloc.ekf.sensors import SensorModels
 
 
 class HeadingAligner:
@@ -89,8 +94,9 @@ class HeadingAligner:
             if seen is None or abs(seen[0] - t) > 0.2:
                 continue
             f.update(t, wrap(yaw - seen[1]), track.yaw_sigma**2)
-            self.history[name].append((t, math.degrees(f.mean), math.degrees(
-                math.sqrt(f.variance))))
+            # (update() leaves a mean, kept or new: never None here)
+            self.history[name].append((t, math.degrees(f.mean),  # type: ignore[arg-type]
+                                       math.degrees(math.sqrt(f.variance))))
         return Track(track.t, yaw, track.yaw_sigma, track.velocity, track.position,
                      track.inliers, track.outliers)
 
@@ -110,6 +116,12 @@ class HeadingAligner:
 class HeadingSteps:
     """FilterNode's side of the alignment (a part of that class: node.py): each message
     feeds the aligner before it is queued."""
+
+    # The host's (FilterNode, node.py): what this part of it uses
+    config: Config
+    filter: Filter
+    heading: HeadingAligner
+    models: SensorModels
 
     def _align(self, m: Measurement) -> None:
         """Heading alignment (ekf.heading): an aligned IMU's yaw goes in offset by the
@@ -154,7 +166,9 @@ class HeadingSteps:
         dt = max(m.t - self.filter.time, 0.0)
         c, s = math.cos(x[YAW]), math.sin(x[YAW])
         vx, vy = x[VX], x[VX + 1]
-        d = m.position[:2] - (x[:2] + dt * np.array([c * vx - s * vy, s * vx + c * vy]))
+        # (m.position is not None: _align calls this only for a fix with one)
+        d = m.position[:2] - (  # type: ignore[index]
+            x[:2] + dt * np.array([c * vx - s * vy, s * vx + c * vy]))
         cov = p[:2, :2] + m.covariance[:2, :2]
         return float(d @ np.linalg.solve(cov, d)) <= threshold * threshold
 

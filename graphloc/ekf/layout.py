@@ -81,8 +81,9 @@ class Mount:
         rpy = tuple(float(a) for a in matrix_to_rpy(r))
         ry = rpy_to_matrix(0.0, 0.0, rpy[2])
         t = tuple(float(v) for v in tf.translation)
+        # (to mypy tuple() of a generator has any length: rpy, rows and t are not 3-tuples)
         return cls(r, tf.translation, _block2(r), _block2(ry), rpy,  # type: ignore[arg-type]
-                   tuple(tuple(float(v) for v in row) for row in r),
+                   tuple(tuple(float(v) for v in row) for row in r),  # type: ignore[misc]
                    t, bool(np.array_equal(r, np.eye(3))),  # type: ignore[arg-type]
                    t == (0.0, 0.0, 0.0))
 

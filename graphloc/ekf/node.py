@@ -272,6 +272,8 @@ class Ukf(FilterNode):
     """robot_localization's UKF (ukf_node): the EKF's node and sensor models, the unscented
     core (ukf.py) with ``alpha``, ``kappa``, ``beta`` from the configuration."""
 
+    filter: UnscentedFilter  # (the core it makes: FilterNode's is any Filter)
+
     def __init__(self, config: Config, frames: FrameTree, keep_history: bool = True):
         ekf = config.ekf
         initial = None if ekf.initial_state is None else np.array(ekf.initial_state)

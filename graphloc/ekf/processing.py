@@ -19,11 +19,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from graphloc.diagnostics import NisStats
 from graphloc.ekf.parts import TWO_D_FIELDS, Part, subset
+
+if TYPE_CHECKING:
+    from graphloc.config import Config
+    from graphloc.ekf.fastpath import StackedParts
+    from graphloc.ekf.filter import Filter
+    from graphloc.ekf.rts import RtsHistory
 
 _MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
 
@@ -54,6 +61,14 @@ class SensorStats:
 
 class MeasurementSteps:
     """FilterNode's handling of one measurement (a part of that class: node.py)."""
+
+    # The host's (FilterNode, node.py): what this part of it uses
+    config: Config
+    filter: Filter
+    stats: dict[str, SensorStats]
+    _stack: bool
+    _stacked: StackedParts
+    _history: RtsHistory | None
 
     # -- filter_base::processMeasurement -----------------------------------------------------
     def _updates(self, parts: list[Part]) -> list[Update]:
@@ -122,6 +137,7 @@ class MeasurementSteps:
         fields are dropped, and the first part left initializes the filter."""
         f = self.filter
         clean = []
+        part: Part | None  # (subset() may leave nothing of it)
         for part in parts:
             if not math.isfinite(sum(part.values)):  # NaN or Inf somewhere: drop those fields
                 finite = np.isfinite(part.z)

@@ -105,7 +105,7 @@ class RtsHistory:
         f_full_t = f_full.T  # a view: follows the refills
         priors, fps = [], []
         for k in nodes:
-            f = self.f[k + 1]
+            f: np.ndarray = self.f[k + 1]  # type: ignore[assignment]  # (only node 0 has no F)
             if self.compact:
                 f_full.put(F_FLAT, f)
                 f, f_t = f_full, f_full_t

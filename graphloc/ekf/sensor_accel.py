@@ -12,6 +12,8 @@ graphloc's extension (not ekf_node ROS 1 behaviour): for an IMU that reports no 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,9 +23,21 @@ from graphloc.ekf.parts import Part
 from graphloc.ekf.state import AX, PITCH, ROLL, VX, N
 from graphloc.frames import apply_rows, cross, transpose_rows
 
+if TYPE_CHECKING:
+    from graphloc.ekf.sensors import CovarianceOf, PartOf
+
 
 class AccelModels:
     """SensorModels' acceleration preparation (a part of that class: sensors.py)."""
+
+    # The host's (SensorModels, sensors.py): what this part of it uses
+    base: str
+    _plans: dict[tuple, tuple[Mount, Layout, float]]
+    mount: Callable[[str, str], Mount]
+    layout: Callable[[tuple, tuple[bool, ...]], Layout]
+    _threshold: Callable[[Sensor, str], float]
+    _covariance: CovarianceOf
+    _part: PartOf
 
     def _accel(self, s: Sensor, t: float, frame: str, acc: np.ndarray, cov3: np.ndarray,
                orientation: np.ndarray | None, x: np.ndarray, out: list[Part]) -> None:

@@ -5,16 +5,36 @@ odometry instead. Fixes below the sensor's ``min_fix_status`` are skipped.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from graphloc.config import Sensor
+from graphloc.ekf.layout import Groups, Layout, Mount
 from graphloc.ekf.parts import TWO_D_FIELDS, Part
 from graphloc.ekf.state import N, X, Z
 from graphloc.measurements import Gnss
 
+if TYPE_CHECKING:
+    from graphloc.ekf.sensors import CovarianceOf, PartOf
+
 
 class GnssModel:
     """SensorModels' GNSS preparation (a part of that class: sensors.py)."""
+
+    # The host's (SensorModels, sensors.py): what this part of it uses
+    base: str
+    two_d: bool
+    _layouts: dict[tuple, Layout]
+    _groups: dict[str, Groups]
+    mount: Callable[[str, str], Mount]
+    layout: Callable[[tuple, tuple[bool, ...]], Layout]
+    _skip: Callable[[str, str], None]
+    _newer: Callable[[str, str, float], bool]
+    _threshold: Callable[[Sensor, str], float]
+    _covariance: CovarianceOf
+    _part: PartOf
 
     def _gnss(self, s: Sensor, m: Gnss, frame: str, out: list[Part]) -> None:
         if m.position is None:

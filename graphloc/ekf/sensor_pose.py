@@ -17,11 +17,13 @@ estimate, the offset's variance added to the yaw's.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from graphloc.config import Sensor
-from graphloc.ekf.layout import rotate_mask
+from graphloc.ekf.layout import Layout, Mount, rotate_mask
 from graphloc.ekf.parts import Part
 from graphloc.ekf.state import AX, ROLL, VX, N, wrap
 from graphloc.frames import (
@@ -35,9 +37,27 @@ from graphloc.frames import (
     transpose_rows,
 )
 
+if TYPE_CHECKING:
+    from graphloc.ekf.sensors import CovarianceOf, PartOf
+
 
 class PoseModels:
     """SensorModels' pose preparation (a part of that class: sensors.py)."""
+
+    # The host's (SensorModels, sensors.py): what this part of it uses
+    base: str
+    world: str
+    yaw_offsets: dict[str, tuple[float, float] | None]
+    source_yaw: dict[str, tuple[float, float]]
+    _layouts: dict[tuple, Layout]
+    _previous: dict[str, tuple]
+    _initial: dict[str, tuple]
+    mount: Callable[[str, str], Mount]
+    layout: Callable[[tuple, tuple[bool, ...]], Layout]
+    _skip: Callable[[str, str], None]
+    _threshold: Callable[[Sensor, str], float]
+    _covariance: CovarianceOf
+    _part: PartOf
 
     def _pose(self, s: Sensor, t: float, frame: str, position: np.ndarray | None,
               orientation: np.ndarray, cov: np.ndarray, mask6: tuple[bool, ...], imu: bool,
@@ -71,7 +91,7 @@ class PoseModels:
         if imu:
             # Subtract the mount's angles, then turn the angle vector by the mount's yaw.
             r, p, y = quat_rpy(orientation)
-            ro, po, yo = mount.rpy  # type: ignore[union-attr]
+            ro, po, yo = mount.rpy  # type: ignore[union-attr]  # (an IMU's mount is set)
             a = (wrap(r - ro), wrap(p - po), wrap(y - yo))
             cy, sy = math.cos(yo), math.sin(yo)
             if s.name in self.yaw_offsets:
@@ -107,8 +127,8 @@ class PoseModels:
             z15 = [0.0] * N
             z15[VX:AX] = [v / dt for v in (*dp, *dr)]
             both = cov + c0 if cov_rot is None else cov_rot.dot(cov + c0).dot(cov_rot.T)
-            r = self._covariance(lay, VX + start, both * dt, cache=False)
-            out.append(self._part(s, t, "pose", lay, z15, r, self._threshold(s, "pose")))
+            rm = self._covariance(lay, VX + start, both * dt, cache=False)
+            out.append(self._part(s, t, "pose", lay, z15, rm, self._threshold(s, "pose")))
             return
 
         if relative:
@@ -116,7 +136,7 @@ class PoseModels:
             r0t = transpose_rows(r0)
             pos = apply_rows(r0t, (pos[0] - p0[0], pos[1] - p0[1], pos[2] - p0[2]))
             rot = mul_rows(r0t, rot)
-        if not imu:
+        if not imu:  # (mount is None only for a differential pose, which has returned)
             pos = tuple(a + b for a, b in zip(apply_rows(mount.rows, pos),  # type: ignore[union-attr]
                                               mount.t, strict=True))  # type: ignore[union-attr]
             rot = mul_rows(mount.rows, rot)  # type: ignore[union-attr]

@@ -9,19 +9,36 @@ bicycle model at the rear axle (graphloc.kinematics), which robot_localization l
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from graphloc import kinematics
-from graphloc.config import Sensor
+from graphloc.config import Config, Sensor
 from graphloc.ekf.layout import Layout, Mount, rotate_mask
 from graphloc.ekf.parts import Part
 from graphloc.ekf.state import AX, VX, VYAW, N
 from graphloc.frames import apply_rows, cross
 from graphloc.measurements import Ackermann
 
+if TYPE_CHECKING:
+    from graphloc.ekf.sensors import CovarianceOf, PartOf
+
 
 class TwistModels:
     """SensorModels' twist preparation (a part of that class: sensors.py)."""
+
+    # The host's (SensorModels, sensors.py): what this part of it uses
+    config: Config
+    base: str
+    _layouts: dict[tuple, Layout]
+    _plans: dict[tuple, tuple[Mount, Layout, float]]
+    mount: Callable[[str, str], Mount]
+    layout: Callable[[tuple, tuple[bool, ...]], Layout]
+    _threshold: Callable[[Sensor, str], float]
+    _covariance: CovarianceOf
+    _part: PartOf
 
     def _twist(self, s: Sensor, t: float, frame: str, lin: tuple[float, ...],
                ang: tuple[float, ...], cov6: np.ndarray, mask6: tuple[bool, ...], group: str,

@@ -24,6 +24,8 @@ two_d_mode: every part also carries z roll pitch vz vroll vpitch az = 0, varianc
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 from graphloc.config import Config, Sensor
@@ -53,6 +55,21 @@ _GROUP_THRESHOLD = {
     "angular_velocity": "angular_velocity_rejection_threshold",
     "linear_acceleration": "linear_acceleration_rejection_threshold",
 }
+
+
+class CovarianceOf(Protocol):
+    """The signature of SensorModels._covariance, for the classes it is made of."""
+
+    def __call__(self, lay: Layout, start: int, cov: np.ndarray,
+                 rot: np.ndarray | None = None, cache: bool = True) -> np.ndarray: ...
+
+
+class PartOf(Protocol):
+    """The signature of SensorModels._part, for the classes it is made of."""
+
+    def __call__(self, s: Sensor, t: float, group: str, lay: Layout,
+                 z15: np.ndarray | list[float], r: np.ndarray, threshold: float,
+                 lever: tuple[np.ndarray, np.ndarray] | None = None) -> Part: ...
 
 
 class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
@@ -158,7 +175,8 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         if self.two_d:
             for f in TWO_D_FIELDS:
                 z15[f] = 0.0
-        return lay.pick(z15 if type(z15) is list else z15.tolist())
+        # (mypy cannot narrow by ``type(z15) is list``: the else branch holds the array)
+        return lay.pick(z15 if type(z15) is list else z15.tolist())  # type: ignore[union-attr]
 
     def _part(self, s: Sensor, t: float, group: str, lay: Layout,
               z15: np.ndarray | list[float], r: np.ndarray, threshold: float,

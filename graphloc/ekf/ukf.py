@@ -242,10 +242,11 @@ class UnscentedFilter(Filter):
             # The antenna rows measure p + R(rpy) arm: extra columns of the points, one per
             # such row, transformed with the state's.
             arm, rows = lever
-            tip = pts[:, :3] + rotated(pts, arm)
+            # (pts is not None: _spread forms the points when there is a lever arm)
+            tip = pts[:, :3] + rotated(pts, arm)  # type: ignore[index, operator, arg-type]
             cols = idx.copy()
             cols[rows] = N + np.arange(len(rows))
-            mean, cov = moments(np.concatenate((pts, tip[:, idx[rows]]), axis=1),
+            mean, cov = moments(np.concatenate((pts, tip[:, idx[rows]]), axis=1),  # type: ignore[arg-type]
                                 self.weights)
         pxz = cov[:N].take(cols, 1)  # P_xz
         pzz = pxz.take(cols, 0) if lever is None else cov.take(cols, 0).take(cols, 1)  # P_zz
