@@ -2,8 +2,8 @@
 
 Each model samples the ground truth (``vehicle.Truth``) at its rate, as its spec
 (``sim.specs``) says, and returns plain numpy arrays; ``sim.run`` turns them into messages.
-Noise comes from a numpy Generator, so the same seed gives the same readings. Times in the specs (dropout windows, multipath) are
-seconds from the start of the simulation.
+Noise comes from a numpy Generator, so the same seed gives the same readings. Times in the
+specs (dropout windows, multipath) are seconds from the start of the simulation.
 
 - GNSS: antenna position (lever arm included) + white noise + a first-order Gauss-Markov
   bias (the slowly wandering error of a code receiver) + multipath jumps, in local ENU, then
