@@ -15,6 +15,7 @@ whole history (notes: 138 s vs 17 s on KITTI).
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -66,6 +67,9 @@ class Backend:
     name = "base"
     has_marginals = True
     marginalizes = False  # fixed-lag: states leave the solver, each final as it leaves
+    # The GTSAM solver each subclass makes (ISAM2 or a fixed-lag smoother; Batch has none of
+    # its own). Declared only, for the shared readers below.
+    solver: Any
 
     def __init__(self, cfg: GraphConfig):
         self.cfg = cfg

@@ -67,6 +67,7 @@ class Solver:
     def _read(self, update: Update) -> None:
         """Read back only the newest keyframe (never every value: that grows with history)."""
         kf = update.keyframe if update.keyframe is not None else self.history.latest
+        assert kf is not None  # an update without a keyframe comes after the first one
         i = kf.index
         kf.pose = self.backend.pose(X(i))
         if self.with_imu:
@@ -127,9 +128,9 @@ class Solver:
             return [f for f in update.new_factors
                     if f.kind in MOTION or f.kind is Kind.PRIOR or f.kind in GNSS_STATES]
         # A prior from the prediction (and on any bias the update made).
-        kf = update.keyframe or self.history.latest
         out = [f for f in update.new_factors if f.kind in GNSS_STATES]
-        if update.keyframe is not None:
+        kf = update.keyframe
+        if kf is not None:
             out += [NewFactor(Kind.PRIOR, f, kf.index) for f in self._priors(kf, loose=True)]
         return out
 
@@ -137,7 +138,9 @@ class Solver:
         """Nothing worked: keep the prediction as the estimate and start over from it."""
         self.backend = self.backend.restart()
         kf = update.keyframe or self.history.latest
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        assert kf is not None  # as in _read
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        stamps: dict[int, float] = {}
         for f in self._priors(kf, loose=False):
             graph.add(f)
         kf.insert_into(values, stamps, self.with_imu)
@@ -152,12 +155,13 @@ class Solver:
     def _priors(self, kf: Keyframe, loose: bool) -> list[gtsam.NonlinearFactor]:
         """Priors on a keyframe from its last good marginals (or loose defaults)."""
         scale = 10.0 if loose else 1.0
-        cx = kf.covariances.get("x", np.diag([1e-2] * 3 + [1.0] * 3)) * scale
-        out = [gtsam.PriorFactorPose3(X(kf.index), kf.pose, F.gaussian(cx))]
+        cx = _marginal(kf, "x", np.diag([1e-2] * 3 + [1.0] * 3)) * scale
+        out: list[gtsam.NonlinearFactor] = [
+            gtsam.PriorFactorPose3(X(kf.index), kf.pose, F.gaussian(cx))]
         if self.with_imu:
-            cv = kf.covariances.get("v", np.eye(3) * 0.25) * scale
-            cb = kf.covariances.get("b", np.diag([self.cfg.init_accel_bias_sigma**2] * 3
-                                                 + [self.cfg.init_gyro_bias_sigma**2] * 3))
+            cv = _marginal(kf, "v", np.eye(3) * 0.25) * scale
+            cb = _marginal(kf, "b", np.diag([self.cfg.init_accel_bias_sigma**2] * 3
+                                            + [self.cfg.init_gyro_bias_sigma**2] * 3))
             out.append(gtsam.PriorFactorVector(V(kf.index), kf.velocity, F.gaussian(cv)))
             out.append(gtsam.PriorFactorConstantBias(B(kf.index), kf.bias, F.gaussian(cb)))
         for j, a in kf.alignment.items():
@@ -193,6 +197,14 @@ class Solver:
                     continue
                 graph.add(f.factor)
         return graph, values, stamps
+
+
+def _marginal(kf: Keyframe, kind: str, default: np.ndarray) -> np.ndarray:
+    """``kf``'s last marginal of X, V or B (``kind``), else ``default``. Those are only
+    read from a backend that has marginals: never None (unlike a receiver's)."""
+    cov = kf.covariances.get(kind, default)
+    assert cov is not None
+    return cov
 
 
 def _graph(factors: list[NewFactor]) -> gtsam.NonlinearFactorGraph:

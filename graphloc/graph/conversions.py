@@ -75,7 +75,8 @@ def make_state(
     r = rot.matrix()
     # C++: ~10x cheaper than frames.matrix_to_quat at IMU rate. coeffs() is Eigen's
     # (x, y, z, w) in one call, a read-only view of the quaternion: the State gets a copy.
-    q = rot.toQuaternion().coeffs()
+    # (The stub's Quaternion resolves to Rot3.Quaternion, the constructor, inside Rot3.)
+    q = rot.toQuaternion().coeffs()  # type: ignore[attr-defined]
     orientation = -q if q[3] < 0 else q.copy()
     twist_cov = None
     if velocity_cov_world is not None:

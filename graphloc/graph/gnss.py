@@ -108,6 +108,7 @@ class GnssReceivers:
         if j in kf.gnss_bias:
             return key
         model, cov = self.gnss_error[j], self.bias_cov[j]
+        assert model is not None  # fix_factor comes here only for a receiver with a bias
         last = self._held_bias(j, kf.t)
         # Chained to the last bias while the solver holds it, else the stationary prior
         # stands in, as the chain over a long outage would nearly be.
@@ -145,6 +146,7 @@ class GnssReceivers:
         last = self._held_bias(j, kf.t)
         if last is None:
             return np.zeros(3), cov, np.zeros((3, 3))
+        assert model is not None  # bias_cov[j] is set only for a receiver with a bias model
         phi = model.phi(t - last.t)
         joint = self._backend().joint_covariance([X(kf.index), G(j, last.index)])
         if joint is None:

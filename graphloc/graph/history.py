@@ -28,7 +28,7 @@ class History:
         self.window: deque[Keyframe] = deque()
         self.latest: Keyframe | None = None  # the newest accepted keyframe
         self.smoothed = SmoothedHistory()  # fixed-lag: each state as it left the window
-        self._leaving_covariances: dict[int, np.ndarray] = {}  # fixed-lag, computed ahead
+        self._leaving_covariances: dict[int, np.ndarray | None] = {}  # fixed-lag, ahead
 
     def add(self, kf: Keyframe) -> None:
         """A new keyframe joins the history and the window; the ones older than the lag
@@ -61,6 +61,7 @@ class History:
         if index in self.smoothed or index >= len(self.keyframes):
             return
         kf = self.keyframes[index]
+        assert kf is not None  # a retired (None) slot's state is in self.smoothed already
         try:
             pose = backend.pose(X(index))
             vel = backend.velocity(V(index)) if with_imu else kf.velocity

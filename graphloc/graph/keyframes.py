@@ -95,8 +95,8 @@ class Motion:
             self.imu.integrate_to(t)
         for integ in self.twists.values():
             integ.integrate_to(t)
-        for integ in self.ackermanns.values():
-            integ.integrate_to(t)
+        for ack in self.ackermanns.values():
+            ack.integrate_to(t)
 
     def start_from(self, kf: Keyframe) -> None:
         """``kf`` is the newest keyframe: predictions start from it."""
@@ -109,17 +109,17 @@ class Motion:
             self.imu.reset(bias)
         for integ in self.twists.values():
             integ.reset()
-        for integ in self.ackermanns.values():
-            integ.reset()
+        for ack in self.ackermanns.values():
+            ack.reset()
 
     def reversing(self) -> bool:
         """Does the held odometry say the vehicle backs up (its track points behind it)?"""
         for integ in self.twists.values():
             if integ.xi is not None:
                 return bool(integ.xi[3] < 0.0)
-        for integ in self.ackermanns.values():
-            if integ.sample is not None:
-                return bool(integ.sample[0] < 0.0)
+        for ack in self.ackermanns.values():
+            if ack.sample is not None:
+                return bool(ack.sample[0] < 0.0)
         return False
 
     # ------------------------------------------------------------------ prediction
@@ -127,6 +127,7 @@ class Motion:
     def predict(self, kf: Keyframe) -> tuple[gtsam.Pose3, np.ndarray]:
         """The pose and world velocity at the time integrated to, from keyframe ``kf``."""
         if self.imu is not None and self.imu.dt > 0:
+            assert self._nav is not None  # start_from() ran at the first keyframe
             nav = self.imu.current.predict(self._nav, kf.bias)
             return nav.pose(), np.asarray(nav.velocity())
         inc, dur = self._odometry_increment()
@@ -139,10 +140,10 @@ class Motion:
         for integ in self.twists.values():
             if integ.duration > 0:
                 return integ.increment, integ.duration
-        for integ in self.ackermanns.values():
-            if integ.duration > 0:
-                pose, _ = integ.increment(0.0, 0.0)
-                return pose, integ.duration
+        for ack in self.ackermanns.values():
+            if ack.duration > 0:
+                pose, _ = ack.increment(0.0, 0.0)
+                return pose, ack.duration
         return None, 0.0
 
     def omega(self) -> np.ndarray:
@@ -151,9 +152,9 @@ class Motion:
         for integ in self.twists.values():
             if integ.xi is not None:
                 return integ.xi[:3]
-        for integ in self.ackermanns.values():
-            if integ.sample is not None:
-                return np.array([0, 0, kinematics.yaw_rate(integ.sample[0], integ.sample[1],
+        for ack in self.ackermanns.values():
+            if ack.sample is not None:
+                return np.array([0, 0, kinematics.yaw_rate(ack.sample[0], ack.sample[1],
                                                 self.config.vehicle.wheelbase)])
         return np.zeros(3)
 
@@ -184,11 +185,11 @@ class Motion:
                 update.add(Kind.ODOMETRY, F.between_factor(
                     X(prev.index), X(i), integ.increment, integ.cov + np.eye(6) * 1e-9), i)
                 motion = True
-        for sensor_name, integ in self.ackermanns.items():
-            if integ.duration > 0:
+        for sensor_name, ack in self.ackermanns.items():
+            if ack.duration > 0:
                 s = self.sensors[sensor_name]
-                inc, cov = integ.increment(s.lateral_stddev**2,
-                                           self.cfg.ackermann_out_of_plane_sigma)
+                inc, cov = ack.increment(s.lateral_stddev**2,
+                                         self.cfg.ackermann_out_of_plane_sigma)
                 update.add(Kind.ACKERMANN, F.between_factor(X(prev.index), X(i), inc, cov), i)
                 motion = True
         if not motion:

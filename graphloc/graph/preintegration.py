@@ -155,7 +155,7 @@ class ImuPreintegrator:
             np.asarray(lever_arm, float)
         self.max_hold = max_hold
         self.period = period
-        self.t = None  # time integrated up to
+        self.t: float | None = None  # time integrated up to
         self.t_sample: float | None = None
         self.acc: np.ndarray | None = None
         self.gyro: np.ndarray | None = None  # base_link
@@ -180,6 +180,7 @@ class ImuPreintegrator:
     def integrate_to(self, t: float) -> None:
         if self.acc is None or self.t is None or t <= self.t:
             return
+        assert self.gyro is not None and self.t_sample is not None  # held with acc
         end = min(t, self.t_sample + self.max_hold)
         if end > self.t:
             if self.held:  # an interval that was held once stays held to its keyframe
@@ -198,6 +199,7 @@ class ImuPreintegrator:
 
     def _hold(self, duration: float) -> None:
         """The held sample into the outage's preintegration, in steps of one period."""
+        assert self.acc is not None and self.gyro is not None  # integrate_to's held sample
         n = max(1, math.ceil(duration / self.period - 1e-9))
         for _ in range(n):
             self.outage.integrateMeasurement(self.acc, self.gyro, duration / n)
@@ -207,6 +209,7 @@ class ImuPreintegrator:
         if there is one."""
         if self.acc is None or self.t is None:
             return None
+        assert self.t_sample is not None  # held with acc
         silent = self.t_sample + self.max_hold
         return silent if self.t < silent < t else None
 
@@ -251,7 +254,7 @@ class TwistIntegrator:
     pending and integrated in one step when it ends (a new sample, a keyframe).
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.t: float | None = None
         self.xi: np.ndarray | None = None  # (wx, wy, wz, vx, vy, vz)
         self.xi_cov: np.ndarray | None = None
@@ -267,12 +270,14 @@ class TwistIntegrator:
     def increment(self) -> gtsam.Pose3:
         if self._pending == 0.0:
             return self._increment
+        assert self.xi is not None  # only a held twist makes time pending
         return self._increment.compose(gtsam.Pose3.Expmap(self.xi * self._pending))
 
     @property
     def cov(self) -> np.ndarray:
         if self._pending == 0.0:
             return self._cov
+        assert self.xi is not None and self.xi_cov is not None  # as in increment
         step = gtsam.Pose3.Expmap(self.xi * self._pending)
         return _small_adjoint_propagation(step, self._cov, self.xi_cov * self._pending**2)
 

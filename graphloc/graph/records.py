@@ -70,7 +70,9 @@ class Keyframe:
     # receivers with an antenna P(j, i) here, at keyframes with that receiver's fixes
     gnss_bias: dict[int, np.ndarray] = field(default_factory=dict)
     antenna: set[int] = field(default_factory=set)
-    covariances: dict[str, np.ndarray] = field(default_factory=dict)  # GTSAM order, per key kind
+    # GTSAM order, per key kind; None: a receiver's or an alignment's marginal not computed
+    # (``covariances`` off), stored so that it counts as read
+    covariances: dict[str, np.ndarray | None] = field(default_factory=dict)
     factors: list[NewFactor] = field(default_factory=list)
     state: State | None = None  # the online estimate, as returned
 

@@ -24,7 +24,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from graphloc.config import Config, Sensor
+from graphloc.config import Config, ImuNoise, Sensor
 from graphloc.frames import FrameTree
 from graphloc.graph import factors as F
 from graphloc.graph.alignments import Alignments
@@ -61,7 +61,7 @@ class GraphSmoother:
                                ("imu", "pose", "odometry") and fuses_any(s, ("yaw",))), None)
         self.counts: dict[str, Counter] = {}
         self.factor_counts: Counter = Counter()
-        self.imu_noise = None  # the ImuNoise the preintegration uses, once known
+        self.imu_noise: ImuNoise | None = None  # what the preintegration uses, once known
         self._z0 = 0.0
         self._finished: Trajectory | None = None
         self.inputs = Inputs(config, frames, self._count)
@@ -83,6 +83,14 @@ class GraphSmoother:
     def kf(self) -> Keyframe | None:
         """The newest keyframe."""
         return self.history.latest
+
+    @property
+    def _last_kf(self) -> Keyframe:
+        """The newest keyframe, past start-up: every step but process()'s first check and
+        start-up's buffering runs after the first keyframe was made."""
+        kf = self.history.latest
+        assert kf is not None
+        return kf
 
     @property
     def latencies(self) -> list[float]:
@@ -222,7 +230,7 @@ class GraphSmoother:
         self._z0 = start.z0
         self.solver.commit(start.update)
         self._count(sensor.name, "start-up")
-        return self.kf.state
+        return self._last_kf.state
 
     def _imu(self, m: Imu, sensor: Sensor) -> State | None:
         o = self.inputs.orientation(m, sensor)
@@ -231,7 +239,8 @@ class GraphSmoother:
         imu = self.motion.imu
         if sensor is self.startup.imu_sensor and m.linear_acceleration is not None \
                 and m.angular_velocity is not None:
-            if imu.returns(m.t) and m.t > self.kf.t:
+            assert imu is not None  # made at start-up for the IMU sensor
+            if imu.returns(m.t) and m.t > self._last_kf.t:
                 # Back after an outage: the first factor starts at this sample.
                 self._keyframe(m.t, [])
             self._advance(m.t)
@@ -289,7 +298,7 @@ class GraphSmoother:
         if fix is None:
             return None
         j = self.gnss.receiver(sensor, fix.status)
-        if not self.gnss.gate(fix, sensor, j, self.kf, self._advanced_pose):
+        if not self.gnss.gate(fix, sensor, j, self._last_kf, self._advanced_pose):
             self._count(sensor.name, "rejected by gate")
             return self._predicted(m.t)
         self._count(sensor.name, "fused")
@@ -318,19 +327,23 @@ class GraphSmoother:
             # rotation's 3x3 covariance (the old lambdas shared one late-bound ``c``). A bug,
             # kept so that this refactor changes no result; fix it on its own.
             c = parts.rotation_cov if parts.rotation is not None else parts.position_cov
+            assert c is not None  # PoseParts gives each fused part its covariance
             out.append(lambda kf, shift, _update: (Kind.POSE, F.translation_prior(
                 X(kf.index), p - shift, c, pmask)))
         if parts.rotation is not None:
             r, c_r, rmask = parts.rotation, parts.rotation_cov, parts.rotation_mask
+            assert c_r is not None  # as c
+            # (imu.t is a float from start-up on: the ignore is for its None before that.)
             out.append(lambda kf, shift, _update: (Kind.ORIENTATION, F.rotation_prior(
                 X(kf.index), r, c_r, rmask, self._predict(
-                    self.motion.imu.t if self.motion.imu else self.kf.t)[0].rotation())))
+                    self.motion.imu.t  # type: ignore[arg-type]
+                    if self.motion.imu else self._last_kf.t)[0].rotation())))
         return out
 
     # ------------------------------------------------------------------ keyframes
 
     def _keyframe_or_prediction(self, t: float) -> State:
-        if self.policy.due(t, self.kf):
+        if self.policy.due(t, self._last_kf):
             return self._keyframe(t, [])
         return self._predicted(t)
 
@@ -339,10 +352,10 @@ class GraphSmoother:
         """An absolute measurement: a keyframe at its stamp, or attached to the last one.
         ``arm``: the lever arm of the point it measures (a GNSS antenna), if any."""
         self._advance(t)
-        if self.policy.at_absolute(t, self.kf):
+        if self.policy.at_absolute(t, self._last_kf):
             return self._keyframe(t, builders)
         # Attach to the last keyframe, moved back by the motion since it (position only).
-        kf = self.kf
+        kf = self._last_kf
         pred = self._predict(t)[0]
         shift = pred.translation() - kf.pose.translation()
         if arm is not None:
@@ -358,31 +371,33 @@ class GraphSmoother:
         imu = self.motion.imu
         if imu is not None:
             silent = imu.falls_silent(t)
-            if self.policy.where_silent(silent, self.kf):
+            if self.policy.where_silent(silent, self._last_kf):
                 # The IMU fell silent: its measured samples end at this keyframe.
+                assert silent is not None  # (where_silent is False without one)
                 self._keyframe(silent, [])
         self.motion.integrate_to(t)
 
     def _advanced_pose(self, t: float) -> tuple[gtsam.Pose3, Keyframe]:
         """Advanced to ``t``: the predicted pose, and the keyframe it is predicted from."""
         self._advance(t)
-        return self._predict(t)[0], self.kf
+        return self._predict(t)[0], self._last_kf
 
     def _predict(self, t: float) -> tuple[gtsam.Pose3, np.ndarray]:
         """The pose and world velocity at the time integrated to, from the last keyframe."""
-        return self.motion.predict(self.kf)
+        return self.motion.predict(self._last_kf)
 
     def _predicted(self, t: float) -> State:
         """IMU-rate (or odometry-rate) prediction; covariance: the last keyframe's."""
         pose, vel = self._predict(t)
-        return make_state(t, pose, vel, self.motion.omega(), self.kf.state.pose_covariance
-                          if self.kf.state is not None else None)
+        kf = self._last_kf
+        return make_state(t, pose, vel, self.motion.omega(), kf.state.pose_covariance
+                          if kf.state is not None else None)
 
     def _keyframe(self, t: float, builders: list[Build]) -> State:
         """The core step: a new keyframe at ``t``, predicted from the last one, with the
         factors of the motion since, the orientations held, and the measurement's."""
         self._advance(t)
-        prev = self.kf
+        prev = self._last_kf
         pose, vel = self._predict(t)
         kf = Keyframe(prev.index + 1, t, pose, vel, prev.bias, self.motion.omega())
         update = Update(t, kf)
@@ -397,8 +412,11 @@ class GraphSmoother:
         for build in builders:
             update.add(*build(kf, np.zeros(3), update), kf.index)
         self.solver.commit(update)
-        self.motion.reset(self.kf.bias)
-        return self.kf.state
+        # The keyframe read back is the newest now, and _accept() gave it its state.
+        self.motion.reset(self._last_kf.bias)
+        state = self._last_kf.state
+        assert state is not None
+        return state
 
     def _accept(self, update: Update, kf: Keyframe) -> None:
         """The solver read ``kf`` back: its update's factors are counted and kept with their
@@ -407,6 +425,7 @@ class GraphSmoother:
             self.factor_counts[f.kind.value] += 1
             if f.keyframe is not None:
                 owner = kf if f.keyframe == kf.index else self.history.keyframes[f.keyframe]
+                assert owner is not None  # the update's own keyframe: never a retired slot
                 owner.factors.append(f)
         self.gnss.accept(kf)
         if update.keyframe is not None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from graphloc.alignment import track_heading, wrap
+from graphloc.alignment import Track, track_heading, wrap
 from graphloc.config import Config, ImuNoise, Sensor
 from graphloc.graph import factors as F
 from graphloc.graph.factors import B, V, X
@@ -63,7 +63,7 @@ class Initializer:
         self.inputs = inputs
         self.motion = motion
         self.gnss = gnss
-        self.track = None  # the GNSS track heading the start-up used (alignment.Track)
+        self.track: Track | None = None  # the GNSS track heading the start-up used
         self._gravity: deque[tuple[float, np.ndarray]] = deque()
         # The last IMU samples (base_link rates, accelerations): their scatter.
         self._samples: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=300)
@@ -111,6 +111,7 @@ class Initializer:
             rot_from_sensor = orient
             if name in self.aligned:  # a heading source with a known offset to ENU
                 src = self.sensors[name]
+                assert src.yaw_offset is not None  # known: an aligned source's offset is given
                 rot = gtsam.Rot3.Rz(src.yaw_offset).compose(orient.rotation)
                 cov = orient.cov.copy()
                 cov[2, 2] += src.yaw_offset_sigma**2
@@ -162,12 +163,14 @@ class Initializer:
         first_fix = None
         if self.gnss_configured:
             _, antenna, fix_cov = self._fixes[-1]
-            position = antenna - rot.matrix() @ self._arm
+            arm, receiver = self._arm, self._receiver
+            assert arm is not None and receiver is not None  # held with the fixes (hold_fix)
+            position = antenna - rot.matrix() @ arm
             # The fix itself goes in as a GNSS factor (with its lever arm, so a yaw error at
             # start-up is not frozen into the position); the prior only keeps it bounded.
-            sensor, status = self._receiver
-            first_fix = (sensor, self.gnss.receiver(sensor, status), antenna, fix_cov)
-            pos_cov = fix_cov + np.eye(3) * (1.0 + float(np.dot(self._arm, self._arm)))
+            sensor, status = receiver
+            first_fix = (sensor, self.gnss.receiver(sensor, status), antenna, fix_cov, arm)
+            pos_cov = fix_cov + np.eye(3) * (1.0 + float(np.dot(arm, arm)))
         else:
             position, pos_cov = np.zeros(3), np.eye(3) * cfg.init_position_sigma**2
         if self.config.two_d_mode:  # z = 0, as robot_localization's two_d_mode
@@ -187,9 +190,8 @@ class Initializer:
         update.new_values.insert(X(0), pose)
         update.add(Kind.PRIOR, gtsam.PriorFactorPose3(X(0), pose, F.gaussian(cov)), 0)
         if first_fix is not None:
-            sensor, j, antenna, fix_cov = first_fix
-            update.add(*self.gnss.fix_factor(sensor, j, kf, antenna, fix_cov, self._arm,
-                                             update), 0)
+            sensor, j, antenna, fix_cov, arm = first_fix
+            update.add(*self.gnss.fix_factor(sensor, j, kf, antenna, fix_cov, arm, update), 0)
         imu, imu_noise = None, None
         if self.imu_sensor is not None:
             imu, imu_noise, velocity = self._imu(t, rot, velocity)
@@ -203,18 +205,26 @@ class Initializer:
             update.add(Kind.PRIOR, gtsam.PriorFactorConstantBias(
                 B(0), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)),
                 0)
-        for integ in (*self.motion.twists.values(), *self.motion.ackermanns.values()):
-            integ.t = t
-            integ.reset()
+        for twist in self.motion.twists.values():
+            twist.t = t
+            twist.reset()
+        for ack in self.motion.ackermanns.values():
+            ack.t = t
+            ack.reset()
         return Start(update, imu, imu_noise, z0)
 
     def _imu(self, t: float, rot: gtsam.Rot3, velocity: np.ndarray
              ) -> tuple[ImuPreintegrator, ImuNoise | None, np.ndarray]:
         """The IMU preintegrator from the held samples (its rate, noise, the last sample),
         and the start-up velocity (the held odometry's, if nothing else gave one)."""
-        last = self._last_imu
-        noise, measured = self.imu_sensor.imu_noise, None
-        if "imu_noise" not in self.imu_sensor.model_fields_set and self._imu_dts:
+        sensor, last = self.imu_sensor, self._last_imu
+        # Called with an IMU configured, once start() has its samples (hold_imu keeps only
+        # those with both an acceleration and a rate).
+        assert sensor is not None and last is not None
+        acc, gyro = last.linear_acceleration, last.angular_velocity
+        assert acc is not None and gyro is not None
+        noise, measured = sensor.imu_noise, None
+        if "imu_noise" not in sensor.model_fields_set and self._imu_dts:
             # The configuration says nothing: the message's per-sample variances.
             rate = 1.0 / statistics.median(self._imu_dts)
             scatter = imu_scatter(np.array([w for w, _ in self._samples]),
@@ -224,19 +234,19 @@ class Initializer:
                                         self.cfg.message_imu_noise_scale, scatter,
                                         self.cfg.measured_imu_noise_scale)
             measured = noise
-        tf = self.inputs.sensor_transform(self.imu_sensor, last.frame_id)
+        tf = self.inputs.sensor_transform(sensor, last.frame_id)
         lat = self.cfg.earth_rotation_latitude
         if lat is None and self.config.datum is not None:
             lat = self.config.datum.latitude
         # Samples are moved into base_link by the preintegrator (lever arm with the
         # angular-acceleration term), so GTSAM sees a body-frame IMU.
-        params = imu_params(noise, self.imu_sensor.gravity, None, lat)
-        held = outage_params(noise, self.imu_sensor.gravity, lat,
+        params = imu_params(noise, sensor.gravity, None, lat)
+        held = outage_params(noise, sensor.gravity, lat,
                              self.cfg.imu_outage_accel_sigma, self.cfg.imu_outage_gyro_sigma)
         dt = statistics.median(self._imu_dts) if self._imu_dts else 0.01
         imu = ImuPreintegrator(params, held, tf.rotation, tf.translation,
                                max(self.cfg.imu_max_hold_samples * dt, 1e-3), dt)
-        imu.hold(last.t, last.linear_acceleration, last.angular_velocity)
+        imu.hold(last.t, acc, gyro)
         imu.t = t
         imu.reset(gtsam.imuBias.ConstantBias())
         if not np.any(velocity) and self.motion.twists:
