@@ -323,10 +323,9 @@ class GraphSmoother:
         out: list[Build] = []
         if parts.position is not None:
             p, pmask = parts.position, parts.position_mask
-            # As before the split, when both are fused the translation prior takes the
-            # rotation's 3x3 covariance (the old lambdas shared one late-bound ``c``). A bug,
-            # kept so that this refactor changes no result; fix it on its own.
-            c = parts.rotation_cov if parts.rotation is not None else parts.position_cov
+            # Its own block: before the split, the translation prior took the rotation's
+            # when both were fused (two lambdas shared one late-bound ``c``).
+            c = parts.position_cov
             assert c is not None  # PoseParts gives each fused part its covariance
             out.append(lambda kf, shift, _update: (Kind.POSE, F.translation_prior(
                 X(kf.index), p - shift, c, pmask)))

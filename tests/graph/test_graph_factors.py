@@ -316,3 +316,27 @@ def test_few_measured_samples_before_an_outage_are_held_too():
     pre.integrate_to(2.0)
     assert pre.current is pre.outage and pre.dt == pytest.approx(2.0)
     assert gtsam.Rot3.Logmap(pre.outage.deltaRij())[2] == pytest.approx(1.0)
+
+
+def test_pose_priors_take_their_own_covariance_blocks():
+    # A pose source fusing position and rotation: the translation prior takes the message's
+    # position block and the rotation prior its rotation block (once, the translation prior
+    # took the rotation's: two builders shared one late-bound variable).
+    from graphloc.config import Config, Sensor
+    from graphloc.frames import FrameTree
+    from graphloc.graph import GraphSmoother
+    from graphloc.graph.inputs import PoseParts
+    from graphloc.graph.records import Keyframe, Kind
+
+    config = Config(sensors=(Sensor(name="mocap", kind="pose", topic="/p",
+                                    fuse=["x", "y", "z", "roll", "pitch", "yaw"]),))
+    smoother = GraphSmoother(config, FrameTree(()), "isam2")
+    c_p = np.diag([0.01, 0.02, 0.03])
+    c_r = np.diag([0.4, 0.5, 0.6])
+    parts = PoseParts(np.array([1.0, 2.0, 3.0]), c_p, (True, True, True),
+                      gtsam.Rot3(), c_r, (True, True, True))
+    builders = smoother._pose_builders(parts)
+    kf = Keyframe(0, 0.0, gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias(), np.zeros(3))
+    kind, factor = builders[0](kf, np.zeros(3), None)
+    assert kind is Kind.POSE
+    np.testing.assert_allclose(factor.noiseModel().covariance(), c_p, rtol=1e-9)
