@@ -27,12 +27,13 @@ demo: $(BIN)/graphloc
 
 # PYTEST_ARGS: a part of the suite, e.g. `make test PYTEST_ARGS=tests/ros`. The whole suite
 # runs in two passes: all but the live nodes spread over two cores (pytest-xdist, a module to
-# a worker, so a module's shared runs are made once), then the live nodes alone, whose
-# latency and replay figures a loaded machine would move.
+# a worker, so a module's shared runs are made once), then the live nodes with nothing else
+# running (their latency and replay figures are the machine's): the ROS 1 and the ROS 2 node
+# side by side, a core each.
 test: $(BIN)/graphloc ros1
 ifeq ($(strip $(PYTEST_ARGS)),)
 	$(BIN)/python -m pytest -q -n 2 --dist loadscope --ignore=tests/ros --ignore=tests/ros2
-	$(BIN)/python -m pytest -q tests/ros tests/ros2
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile tests/ros tests/ros2
 else
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
 endif
