@@ -42,7 +42,7 @@ from graphloc.evaluation.reference import (
 from graphloc.evaluation.result import ComparisonResult
 from graphloc.measurements import Gnss, Measurement
 from graphloc.pipeline import RunResult, run_estimator
-from graphloc.sources import KITTI, Stream, open_stream, parse_drop
+from graphloc.sources import KITTI, Stream, open_stream
 
 CONFIG_USED = "config.used.yaml"  # written beside every run's outputs
 
@@ -101,16 +101,15 @@ class Experiment:
     def open_stream(self) -> Stream:
         return open_stream(self.log, self.config, drops=self.drops)
 
-    def save_config(self, out_dir: str | Path) -> Path:
+    def save_config(self, out_dir: str | Path, drops: Sequence[Drop]) -> Path:
         """The configuration as used, beside the outputs: ``config.used.yaml``, graphloc's
-        own form (a robot_localization file read, overrides and ``--drop`` applied), which
-        ``--config`` takes back to repeat the run."""
+        own form (a robot_localization file read, overrides applied), with ``drops``, the
+        stream's (the configuration's and ``--drop``'s, checked), which ``--config`` takes
+        back to repeat the run."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        drops = tuple(self.config.stream.drops) + tuple(
-            d if isinstance(d, Drop) else parse_drop(d) for d in self.drops)
         used = self.config.model_copy(
-            update={"stream": self.config.stream.model_copy(update={"drops": drops})})
+            update={"stream": self.config.stream.model_copy(update={"drops": tuple(drops)})})
         doc = used.model_dump(mode="json", exclude_defaults=True, exclude={"source"})
         path = out / CONFIG_USED
         path.write_text(
@@ -151,7 +150,7 @@ class Experiment:
             reference, why = default_reference(self.log, stream.withheld, measurements)
         ref = load_reference(reference, self.log, stream.withheld, measurements)
         if out_dir is not None:  # (a reference that cannot be had has failed first)
-            self.save_config(out_dir)
+            self.save_config(out_dir, stream.drops)
         kind, _, sensor = reference.partition(":")
         body = (gnss_lever_arm(list(stream.withheld) + measurements, stream.frames,
                                self.config.frames.base_link_frame, sensor or None)
@@ -190,7 +189,7 @@ class Experiment:
         stream = self.open_stream()
         ref = StreamedReference(self.reference, self.log)  # a file or topic is read now
         if out_dir is not None:
-            self.save_config(out_dir)
+            self.save_config(out_dir, stream.drops)
         streaming = out_dir is not None
         est = make_estimator(name, self.config, stream.frames, keep_history=not streaming)
         t0 = stream.start_time

@@ -7,6 +7,7 @@ import math
 import gtsam
 import numpy as np
 import pytest
+from graph_helpers import with_graph
 
 from graphloc import kinematics
 from graphloc.config import Config, Sensor, StaticTransform
@@ -57,8 +58,7 @@ def test_ackermann_and_gnss_with_lever_arm(backend):
         # Its covariance is a dense inversion of the whole window at every keyframe (the
         # cube of the window: over 5 s, the slowest test of the suite); a 2 s window, as
         # the husky and fault tests give it.
-        config = config.model_copy(update={"graph": config.graph.model_copy(
-            update={"lag": 2.0})})
+        config = with_graph(config, lag=2.0)
     smoother = GraphSmoother(config, FrameTree(config.static_transforms), backend)
     truth = _drive(speed=speed, steering=steering)
     fixes_at = {round(t, 2) for t, _ in truth if abs(t - round(t)) < 1e-9}
