@@ -60,9 +60,9 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
         row["smoothed_withheld"] = rmse(smoothed.t, smoothed.position, withheld)
         row["smoothed_fused"] = rmse(smoothed.t, smoothed.position, fused)
     summary = est.summary()
-    if "update_ms_p99" in summary:
-        row["update_ms_p50"], row["update_ms_p99"] = (summary["update_ms_p50"],
-                                                      summary["update_ms_p99"])
+    if "keyframe_update" in summary:  # the graph's: Latency.to_dict()
+        update = summary["keyframe_update"]
+        row["update_ms_p50"], row["update_ms_p99"] = update["p50_ms"], update["p99_ms"]
     row["gnss"] = summary["sensors"].get("gps")
     if summary.get("alignment"):
         row["alignment"] = summary["alignment"]
@@ -106,10 +106,11 @@ def main() -> None:
             def f(key: str, r=row) -> str:
                 return f"{r[key][0]:.2f} ({r[key][1]:.1f})" if key in r else "-"
 
+            p99 = row.get("update_ms_p99")  # None: no keyframe update (or not a graph)
             print(f"{name:10} {f('online_withheld'):>16} {f('online_fused'):>13} "
                   f"{f('smoothed_withheld'):>18} {f('smoothed_fused'):>15} "
                   f"{row['real_time_factor']:12.1f} {row['wall_s'] / read_s:7.1f} "
-                  f"{row.get('update_ms_p99', float('nan')):7.1f}", flush=True)
+                  f"{float('nan') if p99 is None else p99:7.1f}", flush=True)
     iso = results["gaps"].get("isam2", {}).get("alignment", {}).get("imu0", {})
     if iso.get("smoothed"):
         sm = np.array(iso["smoothed"])

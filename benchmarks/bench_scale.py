@@ -99,21 +99,21 @@ def child(log: Path, config_path: Path, estimator: str, out_dir: Path,
     wall = time.perf_counter() - wall
     samples.append((1.0, _status_kib("VmRSS") / 1024))
     if trace_at:
-        traces.append(_snapshot(result.log_duration))
+        traces.append(_snapshot(result.timing.log_duration_s))
         tracemalloc.stop()
     summary = result.summary
     return {
         "estimator": estimator,
         "log": str(log),
-        "log_seconds": result.log_duration,
+        "log_seconds": result.timing.log_duration_s,
         "peak_rss_mib": _status_kib("VmHWM") / 1024,
         "ru_maxrss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "rss_at_start_mib": rss_start / 1024,
         "rss_samples_mib": samples,
         "wall_seconds": wall,  # reading the log + estimator + writing the outputs
-        "estimator_seconds": result.wall_time,
-        "rtf_end_to_end": result.log_duration / wall,
-        "rtf_estimator": result.real_time_factor,
+        "estimator_seconds": result.timing.wall_time_s,
+        "rtf_end_to_end": result.timing.log_duration_s / wall,
+        "rtf_estimator": result.timing.real_time_factor,  # None if no time was spent
         "online_states": summary["online_states"],
         "smoothed_states": summary["smoothed_states"],
         "streaming": True,

@@ -7,6 +7,7 @@ every estimator writes the same files into the output folder:
     <estimator>.smoothed.tum / .smoothed.csv  after the stream, for offline estimators
     <estimator>.mcap (ROS 2 MCAP)             nav_msgs/Odometry on /odometry/filtered
     <estimator>.summary.json                  counts per sensor, drops and why, timing
+                                              (``graphloc.timing.Timing.to_dict()``)
 
 The MCAP and the online CSV are the heavy ones (at IMU rate: 35 MB and 13 MB for the KITTI
 drive's smoothers against 4 MB of TUM); ``bags=False`` leaves both out, as ``compare`` and
@@ -22,12 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from graphloc.bagwriter import ODOMETRY, BagWriter
 from graphloc.estimator import OFFLINE, Estimator
 from graphloc.jsonfile import write_json
 from graphloc.measurements import Measurement
+from graphloc.timing import Timing
 from graphloc.trajectory import State, Trajectory, TrajectoryFile, TrajectoryWriter, read_tum
 
 ODOMETRY_TOPIC = "/odometry/filtered"
@@ -39,9 +39,7 @@ class RunResult:
     online: Trajectory
     smoothed: Trajectory | None
     summary: dict[str, Any]
-    latencies: np.ndarray  # s per process() call that returned a state
-    wall_time: float  # s spent inside the estimator
-    log_duration: float  # s of log covered
+    timing: Timing  # time inside the estimator, log covered, latency per state returned
     files: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -50,8 +48,9 @@ class RunResult:
         return self.smoothed if self.smoothed is not None else self.online
 
     @property
-    def real_time_factor(self) -> float:
-        return self.log_duration / self.wall_time if self.wall_time > 0 else float("inf")
+    def real_time_factor(self) -> float | None:
+        """Log seconds per estimator second; None when no time was spent (an empty log)."""
+        return self.timing.real_time_factor
 
 
 class _Outputs:
@@ -201,20 +200,14 @@ def run_estimator(
     elif smoothed is not None and len(smoothed):
         final_position = smoothed.position[-1]
     duration = 0.0 if t_first is None or t_last is None else float(t_last - t_first)
-    lat = np.array(latencies, dtype=float)
+    timing = Timing.of(latencies, busy, duration, finish_time)
     summary: dict[str, Any] = {
         "estimator": estimator.name,
-        "log_duration_s": duration,
+        "log_duration_s": duration,  # the log's, not the machine's (also in "timing")
         "online_states": produced,
         "smoothed_states": (written.count if written is not None
                             else None if smoothed is None else len(smoothed)),
-        "timing": {
-            "wall_time_s": busy,
-            "finish_s": finish_time,
-            "real_time_factor": duration / busy if busy > 0 else None,
-            "update_latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if len(lat) else None,
-            "update_latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if len(lat) else None,
-        },
+        "timing": timing.to_dict(),
         "final_position": None if final_position is None else final_position.tolist(),
         "stream": stream_report() if stream_report else {},
         "estimator_summary": estimator.summary(),
@@ -225,9 +218,7 @@ def run_estimator(
                 else outputs.read_back_online()),  # type: ignore[union-attr]
         smoothed=smoothed,
         summary=summary,
-        latencies=lat,
-        wall_time=busy,
-        log_duration=duration,
+        timing=timing,
     )
     if outputs:
         outputs.close(smoothed, summary)

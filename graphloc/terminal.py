@@ -34,6 +34,11 @@ def _num(value: float | None, digits: int = 3) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
+def _rtf(value: float | None) -> str:
+    """A real-time factor, '-' without one (no time spent: an empty log)."""
+    return "-" if value is None else f"{value:.0f}x"
+
+
 def _nees(n: dict | None) -> str:
     """'mean (% of stamps inside the 95% bound)', '-' without one."""
     if not n or not n.get("count"):
@@ -60,8 +65,7 @@ def print_comparison(result: Any, output: Path, out: Console, notes: bool = True
     for ev in result.evaluated:
         m = ev.metrics
         run = result.runs[ev.estimator]
-        p99 = run.summary["timing"]["update_latency_ms_p99"]
-        timing = [f"{run.real_time_factor:.0f}x", "" if p99 is None else f"{p99:.2f}"]
+        timing = [_rtf(run.timing.real_time_factor), _num(run.timing.latency.p99_ms, 2)]
         if m is None:
             table.add_row(ev.label, ev.error or "-", *[""] * (len(cols) - 2), *timing)
             continue
@@ -109,7 +113,7 @@ def print_batch(result: Any, out: Console) -> None:
         table.add_row(Path(row["log"]).name, row["params_id"], label,
                       _num(row.get("ate_rmse_m")), _num(row.get("final_drift_m")),
                       "-" if nees is None else f"{nees:.3g}", _num(row.get("nees_in_95"), 2),
-                      f"{row['real_time_factor']:.0f}x")
+                      _rtf(row.get("real_time_factor")))
     out.print(table)
     if result.failures:
         out.print(f"[red]{len(result.failures)} failed[/] (listed in the report)")
@@ -119,8 +123,8 @@ def print_batch(result: Any, out: Console) -> None:
 
 def print_run(result: Any, out: Console) -> None:
     """One run's counts, final position and timing, then its files."""
-    t = result.summary["timing"]
-    table = Table(title=f"{result.name}: {result.summary['log_duration_s']:.1f} s of log")
+    t = result.timing
+    table = Table(title=f"{result.name}: {t.log_duration_s:.1f} s of log")
     table.add_column("what")
     table.add_column("value", justify="right")
     table.add_row("online states", str(result.summary["online_states"]))
@@ -129,11 +133,10 @@ def print_run(result: Any, out: Console) -> None:
     p = result.summary["final_position"]  # (the trajectories stay on disk, unread)
     if p is not None:
         table.add_row("final position (m)", f"{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}")
-    rtf = t["real_time_factor"]
-    table.add_row("real-time factor", "n/a" if rtf is None else f"{rtf:.0f}x")
-    if t["update_latency_ms_p50"] is not None:
+    table.add_row("real-time factor", _rtf(t.real_time_factor))
+    if t.latency.count:
         table.add_row("update p50 / p99 (ms)",
-                      f"{t['update_latency_ms_p50']:.3f} / {t['update_latency_ms_p99']:.3f}")
+                      f"{_num(t.latency.p50_ms)} / {_num(t.latency.p99_ms)}")
     out.print(table)
     print_estimator_notes(result.name, result.summary, out)
     for key, path in result.files.items():

@@ -32,9 +32,10 @@ for name in ('ekf', 'fixed_lag'):
     run = experiment.run(name).run  # no output folder: in memory, no files
     final = run.final.position[-1]
     d = np.linalg.norm(final - expected['final_position'])
+    rtf = run.timing.real_time_factor  # None if no time was spent in the estimator
     print(f'{name:10s} final {np.round(final, 3)}  {d:.3f} m from '
           f"robot_localization (tolerance {expected['tolerance']} m), "
-          f'{run.real_time_factor:.0f}x real time')
+          f"{'-' if rtf is None else f'{rtf:.0f}x'} real time")
 
 # %% [markdown]
 # ## With the GNSS receiver: the IMU's heading reference aligned

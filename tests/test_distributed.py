@@ -61,6 +61,9 @@ def test_batch_on_a_two_worker_cluster(logs: list[Path], tmp_path: Path) -> None
         (row,) = r.rows
         frequency = r.task.params["ekf.frequency"]
         assert row["states"] == pytest.approx(frequency * SECONDS, rel=0.05)
+        # The run's timing, as graphloc.timing.Timing.to_row() names it.
+        assert row["real_time_factor"] > 0 and row["latency_count"] == row["states"]
+        assert 0 < row["latency_p50_ms"] <= row["latency_p99_ms"]
         # Against the simulator's ground truth, odometry-only dead reckoning over a few
         # metres stays within centimetres to decimetres.
         assert 0 < row["ate_rmse_m"] < 0.5

@@ -41,7 +41,11 @@ def _hash_traj(tr) -> str | None:
     return h.hexdigest()[:16]
 
 
-_TIMING = ("timing", "latency", "real_time", "wall", "finish_s", "update_ms", "_ms_p", "files")
+# Substrings of the keys left out: the timing record (graphloc.timing: "timing", its
+# "latency", a graph's "keyframe_update", their "p50_ms" / "p99_ms") and the names before it
+# ("update_ms_p99", "update_latency_ms_p50", ...), for FP_REPO trees of either age.
+_TIMING = ("timing", "latency", "keyframe_update", "p50_ms", "p99_ms", "real_time", "wall",
+           "finish_s", "update_ms", "_ms_p", "files")
 
 
 def _strip(o):

@@ -35,7 +35,7 @@ class BatchResult:
 FIRST_COLUMNS = ("log", "params_id", "estimator", "trajectory", "status", "ate_rmse_m",
                  "ate_max_m", "dropout_ate_rmse_m", "final_drift_m", "nees_mean", "nees_in_95",
                  "ate_xy_rmse_m", "nees_xy_mean", "nees_xy_in_95", "real_time_factor",
-                 "wall_time_s", "log_duration_s", "states")
+                 "latency_p99_ms", "wall_time_s", "log_duration_s", "states")
 
 
 def write_results(batch: BatchResult) -> dict[str, str]:

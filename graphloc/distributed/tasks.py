@@ -133,17 +133,15 @@ def _error_row(task: Task, error: str) -> dict[str, Any]:
 
 
 def _run_columns(run: Any, kind: str) -> dict[str, Any]:
-    timing = run.summary["timing"]
+    """The run's columns: its timing as ``Timing.to_row()`` names it (real_time_factor,
+    None without time spent; wall_time_s, log_duration_s, finish_s, latency_p99_ms, ...)."""
     est = run.summary.get("estimator_summary") or {}
     return {
         "trajectory": kind,
         "status": "ok",
         "error": None,
-        "log_duration_s": run.log_duration,
         "states": len(run.online) if kind == "online" else len(run.smoothed),
-        "wall_time_s": run.wall_time,
-        "real_time_factor": run.real_time_factor,
-        "update_latency_ms_p99": timing["update_latency_ms_p99"],
+        **run.timing.to_row(),
         "recoveries": est.get("recoveries"),
         "out_dir": str(Path(run.files.get("summary", "")).parent) if run.files else None,
     }

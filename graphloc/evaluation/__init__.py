@@ -2,11 +2,11 @@
 
 Maths apart from files, as evo keeps them: ``association`` puts an estimate at a
 reference's stamps, ``metrics`` and ``consistency`` measure it (evo's APE / RPE / Umeyama,
-dropout, NEES and run-time figures), ``reference`` says what it is measured against,
-``compare`` runs several estimators on one stream into a ``result.ComparisonResult``;
-``plots``, ``report``, ``replay`` and ``animate`` write the figures, report.md,
-metrics.json and the replay. Opening a log and setting an experiment up is
-``graphloc.experiment``'s.
+dropout and NEES figures; a run's timing is ``graphloc.timing``'s), ``reference`` says
+what it is measured against, ``compare`` runs several estimators on one stream into a
+``result.ComparisonResult``; ``plots``, ``report``, ``replay`` and ``animate`` write the
+figures, report.md, metrics.json and the replay. Opening a log and setting an experiment
+up is ``graphloc.experiment``'s.
 """
 
 from graphloc.evaluation.compare import compare, evaluate_runs

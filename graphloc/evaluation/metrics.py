@@ -1,11 +1,12 @@
-"""Accuracy, consistency and run-time metrics of an estimate against a reference trajectory.
+"""Accuracy and consistency metrics of an estimate against a reference trajectory.
 
 The maths of the field is evo's: absolute and relative pose error (``evo.core.metrics.APE``
 and ``RPE`` on ``PoseRelation.translation_part``) and Umeyama's SE(3) alignment
 (``PosePath3D.align``), so the figures match what ``evo_ape`` / ``evo_rpe`` print. This module
 prepares the data for evo and adds what evo has no word for: errors inside and outside GNSS
-dropout windows, the NEES of the position against its covariance with its chi-square band,
-and run time.
+dropout windows, the NEES of the position against its covariance with its chi-square band.
+A run's timing (real-time factor, latencies) is ``graphloc.timing.Timing``, a run's
+``RunResult.timing``.
 
 Horizontal metrics (``evaluate(..., horizontal=True)``, for ``two_d_mode`` where height is
 not estimated): ATE and RPE of the trajectories projected onto the x-y plane as evo's
@@ -57,7 +58,7 @@ __all__ = [  # the figures here; the rest re-exported from where they moved
     "CHI2_95", "DEFAULT_DELTAS", "ErrorSeries", "Matched", "Metrics", "Window", "align_se3",
     "associate", "ate", "evaluate", "has_orientation", "inside_sigma", "mean_band",
     "nees_position", "position_errors", "project_xy", "reference_from_gnss",
-    "rpe_per_distance", "stats", "timing", "to_evo", "window_errors", "window_masks",
+    "rpe_per_distance", "stats", "to_evo", "window_errors", "window_masks",
 ]
 
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max")
@@ -159,18 +160,6 @@ def window_errors(
         "windows": per_window,
         "inside": stats(errors[inside]),
         "outside": stats(errors[~inside]),
-    }
-
-def timing(latencies: np.ndarray, wall_time: float, log_duration: float) -> dict[str, Any]:
-    """Real-time factor (log seconds per second of estimator time) and update latencies."""
-    lat = np.asarray(latencies, dtype=float)
-    return {
-        "real_time_factor": log_duration / wall_time if wall_time > 0 else None,
-        "wall_time_s": float(wall_time),
-        "log_duration_s": float(log_duration),
-        "latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else None,
-        "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
-        "updates": int(lat.size),
     }
 
 # --- everything for one trajectory -------------------------------------------------------

@@ -21,7 +21,7 @@ import numpy as np
 
 from graphloc.diagnostics import NisStats, sensor_innovations
 from graphloc.evaluation import plots
-from graphloc.evaluation.metrics import Metrics, has_orientation, mean_band, timing
+from graphloc.evaluation.metrics import Metrics, has_orientation, mean_band
 from graphloc.evaluation.result import ComparisonResult
 from graphloc.jsonfile import write_json
 from graphloc.sources.checks import StreamReport
@@ -110,7 +110,7 @@ def metrics_document(result: ComparisonResult) -> dict[str, Any]:
         },
         "runs": {
             name: {
-                "timing": timing(run.latencies, run.wall_time, run.log_duration),
+                "timing": run.timing.to_dict(),
                 "summary": run.summary,
             }
             for name, run in result.runs.items()
@@ -240,10 +240,10 @@ def _timing_table(result: ComparisonResult) -> str:
               "latency p99 (ms)", "online states", "smoothed states"]
     rows = []
     for name, run in result.runs.items():
-        t = timing(run.latencies, run.wall_time, run.log_duration)
+        t = run.timing
         rows.append([
-            name, _f(t["real_time_factor"], 1), _f(t["wall_time_s"], 2),
-            _f(t["latency_ms_p50"], 3), _f(t["latency_ms_p99"], 3), str(len(run.online)),
+            name, _f(t.real_time_factor, 1), _f(t.wall_time_s, 2),
+            _f(t.latency.p50_ms, 3), _f(t.latency.p99_ms, 3), str(len(run.online)),
             "–" if run.smoothed is None else str(len(run.smoothed)),
         ])
     return _table(header, rows)

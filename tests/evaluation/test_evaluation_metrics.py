@@ -20,11 +20,11 @@ from graphloc.evaluation.metrics import (
     project_xy,
     reference_from_gnss,
     rpe_per_distance,
-    timing,
     to_evo,
     window_errors,
 )
 from graphloc.measurements import FixStatus, Gnss
+from graphloc.timing import Timing
 from graphloc.trajectory import Trajectory
 
 
@@ -442,12 +442,16 @@ def test_body_point_moves_the_estimate_to_the_antenna():
 
 
 def test_timing_real_time_factor_and_latency_percentiles():
+    # The record of every run (summary.json's "timing", metrics.json's runs): Timing.to_dict().
     lat = 1e-3 * np.arange(1, 101)  # 1..100 ms
-    t = timing(lat, wall_time=4.0, log_duration=100.0)
+    t = Timing.of(lat, wall_time=4.0, log_duration=100.0).to_dict()
     assert t["real_time_factor"] == pytest.approx(25.0)
-    assert t["latency_ms_p50"] == pytest.approx(50.5)  # midway between 50 and 51
-    assert t["latency_ms_p99"] == pytest.approx(99.01)  # 99 + 0.01 * (100 - 99)
-    assert timing(np.array([]), 0.0, 1.0)["latency_ms_p50"] is None
+    assert t["latency"]["count"] == 100
+    assert t["latency"]["p50_ms"] == pytest.approx(50.5)  # midway between 50 and 51
+    assert t["latency"]["p99_ms"] == pytest.approx(99.01)  # 99 + 0.01 * (100 - 99)
+    empty = Timing.of(np.array([]), 0.0, 1.0).to_dict()
+    assert empty["real_time_factor"] is None
+    assert empty["latency"] == {"count": 0, "p50_ms": None, "p99_ms": None}
 
 
 def test_no_overlap_in_time_is_an_error():
