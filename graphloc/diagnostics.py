@@ -125,9 +125,9 @@ class NisStats:
 
 
 def sensor_innovations(estimator_summary: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
-    """sensor -> its NisStats.to_dict(), from an estimator's summary of either family: the
-    graph keeps them under ``innovations``, the EKF under ``sensors.<name>.innovations``."""
-    found = dict(estimator_summary.get("innovations") or {})
+    """sensor -> its NisStats.to_dict(), from an estimator's summary of either family (both
+    keep them under ``sensors.<name>.innovations``: graphloc.counts)."""
+    found: dict[str, dict[str, Any]] = {}
     for sensor, st in (estimator_summary.get("sensors") or {}).items():
         if isinstance(st, Mapping) and st.get("innovations"):
             found[sensor] = st["innovations"]

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from graphloc.config import Config, load_config
@@ -40,6 +41,7 @@ from graphloc.evaluation.reference import (
     load_reference,
 )
 from graphloc.evaluation.result import ComparisonResult
+from graphloc.frames import Mounts
 from graphloc.measurements import Gnss, Measurement
 from graphloc.pipeline import RunResult, run_estimator
 from graphloc.sources import KITTI, Stream, open_stream
@@ -152,8 +154,8 @@ class Experiment:
         if out_dir is not None:  # (a reference that cannot be had has failed first)
             self.save_config(out_dir, stream.drops)
         kind, _, sensor = reference.partition(":")
-        body = (gnss_lever_arm(list(stream.withheld) + measurements, stream.frames,
-                               self.config.frames.base_link_frame, sensor or None)
+        body = (_antenna(list(stream.withheld) + measurements, stream, self.config,
+                         sensor or None)
                 if kind in ("withheld", "gnss") else None)
         result = compare(
             measurements,
@@ -202,7 +204,7 @@ class Experiment:
             keep_states=not streaming, bags=bags,
         )
         return Outcome(stream, {run.name: run}, None, _measure=lambda: ref.measure(
-            run, stream, self.config.frames.base_link_frame, align=self.align,
+            run, stream, self.config, align=self.align,
             horizontal=self.horizontal_metrics))
 
 
@@ -252,7 +254,7 @@ class StreamedReference:
                 self.fixes.append(m)
             yield m
 
-    def measure(self, run: RunResult, stream: Any, base_link: str = "base_link", *,
+    def measure(self, run: RunResult, stream: Any, config: Config, *,
                 align: bool = False, horizontal: bool = False) -> ComparisonResult:
         """``run`` (on ``stream``, now spent) against the reference, in the stream's drop
         windows; without a reference, a result with no metrics."""
@@ -260,10 +262,16 @@ class StreamedReference:
         if self.gnss:
             # (self.gnss: spec is 'withheld' or 'gnss', with its sensor)
             reference = load_reference(str(self.spec), self.log, stream.withheld, self.fixes)
-            body = gnss_lever_arm(list(stream.withheld) + self.fixes, stream.frames,
-                                  base_link, self.sensor)
+            body = _antenna(list(stream.withheld) + self.fixes, stream, config, self.sensor)
         result = evaluate_runs({run.name: run}, reference,
                                dropout_windows(stream.drops, stream.start_time), align,
                                body_point=body, horizontal=horizontal)
         result.reference_spec = self.spec
         return result
+
+
+def _antenna(fixes: Sequence[Measurement], stream: Stream, config: Config,
+             sensor: str | None) -> np.ndarray | None:
+    """The GNSS reference's point in base_link: the antenna, as the estimators mount it."""
+    return gnss_lever_arm(fixes, Mounts(stream.frames, config.frames.base_link_frame),
+                          {s.name: s for s in config.sensors}, sensor)

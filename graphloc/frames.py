@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graphloc.config import StaticTransform
+from graphloc.config import Sensor, StaticTransform
 from graphloc.errors import ConfigError
 
 Rows = tuple[tuple[float, float, float], ...]  # a rotation matrix as Python floats
@@ -274,3 +274,41 @@ class FrameTree:
             f"{', '.join(self.frames) or 'none'}); add it with --static-transforms",
             key="static_transforms",
         )
+
+
+def sensor_frame(sensor: Sensor, frame_id: str, default: str) -> str:
+    """The frame a sensor's message is in: the sensor's configured ``frame`` wins over the
+    message's frame_id (a driver's wrong or empty frame_id is common); empty: ``default``."""
+    return (sensor.frame or frame_id).lstrip("/") or default
+
+
+class Mounts:
+    """Where each sensor sits: ``target <- frame`` from the static transforms, looked up
+    once. The one place the EKF, the smoother and the evaluation get a sensor's transform
+    and lever arm from, so that all three agree on them.
+
+    A frame no static transform connects is one clear error (``ConfigError`` naming
+    ``static_transforms``), never taken silently as base_link: a lever arm or a rotation
+    left out would bias every estimate without a word.
+    """
+
+    def __init__(self, frames: FrameTree, base_link: str):
+        self.frames = frames
+        self.base_link = base_link.lstrip("/")
+        self._cache: dict[tuple[str, str], Transform] = {}
+
+    def lookup(self, target: str, frame: str) -> Transform:
+        """target <- frame (cached; ``frame`` empty: base_link)."""
+        key = (target, frame)
+        tf = self._cache.get(key)
+        if tf is None:
+            tf = self._cache[key] = self.frames.lookup(target, frame or self.base_link)
+        return tf
+
+    def of(self, sensor: Sensor, frame_id: str) -> Transform:
+        """base_link <- the frame of ``sensor``'s message (``sensor_frame``)."""
+        return self.lookup(self.base_link, sensor_frame(sensor, frame_id, self.base_link))
+
+    def lever_arm(self, sensor: Sensor, frame_id: str) -> np.ndarray:
+        """The sensor's origin in base_link (a GNSS antenna's lever arm)."""
+        return self.of(sensor, frame_id).translation

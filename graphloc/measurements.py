@@ -65,6 +65,17 @@ class Gnss:
     status: FixStatus | int  # an int: a status NavSatStatus does not define
     position: Vector | None = None
 
+    def local_position(self) -> Vector:
+        """The position in local ENU, as the stream prepares every fix it passes (the
+        estimators trust that preparation: ``sources.checks.MessageChecks``). A fix that
+        did not go through it has none yet: that is a caller's error, said plainly."""
+        if self.position is None:
+            raise ValueError(
+                f"{self.sensor}: a Gnss fix without a local position reached an estimator; "
+                "prepare measurements with graphloc.sources.MessageChecks (the Stream and "
+                "the live nodes do) before process()")
+        return self.position
+
 
 @dataclass(frozen=True, slots=True)
 class Odometry:

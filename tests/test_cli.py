@@ -183,6 +183,13 @@ def test_run_no_bags_writes_the_tum_and_summary_only(tmp_path):
     tum = read_tum(out / "ekf.online.tum")
     assert summary["online_states"] == len(tum) > 100
     np.testing.assert_allclose(summary["final_position"], tum.position[-1], atol=1e-5)
+    # The timing record (graphloc.timing.Timing.to_dict()): one latency per state returned.
+    timing = summary["timing"]
+    assert set(timing) == {"real_time_factor", "wall_time_s", "log_duration_s", "finish_s",
+                           "latency"}
+    assert timing["real_time_factor"] > 0 and timing["latency"]["count"] == len(tum)
+    assert timing["log_duration_s"] == summary["log_duration_s"]
+    assert "real-time factor" in result.output
 
 
 def test_animate_on_a_folder_without_a_comparison_is_one_line_and_exit_2(tmp_path):
@@ -257,7 +264,7 @@ def test_tune_hints_print_beside_the_warnings():
 
     console = Console(record=True, width=200)
     summary = {"estimator_summary": {
-        "innovations": {"gps": NisStats(2, 50, 50 * 0.5).to_dict()},
+        "sensors": {"gps": {"innovations": NisStats(2, 50, 50 * 0.5).to_dict()}},
         "warnings": ["gps: innovations average NIS 0.50 against 2 expected: ..."]}}
     print_estimator_notes("isam2", summary, console)
     lines = console.export_text().splitlines()

@@ -94,9 +94,10 @@ def test_to_dict_carries_the_hint_and_survives_json():
 
 
 def test_hints_from_either_familys_summary():
-    # The graph keeps NIS under "innovations", the EKF under "sensors.<name>.innovations";
-    # an older summary without the new keys still gives its hint.
-    graph = {"innovations": {"gnss0": stats(2, 0.5).to_dict(), "gnss1": stats(2, 2.1).to_dict()}}
+    # Both keep NIS under "sensors.<name>.innovations" (graphloc.counts); a summary without
+    # the newer NisStats keys (count, nis_mean, expected only) still gives its hint.
+    graph = {"sensors": {"gnss0": {"innovations": stats(2, 0.5).to_dict()},
+                         "gnss1": {"innovations": stats(2, 2.1).to_dict()}}}
     ekf = {"sensors": {"gps": {"messages": 40, "innovations": {"count": 40, "nis_mean": 9.0,
                                                                "expected": 3}},
                        "imu": {"messages": 4000}}}

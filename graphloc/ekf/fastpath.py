@@ -66,6 +66,7 @@ from graphloc.ekf.state import (
     N,
     wrap,
 )
+from graphloc.frames import sensor_frame
 from graphloc.measurements import Imu, Measurement
 
 if TYPE_CHECKING:
@@ -252,7 +253,7 @@ class DirectImu:
         twist_key, accel_key = (s.name, "twist"), (s.name, "acceleration")  # as _imu's
         if models._older(twist_key, t) or models._older(accel_key, t):
             return None
-        frame = (s.frame or m.frame_id).lstrip("/") or models.base
+        frame = sensor_frame(s, m.frame_id, models.base)
         key = (s.name, frame, wc.tobytes(), ac.tobytes())
         hit = self._stacks.get(key)
         ang = tuple(w.tolist())

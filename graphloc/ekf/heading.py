@@ -129,14 +129,14 @@ class HeadingSteps:
         h = self.heading
         if type(m) is Imu and m.sensor in h.filters:
             self.models.yaw_offsets[m.sensor] = h.offset(m.sensor, m.t)
-        elif type(m) is Gnss and m.position is not None:
+        elif type(m) is Gnss:
             f = self.filter
             if f.initialized and not self._passes_gate(m):
                 return  # the gate will reject it: no track through a jump
             arm = self._antenna_arm(m)
             w, c, s = f.x[VX + 5], math.cos(f.x[YAW]), math.sin(f.x[YAW])
             lever = (-w * arm[1], w * arm[0])  # w x arm (yaw rate only), base_link
-            track = h.on_fix(m.t, m.position, m.covariance, bool(f.x[VX] < 0.0),
+            track = h.on_fix(m.t, m.local_position(), m.covariance, bool(f.x[VX] < 0.0),
                              self.models.source_yaw, np.array([c * lever[0] - s * lever[1],
                                                                s * lever[0] + c * lever[1]]))
             if track is not None and not h.heading_known and f.initialized:
@@ -153,8 +153,7 @@ class HeadingSteps:
                 h.heading_known = True
 
     def _antenna_arm(self, m: Gnss) -> np.ndarray:
-        frame = (self.config.sensor(m.sensor).frame or m.frame_id).lstrip("/")
-        return self.models.mount(self.models.base, frame or self.models.base).translation
+        return self.models.mounts.lever_arm(self.config.sensor(m.sensor), m.frame_id)
 
     def _passes_gate(self, m: Gnss) -> bool:
         """The fix's horizontal position against the filter's, moved on to its stamp, as the
@@ -166,8 +165,7 @@ class HeadingSteps:
         dt = max(m.t - self.filter.time, 0.0)
         c, s = math.cos(x[YAW]), math.sin(x[YAW])
         vx, vy = x[VX], x[VX + 1]
-        # (m.position is not None: _align calls this only for a fix with one)
-        d = m.position[:2] - (  # type: ignore[index]
+        d = m.local_position()[:2] - (
             x[:2] + dt * np.array([c * vx - s * vy, s * vx + c * vy]))
         cov = p[:2, :2] + m.covariance[:2, :2]
         return float(d @ np.linalg.solve(cov, d)) <= threshold * threshold

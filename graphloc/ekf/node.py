@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import Config
+from graphloc.counts import Reason
 from graphloc.ekf.fastpath import StackedParts
 from graphloc.ekf.filter import ROLL, VX, Filter
 from graphloc.ekf.heading import HeadingAligner, HeadingSteps
@@ -64,7 +65,7 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         ekf = config.ekf
         self.filter = core
         self._stack = stack
-        self.models = SensorModels(config, frames)
+        self.models = SensorModels(config, frames, self._skip)
         self.heading = HeadingAligner(config, config.graph.heading_baseline)
         for name in self.heading.filters:
             self.models.yaw_offsets[name] = None
@@ -85,7 +86,7 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         self._finished: Trajectory | None = None
         self.ticks = 0
         self.timeout_predictions = 0
-        self.stats = {s.name: SensorStats(s.timeout if s.timeout is not None
+        self.stats = {s.name: SensorStats(timeout=s.timeout if s.timeout is not None
                                           else self.sensor_timeout)
                       for s in config.sensors}
 
@@ -102,9 +103,7 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         t = m.t
         while self._t0 + self._k * self.period < t:  # the next tick comes before m
             out = self._tick() or out
-        st = self.stats.get(m.sensor)
-        if st is None:
-            st = self.stats[m.sensor] = SensorStats(self.sensor_timeout)
+        st = self._stats(m.sensor)
         st.messages += 1
         last = st.last_stamp
         if last is None:
@@ -166,24 +165,28 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         """The filtered (published) history so far."""
         return _trajectory(self._states)
 
+    def _stats(self, sensor: str) -> SensorStats:
+        st = self.stats.get(sensor)
+        if st is None:  # a sensor the configuration does not have
+            st = self.stats[sensor] = SensorStats(timeout=self.sensor_timeout)
+        return st
+
+    def _skip(self, sensor: str, reason: Reason) -> None:
+        self._stats(sensor).skip(reason)
+
     def summary(self) -> dict[str, Any]:
         sensors = {}
         for name, st in self.stats.items():
             sensors[name] = {
-                "messages": st.messages,
-                "fused": st.fused,
-                "rejected_by_gate": st.rejected,
+                **st.to_dict(),
                 "nan_fields_dropped": st.nan_fields_dropped,
                 "older_than_filter": st.older_than_filter,
                 "timeout_ticks": st.timeout_ticks,
                 "timeout": st.timeout,
                 "longest_silence": st.longest_silence,
-                "fused_by_part": dict(st.by_part),
-                "skipped": dict(self.models.skipped.get(name, {})),
             }
             if st.innovations is not None:
                 sensors[name]["innovations"] = st.innovations.to_dict()
-                sensors[name]["let_in_after_gate_rejected_all"] = st.reacquired
         return {
             "estimator": self.name,
             "ticks": self.ticks,

@@ -18,11 +18,12 @@ arm alone. At its tick each update (``_process``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from graphloc.counts import SensorFusion
 from graphloc.diagnostics import NisStats
 from graphloc.ekf.parts import TWO_D_FIELDS, Part, subset
 
@@ -40,22 +41,17 @@ Update = tuple[Part, list[Part] | None]
 
 
 @dataclass(slots=True)
-class SensorStats:
-    """What the node counts per sensor (its summary)."""
+class SensorStats(SensorFusion):
+    """What the node counts per sensor (its summary): the shared counts, then the EKF's."""
 
-    timeout: float
-    messages: int = 0
-    fused: int = 0
-    rejected: int = 0
+    timeout: float = math.inf
     nan_fields_dropped: int = 0
     older_than_filter: int = 0
     timeout_ticks: int = 0
     longest_silence: float = 0.0
     last_stamp: float | None = None
-    by_part: dict[str, int] = field(default_factory=dict)
     innovations: NisStats | None = None  # GNSS fixes' NIS (diagnostics)
     rejecting_since: float | None = None  # the gate's first rejection of a run of them
-    reacquired: int = 0  # fixes let in after the gate rejected all for too long
 
 
 
@@ -128,7 +124,7 @@ class MeasurementSteps:
         if fused:
             self._count(update)
         else:
-            self.stats[update.sensor].rejected += len(update.groups)
+            self.stats[update.sensor].rejected_by_gate += len(update.groups)
         if dt >= 0:
             f.time = t
 
@@ -175,9 +171,8 @@ class MeasurementSteps:
     def _count(self, update: Part) -> None:
         """The update was fused: each part stacked in it counts."""
         st = self.stats[update.sensor]
-        st.fused += len(update.groups)
         for group in update.groups:
-            st.by_part[group] = st.by_part.get(group, 0) + 1
+            st.fuse(group)
 
 
     def _reacquire(self, update: Part, st: SensorStats) -> bool:
@@ -192,7 +187,7 @@ class MeasurementSteps:
             return False
         self.filter.correct(update.idx, update.z, update.R, math.inf, update.angle_pos,
                             update.lever)
-        st.reacquired += 1
+        st.let_in_after_gate_rejected_all += 1
         st.rejecting_since = None
         return True
 

@@ -1,6 +1,6 @@
 """GNSS parts: a fix measures the antenna, at p + R(rpy) t_lever (the lever arm of the
 receiver's frame in base_link); robot_localization takes GNSS through navsat_transform's
-odometry instead. Fixes below the sensor's ``min_fix_status`` are skipped.
+odometry instead. Fixes come prepared by the stream (status, covariance override, ENU).
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from graphloc.config import Sensor
+from graphloc.counts import Reason
 from graphloc.ekf.layout import Groups, Layout, Mount
 from graphloc.ekf.parts import TWO_D_FIELDS, Part
 from graphloc.ekf.state import N, X, Z
@@ -30,19 +31,14 @@ class GnssModel:
     _groups: dict[str, Groups]
     mount: Callable[[str, str], Mount]
     layout: Callable[[tuple, tuple[bool, ...]], Layout]
-    _skip: Callable[[str, str], None]
+    _skip: Callable[[str, Reason], None]
     _newer: Callable[[str, str, float], bool]
     _threshold: Callable[[Sensor, str], float]
     _covariance: CovarianceOf
     _part: PartOf
 
     def _gnss(self, s: Sensor, m: Gnss, frame: str, out: list[Part]) -> None:
-        if m.position is None:
-            self._skip(s.name, "no_position")
-            return
-        if int(m.status) < s.min_fix_status:
-            self._skip(s.name, "below_min_fix_status")
-            return
+        position = m.local_position()
         if not self._groups[s.name].position or not self._newer(s.name, "pose", m.t):
             return
         mount = self.mount(self.base, frame)
@@ -51,7 +47,7 @@ class GnssModel:
         if lay is None:
             lay = self.layout(key, tuple(s.fuse[0:3]) + (False,) * 12)
         z15 = np.zeros(N)
-        z15[X:X + 3] = m.position
+        z15[X:X + 3] = position
         forced = TWO_D_FIELDS if self.two_d else ()
         rows = np.array([k for k, i in enumerate(lay.idx) if i <= Z and i not in forced],
                         dtype=np.intp)

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from graphloc.config import Sensor
+from graphloc.counts import Reason
 from graphloc.ekf.layout import Layout, Mount, rotate_mask
 from graphloc.ekf.parts import Part
 from graphloc.ekf.state import AX, ROLL, VX, N, wrap
@@ -54,7 +55,7 @@ class PoseModels:
     _initial: dict[str, tuple]
     mount: Callable[[str, str], Mount]
     layout: Callable[[tuple, tuple[bool, ...]], Layout]
-    _skip: Callable[[str, str], None]
+    _skip: Callable[[str, Reason], None]
     _threshold: Callable[[Sensor, str], float]
     _covariance: CovarianceOf
     _part: PartOf
@@ -113,12 +114,12 @@ class PoseModels:
             prev = self._previous.get(s.name)
             self._previous[s.name] = (pos, rot, cov, t)
             if prev is None:
-                self._skip(s.name, "differential_first")
+                self._skip(s.name, Reason.DIFFERENTIAL_FIRST)
                 return
             p0, r0, c0, t0 = prev
             dt = t - t0
             if not dt > 0:
-                self._skip(s.name, "differential_zero_dt")
+                self._skip(s.name, Reason.DIFFERENTIAL_ZERO_DT)
                 return
             # The pose change in the previous pose's frame, as a body velocity.
             r0t = transpose_rows(r0)

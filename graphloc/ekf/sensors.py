@@ -24,11 +24,13 @@ two_d_mode: every part also carries z roll pitch vz vroll vpitch az = 0, varianc
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
 
 from graphloc.config import Config, Sensor
+from graphloc.counts import Reason
 from graphloc.ekf.fastpath import DirectImu, Memo
 from graphloc.ekf.layout import Groups, Layout, Mount
 from graphloc.ekf.parts import TWO_D_FIELDS, TWO_D_VARIANCE, Part
@@ -37,7 +39,7 @@ from graphloc.ekf.sensor_gnss import GnssModel
 from graphloc.ekf.sensor_pose import PoseModels
 from graphloc.ekf.sensor_twist import TwistModels
 from graphloc.ekf.state import N
-from graphloc.frames import FrameTree
+from graphloc.frames import FrameTree, Mounts, sensor_frame
 from graphloc.measurements import (
     Accel,
     Ackermann,
@@ -76,9 +78,11 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
     """Turns each measurement into its parts, given the filter's current state: the shared
     machinery and the dispatch here, the models per kind in the classes it is made of."""
 
-    def __init__(self, config: Config, frames: FrameTree):
+    def __init__(self, config: Config, frames: FrameTree,
+                 skip: Callable[[str, Reason], None] | None = None):
         self.config = config
         self.frames = frames
+        self.mounts = Mounts(frames, config.frames.base_link_frame)
         self.base = config.frames.base_link_frame
         self.world = config.frames.world_frame
         self.two_d = config.two_d_mode
@@ -92,7 +96,10 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         self._last_stamp: dict[tuple[str, str], float] = {}  # per sensor and part
         self._previous: dict[str, tuple] = {}  # differential: last pose, covariance, stamp
         self._initial: dict[str, tuple] = {}  # relative: the first pose
-        self.skipped: dict[str, dict[str, int]] = {s.name: {} for s in config.sensors}
+        # (sensor, why a message or a part of it is not used): the node's counts; alone
+        # (a test of the models), they are kept here.
+        self.skipped: dict[str, dict[Reason, int]] = {}
+        self._skip = skip or self._keep_skip
         self._groups = {s.name: Groups.of(s.fuse) for s in config.sensors}
         # The direct path of the commonest message (fastpath.DirectImu)
         self.stacked_imu = DirectImu(self)
@@ -103,16 +110,16 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         self.source_yaw: dict[str, tuple[float, float]] = {}
 
     # -- helpers -------------------------------------------------------------------------
+    def _keep_skip(self, sensor: str, reason: Reason) -> None:
+        d = self.skipped.setdefault(sensor, {})
+        d[reason] = d.get(reason, 0) + 1
+
     def mount(self, target: str, frame: str) -> Mount:
         key = (target, frame)
         m = self._mounts.get(key)
         if m is None:
-            m = self._mounts[key] = Mount.of(self.frames.lookup(target, frame))
+            m = self._mounts[key] = Mount.of(self.mounts.lookup(target, frame))
         return m
-
-    def _skip(self, sensor: str, reason: str) -> None:
-        d = self.skipped.setdefault(sensor, {})
-        d[reason] = d.get(reason, 0) + 1
 
     def _older(self, key: tuple[str, str], t: float) -> bool:
         """Stamped before the previous message of the (sensor, part)?"""
@@ -123,7 +130,7 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         """robot_localization ignores a message stamped before its topic's previous one."""
         key = (sensor, part)
         if self._older(key, t):
-            self._skip(sensor, "older_than_previous")
+            self._skip(sensor, Reason.OLDER_THAN_PREVIOUS)
             return False
         self._last_stamp[key] = t
         return True
@@ -188,9 +195,9 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
     def parts(self, m: Measurement, x: np.ndarray) -> list[Part]:
         s = self.sensors.get(m.sensor)
         if s is None:
-            self._skip(m.sensor, "unknown_sensor")
+            self._skip(m.sensor, Reason.UNKNOWN_SENSOR)
             return []
-        frame = (s.frame or m.frame_id).lstrip("/")
+        frame = sensor_frame(s, m.frame_id, "")  # empty: each kind's default, below
         fuse = s.fuse
         g = self._groups[s.name]
         out: list[Part] = []
@@ -199,14 +206,14 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         elif isinstance(m, Odometry):
             if g.pose:
                 if m.position is None or m.orientation is None or m.pose_covariance is None:
-                    self._skip(s.name, "pose_missing")
+                    self._skip(s.name, Reason.POSE_MISSING)
                 elif self._newer(s.name, "pose", m.t):
                     self._pose(s, m.t, frame or self.world, m.position, m.orientation,
                                m.pose_covariance, fuse[0:6], False, x, out)
             if g.twist:
                 if (m.linear_velocity is None or m.angular_velocity is None
                         or m.twist_covariance is None):
-                    self._skip(s.name, "twist_missing")
+                    self._skip(s.name, Reason.TWIST_MISSING)
                 elif self._newer(s.name, "twist", m.t):
                     child = (m.child_frame_id or self.base).lstrip("/")
                     self._twist(s, m.t, child, tuple(m.linear_velocity.tolist()),
@@ -214,20 +221,20 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
                                 fuse[6:12], "twist", x, out)
         elif isinstance(m, Pose):
             if m.position is None or m.orientation is None or m.covariance is None:
-                self._skip(s.name, "pose_missing")
+                self._skip(s.name, Reason.POSE_MISSING)
             elif g.pose and self._newer(s.name, "pose", m.t):
                 self._pose(s, m.t, frame or self.world, m.position, m.orientation,
                            m.covariance, fuse[0:6], False, x, out)
         elif isinstance(m, Twist):
             if m.linear_velocity is None or m.angular_velocity is None or m.covariance is None:
-                self._skip(s.name, "twist_missing")
+                self._skip(s.name, Reason.TWIST_MISSING)
             elif g.twist and self._newer(s.name, "twist", m.t):
                 self._twist(s, m.t, frame or self.base, tuple(m.linear_velocity.tolist()),
                             tuple(m.angular_velocity.tolist()), m.covariance, fuse[6:12],
                             "twist", x, out)
         elif isinstance(m, Accel):
             if m.linear_acceleration is None or m.covariance is None:
-                self._skip(s.name, "acceleration_missing")
+                self._skip(s.name, Reason.ACCELERATION_MISSING)
             elif g.accel and self._newer(s.name, "acceleration", m.t):
                 self._accel(s, m.t, frame or self.base, m.linear_acceleration,
                             m.covariance[:3, :3], None, x, out)
@@ -237,7 +244,7 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         elif isinstance(m, Gnss):
             self._gnss(s, m, frame or self.base, out)
         else:  # pragma: no cover - the Measurement union is closed
-            self._skip(s.name, "unsupported_kind")
+            self._skip(s.name, Reason.UNSUPPORTED_KIND)
         return out
 
     # -- IMU ------------------------------------------------------------------------------
@@ -247,26 +254,26 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         # sensor_msgs/Imu has no position and no linear velocity: those fields never fuse.
         if g.orientation:
             if m.orientation is None or m.orientation_covariance is None:
-                self._skip(s.name, "orientation_missing")
+                self._skip(s.name, Reason.ORIENTATION_MISSING)
             elif self._newer(s.name, "pose", m.t):
                 mask6, offset = g.imu_orientation, None
                 if s.name in self.yaw_offsets:
                     offset = self.yaw_offsets[s.name]
                     if offset is None:  # the reference is not aligned yet: no yaw
                         mask6 = (*mask6[:5], False)
-                        self._skip(s.name, "yaw_before_alignment")
+                        self._skip(s.name, Reason.YAW_BEFORE_ALIGNMENT)
                 self._pose(s, m.t, frame, None, m.orientation, m.orientation_covariance,
                            mask6, True, x, out, offset)
         if g.angular:
             if m.angular_velocity is None or m.angular_velocity_covariance is None:
-                self._skip(s.name, "angular_velocity_missing")
+                self._skip(s.name, Reason.ANGULAR_VELOCITY_MISSING)
             elif self._newer(s.name, "twist", m.t):
                 self._twist(s, m.t, frame, (0.0, 0.0, 0.0),
                             tuple(m.angular_velocity.tolist()), m.angular_velocity_covariance,
                             g.imu_angular, "angular_velocity", x, out)
         if g.accel:
             if m.linear_acceleration is None or m.linear_acceleration_covariance is None:
-                self._skip(s.name, "linear_acceleration_missing")
+                self._skip(s.name, Reason.LINEAR_ACCELERATION_MISSING)
             elif self._newer(s.name, "acceleration", m.t):
                 self._accel(s, m.t, frame, m.linear_acceleration,
                             m.linear_acceleration_covariance, m.orientation, x, out)

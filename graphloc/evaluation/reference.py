@@ -13,14 +13,15 @@ Plain functions of measurements and files; running estimators is ``graphloc.expe
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from graphloc.config import Sensor
 from graphloc.errors import ConfigError, LogError
-from graphloc.frames import FrameTree
+from graphloc.frames import Mounts
 from graphloc.measurements import FixStatus, Gnss, Measurement
 from graphloc.sources.reference import REFERENCE_TYPES, ground_truth_topic, reference_from_topic
 from graphloc.trajectory import Trajectory, read_csv, read_tum
@@ -137,16 +138,19 @@ def dropout_windows(drops: Iterable[Any], start_time: float) -> list[tuple[float
     return sorted({(start_time + d.start, start_time + d.end) for d in drops})
 
 
-def gnss_lever_arm(fixes: Sequence[Measurement], frames: FrameTree,
-                   base_link: str = "base_link", sensor: str | None = None) -> np.ndarray | None:
-    """The GNSS antenna's position in base_link (``body_point`` for a GNSS reference), from
-    the static transforms; None when no fix (of ``sensor``) is given or its frame is not in
-    the tree."""
-    frame = next((f.frame_id for f in fixes
-                  if isinstance(f, Gnss) and sensor in (None, f.sensor)), None)
-    if frame is None:
+def gnss_lever_arm(fixes: Sequence[Measurement], mounts: Mounts,
+                   sensors: Mapping[str, Sensor], sensor: str | None = None
+                   ) -> np.ndarray | None:
+    """The GNSS antenna's position in base_link (``body_point`` for a GNSS reference): the
+    lever arm the estimators use (``Mounts``, the sensor's configured ``frame`` first). None
+    when no fix (of ``sensor``) is given or its frame is not in the tree."""
+    fix = next((f for f in fixes if isinstance(f, Gnss) and sensor in (None, f.sensor)), None)
+    if fix is None:
         return None
+    configured = sensors.get(fix.sensor)
     try:
-        return frames.lookup(base_link, frame).translation
+        if configured is None:  # a reference receiver the configuration does not fuse
+            return mounts.lookup(mounts.base_link, fix.frame_id.lstrip("/")).translation
+        return mounts.lever_arm(configured, fix.frame_id)
     except ConfigError:
         return None

@@ -17,6 +17,7 @@ import gtsam
 import numpy as np
 
 from graphloc.config import Config, Sensor
+from graphloc.counts import SensorFusion
 from graphloc.graph import factors as F
 from graphloc.graph.backends import Backend
 from graphloc.graph.factors import A, X
@@ -38,7 +39,7 @@ class Alignments:
 
     def add_orientations(self, kf: Keyframe, update: Update,
                          orientations: dict[str, Orientation],
-                         count: Callable[[str, str], None]) -> None:
+                         sensor_counts: Callable[[str], SensorFusion]) -> None:
         """The orientations held (fresh ones) as priors on the new keyframe ``kf``: plain, or
         through the source's alignment to ENU."""
         for name, o in orientations.items():
@@ -51,7 +52,7 @@ class Alignments:
                     self.start(j, kf, update, gtsam.Pose3(o.rotation, np.zeros(3)))
                     update.add(Kind.ALIGNED_ORIENTATION, self.factor(
                         j, kf, gtsam.Pose3(o.rotation, np.zeros(3)), o.cov, o.mask), kf.index)
-                count(name, "orientation prior")
+                sensor_counts(name).fuse("orientation")
 
     def start(self, j: int, kf: Keyframe, update: Update, measured: gtsam.Pose3) -> None:
         """Source j's first measurement: its alignment A(j, i) starts here, where the

@@ -16,6 +16,7 @@ import gtsam
 import numpy as np
 
 from graphloc.config import Config, Sensor
+from graphloc.counts import SensorFusion
 from graphloc.diagnostics import NisStats
 from graphloc.gnss_error import GnssErrorModel, error_model
 from graphloc.graph import factors as F
@@ -28,10 +29,10 @@ from graphloc.graph.records import Keyframe, Kind, NewFactor, Update
 
 class GnssReceivers:
     def __init__(self, config: Config, backend: Callable[[], Backend],
-                 count: Callable[[str, str], None]):
+                 sensor_counts: Callable[[str], SensorFusion]):
         self.cfg = config.graph
         self._backend = backend  # the solver's current one (recovery replaces it)
-        self.count = count
+        self.sensor_counts = sensor_counts  # the smoother's, by sensor name
         self.receivers = {s.name: j for j, s in enumerate(
             s for s in config.sensors if s.kind == "gnss")}
         self.gnss_error: dict[int, GnssErrorModel | None] = {}
@@ -182,7 +183,7 @@ class GnssReceivers:
                 c = None
             if c is None:
                 if math.isfinite(threshold):
-                    self.count(sensor.name, "not gated: no covariance")
+                    self.sensor_counts(sensor.name).note("not_gated_no_covariance")
                 return True
             pose_cov = pose_covariance_to_ros(kf.pose, c)
         pred, kf = predict(t)
@@ -202,7 +203,7 @@ class GnssReceivers:
         elif since is None:
             self._gate_rejecting_since[sensor.name] = t
         elif t - since >= self.cfg.gnss_gate_reacquire:
-            self.count(sensor.name, "let in after the gate rejected all for too long")
+            self.sensor_counts(sensor.name).let_in_after_gate_rejected_all += 1
             self._gate_rejecting_since.pop(sensor.name, None)
             return True
         return passed

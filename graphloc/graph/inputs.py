@@ -1,19 +1,20 @@
 """Input conditioning: a measurement's fused fields, in base_link, as a typed observation.
 
-Frames, masks (a sensor's ``fuse`` fields), the configuration's covariance overrides and
-noise floors are applied here, once; what comes out is what the factors use.
+Measurements come prepared by the stream (``sources.checks.MessageChecks``: the fix status,
+the configuration's covariance overrides, field validation, GNSS in local ENU), and are
+trusted here. What is applied here, once, is the graph's own model: frames (``Mounts``),
+masks (a sensor's ``fuse`` fields) and noise floors; what comes out is what the factors use.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 
 from graphloc.config import Config, Sensor
-from graphloc.frames import FrameTree, Transform, quat_to_matrix
+from graphloc.frames import FrameTree, Mounts, Transform, quat_to_matrix
 from graphloc.graph import factors as F
 from graphloc.graph.preintegration import cross
 from graphloc.measurements import Ackermann, Gnss, Imu, Odometry, Twist
@@ -73,29 +74,16 @@ def fuses_any(sensor: Sensor, fields: tuple[str, ...]) -> bool:
 
 
 class Inputs:
-    """Measurements to observations; fixes that cannot be used are counted here."""
+    """Prepared measurements to observations."""
 
-    def __init__(self, config: Config, frames: FrameTree, count: Callable[[str, str], None]):
+    def __init__(self, config: Config, frames: FrameTree):
         self.config = config
         self.cfg = config.graph
-        self.frames = frames
-        self.base = config.frames.base_link_frame
-        self.count = count
-        self.skipped_fixes = 0
-        self._transforms: dict[str, Transform] = {}
-
-    def transform(self, frame: str) -> Transform:
-        """base_link <- frame; a frame nobody defined is taken as base_link itself."""
-        frame = frame.lstrip("/")
-        if frame not in self._transforms:
-            if frame == self.base or not self.frames.has(frame):
-                self._transforms[frame] = Transform.identity()
-            else:
-                self._transforms[frame] = self.frames.lookup(self.base, frame)
-        return self._transforms[frame]
+        self.mounts = Mounts(frames, config.frames.base_link_frame)
 
     def sensor_transform(self, sensor: Sensor, frame_id: str) -> Transform:
-        return self.transform(sensor.frame or frame_id)
+        """base_link <- the sensor's frame."""
+        return self.mounts.of(sensor, frame_id)
 
     def orientation(self, m: Imu, sensor: Sensor) -> Orientation | None:
         """The IMU's reported orientation as base_link's: R_wb = R_wi R_bi^T."""
@@ -108,24 +96,15 @@ class Inputs:
         mask = tuple(sensor.fuse[3:6])
         return Orientation(m.t, gtsam.Rot3(r_wb), cov, mask)
 
-    def gnss_fix(self, m: Gnss, sensor: Sensor) -> GnssFix | None:
-        if m.position is None or not np.all(np.isfinite(m.position)):
-            self.skipped_fixes += 1
-            self.count(sensor.name, "no position")
-            return None
-        if int(m.status) < sensor.min_fix_status:
-            self.skipped_fixes += 1
-            self.count(sensor.name, "fix status below min_fix_status")
-            return None
-        arm = self.sensor_transform(sensor, m.frame_id).translation
-        return GnssFix(m.t, np.asarray(m.position, float), self._gnss_cov(m, sensor), arm,
+    def gnss_fix(self, m: Gnss, sensor: Sensor) -> GnssFix:
+        position = m.local_position()
+        arm = self.mounts.lever_arm(sensor, m.frame_id)
+        return GnssFix(m.t, np.asarray(position, float), self._gnss_cov(m, sensor), arm,
                        int(m.status))
 
     def _gnss_cov(self, m: Gnss, sensor: Sensor) -> np.ndarray:
-        if self.cfg.gnss_sigma is not None:
+        if self.cfg.gnss_sigma is not None:  # the graph's own setting (config.graph)
             cov = np.eye(3) * self.cfg.gnss_sigma**2
-        elif sensor.covariance is not None:
-            cov = np.diag(sensor.covariance).astype(float)
         else:
             cov = np.array(m.covariance, dtype=float)
         if self.config.two_d_mode or not sensor.fuse[2]:
@@ -147,8 +126,6 @@ class Inputs:
         lin = np.zeros(3) if lin is None else np.asarray(lin, float)
         ang = np.zeros(3) if ang is None else np.asarray(ang, float)
         cov = np.eye(6) * 1e-2 if cov is None else np.array(cov, dtype=float)
-        if sensor.covariance is not None:  # the configuration overrides the message
-            cov = np.diag(sensor.covariance[-6:]).astype(float)
         free = self.cfg.unfused_twist_sigma**2
         floor = self.cfg.twist_min_sigma**2
         for i, on in enumerate(fuse):
@@ -180,15 +157,12 @@ class Inputs:
         return BodyTwist(m.t, xi, cov[np.ix_(perm, perm)])
 
     def ackermann(self, m: Ackermann, sensor: Sensor) -> AckermannSample:
-        sv = m.speed_variance if m.speed_variance > 0 else sensor.speed_stddev**2
-        st = m.steering_variance if m.steering_variance > 0 else sensor.steering_stddev**2
-        return AckermannSample(m.t, m.speed, m.steering_angle, sv, st)
+        return AckermannSample(m.t, m.speed, m.steering_angle, m.speed_variance,
+                               m.steering_variance)
 
     def pose(self, sensor: Sensor, position, orientation, cov) -> PoseParts:
         """Partial pose: translation and rotation, masked by the sensor's fuse fields."""
         cov = np.eye(6) * 1e-2 if cov is None else np.asarray(cov, float)
-        if sensor.covariance is not None:  # pose sensors list 6, odometry 12 (pose first)
-            cov = np.diag(sensor.covariance[:6]).astype(float)
         pmask, rmask = tuple(sensor.fuse[0:3]), tuple(sensor.fuse[3:6])
         p = c_p = r = c_r = None
         if position is not None and any(pmask):

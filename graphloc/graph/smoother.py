@@ -25,6 +25,7 @@ import gtsam
 import numpy as np
 
 from graphloc.config import Config, ImuNoise, Sensor
+from graphloc.counts import Reason, SensorFusion
 from graphloc.frames import FrameTree
 from graphloc.graph import factors as F
 from graphloc.graph.alignments import Alignments
@@ -38,7 +39,8 @@ from graphloc.graph.inputs import Inputs, PoseParts, fuses_any
 from graphloc.graph.keyframes import KeyframePolicy, Motion
 from graphloc.graph.records import Build, Keyframe, Kind, Update
 from graphloc.graph.startup import Initializer
-from graphloc.measurements import Accel, Ackermann, Gnss, Imu, Measurement, Odometry, Pose, Twist
+from graphloc.measurements import Ackermann, Gnss, Imu, Measurement, Odometry, Pose, Twist
+from graphloc.timing import Latency
 from graphloc.trajectory import State, Trajectory
 
 _IMU_MOTION = ("vroll", "vpitch", "vyaw", "ax", "ay", "az")
@@ -59,16 +61,16 @@ class GraphSmoother:
         gnss_configured = any(s.kind == "gnss" for s in config.sensors)
         heading_sensor = next((s for s in config.sensors if s.kind in
                                ("imu", "pose", "odometry") and fuses_any(s, ("yaw",))), None)
-        self.counts: dict[str, Counter] = {}
+        self.sensor_counts: dict[str, SensorFusion] = {}  # the summary's "sensors"
         self.factor_counts: Counter = Counter()
         self.imu_noise: ImuNoise | None = None  # what the preintegration uses, once known
         self._z0 = 0.0
         self._finished: Trajectory | None = None
-        self.inputs = Inputs(config, frames, self._count)
+        self.inputs = Inputs(config, frames)
         self.motion = Motion(config, self.sensors)
         self.policy = KeyframePolicy(config)
         self.history = History(config, keep_history)
-        self.gnss = GnssReceivers(config, lambda: self.solver.backend, self._count)
+        self.gnss = GnssReceivers(config, lambda: self.solver.backend, self._sensor)
         self.alignments = Alignments(config, self.sensors, gnss_configured)
         self.solver = Solver(config, make_backend(backend, self.cfg), self.history, self.gnss,
                              self.alignments, self._accept)
@@ -99,14 +101,16 @@ class GraphSmoother:
     # ------------------------------------------------------------------ public API
 
     def process(self, m: Measurement) -> State | None:
+        counts = self._sensor(m.sensor)
+        counts.messages += 1
         sensor = self.sensors.get(m.sensor)
         if sensor is None:
-            self._count(m.sensor, "unknown sensor")
+            counts.skip(Reason.UNKNOWN_SENSOR)
             return None
         if self.kf is None:
             return self._startup(m, sensor)
         if m.t < self.kf.t:
-            self._count(sensor.name, "older than the last keyframe")
+            counts.skip(Reason.OLDER_THAN_KEYFRAME)
             return None
         if isinstance(m, Imu):
             return self._imu(m, sensor)
@@ -118,10 +122,7 @@ class GraphSmoother:
             return self._ackermann(m, sensor)
         if isinstance(m, Pose):
             return self._pose(m, sensor)
-        if isinstance(m, Accel):
-            self._count(sensor.name, "accel not used by the graph")
-            return None
-        self._count(sensor.name, "unsupported")
+        counts.skip(Reason.UNSUPPORTED_KIND)  # an Accel: the graph has no model for it
         return None
 
     def estimate(self) -> State | None:
@@ -168,23 +169,21 @@ class GraphSmoother:
         return self.history.online()
 
     def summary(self) -> dict[str, Any]:
-        lat = np.array(self.latencies) if self.latencies else np.zeros(1)
+        """The shared shape (graphloc.counts), then the graph's own: keyframes, factors by
+        kind, solver recoveries, GNSS biases, the IMU noise used, keyframe update latency."""
         innovations = self.gnss.innovations
         return {
-            "backend": self.name,
+            "estimator": self.name,
+            "sensors": self._sensor_summaries(),
+            "alignment": self.alignment_summary(),
+            "warnings": [w for k, v in innovations.items() if (w := v.warning(k))],
             "keyframes": len(self.history.keyframes),
-            "sensors": {k: dict(v) for k, v in self.counts.items()},
             "factors": dict(self.factor_counts),
-            "skipped_fixes": self.inputs.skipped_fixes,
             "recoveries": self.solver.recoveries,
             "recovery_log": list(self.solver.recovery_log),
-            "alignment": self.alignment_summary(),
             "gnss_bias": self.gnss_bias_summary(),
-            "innovations": {k: v.to_dict() for k, v in innovations.items()},
-            "warnings": [w for k, v in innovations.items() if (w := v.warning(k))],
             "imu_noise": None if self.imu_noise is None else self.imu_noise.model_dump(),
-            "update_ms_p50": float(np.percentile(lat, 50) * 1e3),
-            "update_ms_p99": float(np.percentile(lat, 99) * 1e3),
+            "keyframe_update": Latency.of(self.latencies).to_dict(),
         }
 
     def gnss_bias_summary(self) -> dict[str, Any]:
@@ -201,15 +200,21 @@ class GraphSmoother:
 
     # ------------------------------------------------------------------ measurements
 
-    def _count(self, sensor: str, what: str) -> None:
-        counts = self.counts.get(sensor)  # (setdefault would build a Counter every call)
+    def _sensor(self, name: str) -> SensorFusion:
+        counts = self.sensor_counts.get(name)
         if counts is None:
-            counts = self.counts[sensor] = Counter()
-        counts[what] += 1
+            counts = self.sensor_counts[name] = SensorFusion()
+        return counts
+
+    def _sensor_summaries(self) -> dict[str, Any]:
+        out = {name: c.to_dict() for name, c in self.sensor_counts.items()}
+        for name, nis in self.gnss.innovations.items():
+            out.setdefault(name, SensorFusion().to_dict())["innovations"] = nis.to_dict()
+        return out
 
     def _startup(self, m: Measurement, sensor: Sensor) -> State | None:
         """Buffer until every variable of the first keyframe is determined, then make it."""
-        self._count(sensor.name, "buffered before start-up")
+        self._sensor(sensor.name).note("buffered_before_startup")
         if isinstance(m, Imu):
             o = self.inputs.orientation(m, sensor)
             if o is not None:
@@ -219,8 +224,8 @@ class GraphSmoother:
             self._hold_twist(m, sensor, startup=True)
         elif isinstance(m, Ackermann):
             self._hold_ackermann(m, sensor, startup=True)
-        elif isinstance(m, Gnss) and (fix := self.inputs.gnss_fix(m, sensor)) is not None:
-            self.startup.hold_fix(fix, sensor)
+        elif isinstance(m, Gnss):
+            self.startup.hold_fix(self.inputs.gnss_fix(m, sensor), sensor)
         start = self.startup.start(m)
         if start is None:
             return None
@@ -229,7 +234,6 @@ class GraphSmoother:
         self.imu_noise = start.imu_noise
         self._z0 = start.z0
         self.solver.commit(start.update)
-        self._count(sensor.name, "start-up")
         return self._last_kf.state
 
     def _imu(self, m: Imu, sensor: Sensor) -> State | None:
@@ -245,11 +249,10 @@ class GraphSmoother:
                 self._keyframe(m.t, [])
             self._advance(m.t)
             imu.hold(m.t, m.linear_acceleration, m.angular_velocity)
-            self._count(sensor.name, "preintegrated")
-        elif o is not None:
-            self._count(sensor.name, "orientation")
-        else:
-            self._count(sensor.name, "unused")
+            self._sensor(sensor.name).fuse("imu")
+        elif o is None:
+            self._sensor(sensor.name).skip(Reason.NOTHING_FUSED)
+        # (a held orientation counts as fused once a keyframe takes it: Alignments)
         return self._keyframe_or_prediction(m.t)
 
     def _hold_twist(self, m: Odometry | Twist, sensor: Sensor, startup: bool = False) -> bool:
@@ -271,11 +274,14 @@ class GraphSmoother:
         if isinstance(m, Odometry) and fuses_any(sensor, ("x", "y", "z", "roll", "pitch", "yaw")):
             extra = self._pose_builders(self.inputs.pose(sensor, m.position, m.orientation,
                                                          m.pose_covariance))
+        counts = self._sensor(sensor.name)
         if not used and not extra:
-            self._count(sensor.name, "nothing fused")
+            counts.skip(Reason.NOTHING_FUSED)
             return None
-        self._count(sensor.name, "fused")
+        if used:
+            counts.fuse("twist")
         if extra:
+            counts.fuse("pose")
             return self._absolute(m.t, extra)
         return self._keyframe_or_prediction(m.t)
 
@@ -290,18 +296,16 @@ class GraphSmoother:
 
     def _ackermann(self, m: Ackermann, sensor: Sensor) -> State | None:
         self._hold_ackermann(m, sensor)
-        self._count(sensor.name, "fused")
+        self._sensor(sensor.name).fuse("ackermann")
         return self._keyframe_or_prediction(m.t)
 
     def _gnss(self, m: Gnss, sensor: Sensor) -> State | None:
         fix = self.inputs.gnss_fix(m, sensor)
-        if fix is None:
-            return None
         j = self.gnss.receiver(sensor, fix.status)
         if not self.gnss.gate(fix, sensor, j, self._last_kf, self._advanced_pose):
-            self._count(sensor.name, "rejected by gate")
+            self._sensor(sensor.name).rejected_by_gate += 1
             return self._predicted(m.t)
-        self._count(sensor.name, "fused")
+        self._sensor(sensor.name).fuse("gnss")
 
         def build(kf: Keyframe, shift: np.ndarray, update: Update):
             return self.gnss.fix_factor(sensor, j, kf, fix.position - shift, fix.cov, fix.arm,
@@ -313,9 +317,9 @@ class GraphSmoother:
         extra = self._pose_builders(self.inputs.pose(sensor, m.position, m.orientation,
                                                      m.covariance))
         if not extra:
-            self._count(sensor.name, "nothing fused")
+            self._sensor(sensor.name).skip(Reason.NOTHING_FUSED)
             return None
-        self._count(sensor.name, "fused")
+        self._sensor(sensor.name).fuse("pose")
         return self._absolute(m.t, extra)
 
     def _pose_builders(self, parts: PoseParts) -> list[Build]:
@@ -403,7 +407,7 @@ class GraphSmoother:
         kf.insert_into(update.new_values, update.new_timestamps, self.solver.with_imu)
         self.motion.add_factors(prev, kf, update)
         self.alignments.extend(prev, kf, update)
-        self.alignments.add_orientations(kf, update, self.motion.orientations, self._count)
+        self.alignments.add_orientations(kf, update, self.motion.orientations, self._sensor)
         if self.config.two_d_mode:
             update.add(Kind.PLANAR, F.planar_prior(
                 X(kf.index), pose, self._z0, self.cfg.planar_z_sigma,

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import Config
+from graphloc.counts import Reason
 from graphloc.errors import ConfigError
 from graphloc.estimator import Estimator, make_estimator
 from graphloc.frames import FrameTree, Transform
@@ -130,17 +131,17 @@ class LiveFilter:
             if self._first_arrival_ros is None:
                 self._first_arrival_ros = arrival_ros
             if not math.isfinite(m.t):
-                self.report.drop(m.sensor, "nan_stamp")
+                self.report.drop(m.sensor, Reason.NAN_STAMP)
                 return
             if self._last_stamp.get(m.sensor) == m.t:
-                self.report.drop(m.sensor, "duplicate")
+                self.report.drop(m.sensor, Reason.DUPLICATE)
                 return
             self._last_stamp[m.sensor] = m.t
             self._newest = max(self._newest, m.t)
             heapq.heappush(self._queue, _Queued(m.t, self._seq, m, arrival, arrival_ros))
             self._seq += 1
 
-    def drop(self, sensor: str, reason: str) -> None:
+    def drop(self, sensor: str, reason: Reason) -> None:
         """Count a message the callback could not convert (any thread)."""
         with self._lock:
             self.report[sensor].read += 1
@@ -193,7 +194,7 @@ class LiveFilter:
             try:
                 self._fuse(q)
             except Exception as exc:  # noqa: BLE001 - one bad measurement must not stop it
-                self.report.drop(q.m.sensor, "estimator_error")
+                self.report.drop(q.m.sensor, Reason.ESTIMATOR_ERROR)
                 self.errors.append(f"{q.m.sensor} t={q.t:.3f}: {type(exc).__name__}: {exc}")
         # An estimator with its own timer (graphloc's Ekf replays ekf_node's on the stamps)
         # may offer advance(t): run its ticks due by now rather than wait for the next stamp.
@@ -210,10 +211,10 @@ class LiveFilter:
         m = q.m
         late = m.t < self._fused
         if late and self.late == "drop":
-            self.report.drop(m.sensor, "late")
+            self.report.drop(m.sensor, Reason.LATE)
             return
         if not all(self._resolve(f) for f in sensor_frames(m)):
-            self.report.drop(m.sensor, "no_transform")
+            self.report.drop(m.sensor, Reason.NO_TRANSFORM)
             return
         out = self.checks(m)
         if out is None:

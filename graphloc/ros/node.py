@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from graphloc.counts import Reason
 from graphloc.frames import Transform
 from graphloc.ros import ensure_ros
 from graphloc.ros.convert import (
@@ -113,14 +114,14 @@ class GraphlocNode:
             if msgtype != want:
                 rospy.logerr_throttle(10.0, f"{sensor.topic} carries {msgtype}; sensor "
                                       f"'{sensor.name}' ({sensor.kind}) reads {want}")
-                self.live.drop(sensor.name, "wrong_type")
+                self.live.drop(sensor.name, Reason.WRONG_TYPE)
                 continue
             try:
                 m = measurement_from_bytes(msg._buff, sensor)
             except Exception as exc:  # noqa: BLE001 - a bad message must not stop the node
                 rospy.logwarn_throttle(10.0, f"cannot read a {msgtype} on {sensor.topic}: "
                                        f"{exc}")
-                self.live.drop(sensor.name, "unreadable")
+                self.live.drop(sensor.name, Reason.UNREADABLE)
                 continue
             self.live.push(m, arrival, arrival_ros)
 

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from graphloc.config import Sensor
+from graphloc.counts import Reason
 from graphloc.errors import ConfigError
 from graphloc.ros import dds
 from graphloc.ros.convert import (
@@ -117,7 +118,7 @@ class Ros2Node:
             for sensor in sensors:
                 self._once(("unreadable", sensor.name), logging.WARNING,
                            f"cannot read a message on {sensor.topic}: {exc}")
-                self.live.drop(sensor.name, "unreadable")
+                self.live.drop(sensor.name, Reason.UNREADABLE)
             return
         for sensor in sensors:
             m = CONVERTERS[sensor.kind](msg, sensor)

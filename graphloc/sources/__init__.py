@@ -13,7 +13,7 @@ from pathlib import Path
 from graphloc.config import Config, load_config
 from graphloc.config.models import Drop
 from graphloc.errors import ConfigError, LogError
-from graphloc.sources.checks import SensorCounts, StreamReport
+from graphloc.sources.checks import MessageChecks, SensorCounts, StreamReport
 from graphloc.sources.kitti import KittiSource, kitti_config_path
 from graphloc.sources.reference import ground_truth_topic, reference_from_topic
 from graphloc.sources.rosbag import RosbagSource
@@ -50,6 +50,7 @@ def open_stream(
 __all__ = [
     "KITTI",
     "KittiSource",
+    "MessageChecks",
     "RosbagSource",
     "SensorCounts",
     "Source",

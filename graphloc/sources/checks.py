@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import Config, Datum, Sensor
+from graphloc.counts import Reason
 from graphloc.geodetic import LocalTangentPlane
 from graphloc.measurements import (
     Accel,
@@ -71,7 +72,7 @@ GROUP_FIELDS = {"orientation": range(3, 6), "angular_velocity": range(9, 12),
 class SensorCounts:
     read: int = 0
     passed: int = 0
-    dropped: dict[str, int] = field(default_factory=dict)  # reason -> messages not passed
+    dropped: dict[Reason, int] = field(default_factory=dict)  # messages not passed, by reason
     issues: dict[str, int] = field(default_factory=dict)  # finding -> count (may still pass)
 
 
@@ -89,7 +90,7 @@ class StreamReport:
     def __getitem__(self, sensor: str) -> SensorCounts:
         return self.sensors.setdefault(sensor, SensorCounts())
 
-    def drop(self, sensor: str, reason: str) -> None:
+    def drop(self, sensor: str, reason: Reason) -> None:
         d = self[sensor].dropped
         d[reason] = d.get(reason, 0) + 1
 
@@ -235,14 +236,14 @@ class MessageChecks:
         # A receiver without a fix often publishes NaN positions: that is "no fix",
         # not a corrupt field, so the status is checked first.
         if isinstance(m, Gnss) and int(m.status) < sensor.min_fix_status:
-            self.report.drop(m.sensor, "no_fix")
+            self.report.drop(m.sensor, Reason.NO_FIX)
             return None
         findings: list[str] = []
         out = validate(_override(m, sensor), findings, sensor.fuse)
         for f in findings:
             self.report.issue(m.sensor, f)
         if out is None:
-            self.report.drop(m.sensor, "no_usable_field")
+            self.report.drop(m.sensor, Reason.NO_USABLE_FIELD)
             return None
         if isinstance(out, Gnss) and out.position is None:
             if self._ltp is None:

@@ -36,6 +36,7 @@ from rosbags.rosbag2 import ReaderError as Reader2Error
 from rosbags.serde import SerdeError
 
 from graphloc.config import Config, Sensor, StaticTransform
+from graphloc.counts import Reason
 from graphloc.errors import LogError
 from graphloc.measurements import Measurement
 from graphloc.sources.decode import CONVERTERS, MSGTYPES
@@ -312,11 +313,11 @@ class RosbagSource:
                     self._delivered[sensor.name] += 1
                     yield CONVERTERS[sensor.kind](msg, sensor)
 
-    def skipped(self) -> dict[str, dict[str, int]]:
+    def skipped(self) -> dict[str, dict[Reason, int]]:
         """Per sensor: messages the index lists that the last ``messages()`` did not deliver
         (lost to damage, ``unreadable``). Meaningful once ``messages()`` has been read to
         the end."""
-        return {name: {"unreadable": n - self._delivered.get(name, 0)}
+        return {name: {Reason.UNREADABLE: n - self._delivered.get(name, 0)}
                 for name, n in self.expected.items() if n > self._delivered.get(name, 0)}
 
 

@@ -36,6 +36,7 @@ from typing import Protocol
 
 from graphloc.config import Config, Datum, StaticTransform
 from graphloc.config.models import Drop
+from graphloc.counts import Reason
 from graphloc.errors import ConfigError, LogError
 from graphloc.frames import FrameTree, Transform
 from graphloc.measurements import (
@@ -173,7 +174,7 @@ class Stream:
                 continue
             for h in held:
                 self.report[h.sensor].read += 1
-                self.report.drop(h.sensor, "future_stamp")
+                self.report.drop(h.sensor, Reason.FUTURE_STAMP)
             held = []
             if math.isfinite(t):
                 newest = max(newest, t)
@@ -220,7 +221,7 @@ class Stream:
             rel = out.t - start
             if any(d.start <= rel < d.end and d.sensor in ("*", out.sensor) for d in self.drops):
                 self.withheld.append(out)
-                self.report.drop(out.sensor, "withheld")
+                self.report.drop(out.sensor, Reason.WITHHELD)
                 return None
             self.report[out.sensor].passed += 1
             return out
@@ -230,17 +231,17 @@ class Stream:
             counts.read += 1
             t = m.t
             if not math.isfinite(t):
-                self.report.drop(m.sensor, "nan_stamp")
+                self.report.drop(m.sensor, Reason.NAN_STAMP)
                 continue
             prev = last_stamp.get(m.sensor)
             if prev is not None and t == prev:
-                self.report.drop(m.sensor, "duplicate")
+                self.report.drop(m.sensor, Reason.DUPLICATE)
                 continue
             if prev is not None and t < prev - self.window:
-                self.report.drop(m.sensor, "backwards")
+                self.report.drop(m.sensor, Reason.BACKWARDS)
                 continue
             if t < released:
-                self.report.drop(m.sensor, "late")
+                self.report.drop(m.sensor, Reason.LATE)
                 continue
             last_stamp[m.sensor] = t
             heapq.heappush(heap, (t, seq, m))

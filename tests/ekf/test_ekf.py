@@ -267,10 +267,13 @@ def test_gnss_lever_arm_initializes_and_linearizes():
     fix = Gnss(0.0, "gps", "gps", math.nan, math.nan, math.nan, np.eye(3), FixStatus.FIX,
                np.array([10.0, 0.0, 0.5]))
     ekf.process(fix)
-    ekf.process(Gnss(1.0, "gps", "gps", 0, 0, 0, np.eye(3), FixStatus.FIX, None))  # skipped
     ekf.finish()
     np.testing.assert_allclose(ekf.filter.x[:3], [9.0, 0.0, 0.0], atol=1e-12)
-    assert ekf.summary()["sensors"]["gps"]["skipped"] == {"no_position": 1}
+    # A fix the stream did not prepare (no local position yet) is a caller's error, said
+    # plainly, not a silent skip.
+    with pytest.raises(ValueError, match="MessageChecks"):
+        ekf.process(Gnss(1.0, "gps", "gps", 0, 0, 0, np.eye(3), FixStatus.FIX, None))
+        ekf.finish()
     # The antenna Jacobian w.r.t. orientation, against central differences.
     f = Filter(np.eye(15), np.eye(15), np.array([1, 2, 3, .1, -.2, .7] + [0] * 9, dtype=float))
     idx, arm = np.array([X, Y, Z]), np.array([1.0, -0.4, 0.5])

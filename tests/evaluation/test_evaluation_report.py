@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graphloc.config.models import Drop, StaticTransform
+from graphloc.config.models import Drop, Sensor, StaticTransform
 from graphloc.diagnostics import NisStats
 from graphloc.errors import LogError
 from graphloc.evaluation import (
@@ -20,10 +20,11 @@ from graphloc.evaluation import (
     write_report,
 )
 from graphloc.evaluation.metrics import mean_band
-from graphloc.frames import FrameTree
+from graphloc.frames import FrameTree, Mounts
 from graphloc.measurements import FixStatus, Gnss
 from graphloc.pipeline import RunResult
 from graphloc.sources.reference import reference_from_topic
+from graphloc.timing import Timing
 from graphloc.trajectory import State, Trajectory, read_tum, write_tum
 
 DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
@@ -58,7 +59,7 @@ def noisy(truth: Trajectory, sigma: float, seed: int, drift_in: tuple[float, flo
 def fake_run(name: str, online: Trajectory, smoothed: Trajectory | None) -> RunResult:
     return RunResult(
         name=name, online=online, smoothed=smoothed, summary={"fused": {"gps": 12}},
-        latencies=np.full(len(online), 2e-3), wall_time=0.5, log_duration=100.0,
+        timing=Timing.of(np.full(len(online), 2e-3), wall_time=0.5, log_duration=100.0),
     )
 
 
@@ -117,7 +118,9 @@ def test_metrics_json_holds_the_same_figures(result_dir):
     smoothed = doc["trajectories"]["isam2 (smoothed)"]["metrics"]
     expected = result.metrics()["isam2 (smoothed)"].ate["rmse"]
     assert smoothed["ate"]["rmse"] == pytest.approx(expected)
-    assert doc["runs"]["ekf"]["timing"]["latency_ms_p50"] == pytest.approx(2.0)
+    timing = doc["runs"]["ekf"]["timing"]
+    assert timing["latency"]["p50_ms"] == pytest.approx(2.0)
+    assert timing["real_time_factor"] == pytest.approx(200.0)  # 100 s of log in 0.5 s
     assert doc["runs"]["ekf"]["summary"] == {"fused": {"gps": 12}}
     assert doc["windows"] == [list(WINDOW)]
     assert set(smoothed["rpe"]) == {"10m", "50m", "100m"}
@@ -168,7 +171,8 @@ def test_report_has_nis_per_estimator_and_sensor_with_band_and_hint(tmp_path):
     tight = NisStats(3, 50, 50 * 12.1)  # 4x too small a covariance
     runs = {
         "isam2": with_nis(fake_run("isam2", noisy(truth, 0.2, 1), None),
-                          {"innovations": {"gps": gps.to_dict(), "rtk": tight.to_dict()}}),
+                          {"sensors": {"gps": {"innovations": gps.to_dict()},
+                                       "rtk": {"innovations": tight.to_dict()}}}),
         "ekf": with_nis(fake_run("ekf", noisy(truth, 0.2, 2), None),
                         {"sensors": {"gps": {"innovations": gps.to_dict()}, "imu": {}}}),
     }
@@ -227,6 +231,16 @@ def test_report_without_reference_still_has_trajectories_and_timing(tmp_path):
     assert not (tmp_path / "errors.png").exists()
     text = (tmp_path / "report.md").read_text()
     assert "No reference trajectory" in text and "| ekf |" in text
+
+
+def test_a_run_without_time_spent_has_no_real_time_factor(tmp_path):
+    t = np.arange(0.0, 10.0, 0.1)
+    run = fake_run("ekf", circle(t), None)
+    run.timing = Timing.of(np.array([]), wall_time=0.0, log_duration=0.0)
+    write_report(evaluate_runs({"ekf": run}, None), tmp_path)
+    assert "| ekf | – | 0.00 | – | – | 100 | – |" in (tmp_path / "report.md").read_text()
+    timing = json.loads((tmp_path / "metrics.json").read_text())["runs"]["ekf"]["timing"]
+    assert timing["real_time_factor"] is None and timing["latency"]["count"] == 0
 
 
 # --- compare() through the real pipeline -------------------------------------------------
@@ -340,12 +354,18 @@ def test_dropout_windows_are_absolute_and_merged():
 
 def test_gnss_lever_arm_from_the_static_transforms():
     tree = FrameTree([StaticTransform(parent="base_link", child="gps_link",
-                                      translation=(0.3, 0.0, 1.2))])
+                                      translation=(0.3, 0.0, 1.2)),
+                      StaticTransform(parent="base_link", child="mast",
+                                      translation=(-0.5, 0.0, 2.0))])
+    mounts = Mounts(tree, "base_link")
     fix = Gnss(1.0, "gps", "gps_link", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX, None)
-    np.testing.assert_allclose(gnss_lever_arm([fix], tree), [0.3, 0.0, 1.2])
+    np.testing.assert_allclose(gnss_lever_arm([fix], mounts, {}), [0.3, 0.0, 1.2])
+    # The sensor's configured frame wins over the message's, as in both estimators.
+    configured = {"gps": Sensor(name="gps", kind="gnss", topic="/fix", frame="mast")}
+    np.testing.assert_allclose(gnss_lever_arm([fix], mounts, configured), [-0.5, 0.0, 2.0])
     other = Gnss(1.0, "gps", "antenna", np.nan, np.nan, np.nan, np.eye(3), FixStatus.FIX, None)
-    assert gnss_lever_arm([other], tree) is None
-    assert gnss_lever_arm([], tree) is None
+    assert gnss_lever_arm([other], mounts, {}) is None
+    assert gnss_lever_arm([], mounts, {}) is None
 
 
 def test_withheld_kitti_fixes_are_a_reference_inside_the_drop_window():

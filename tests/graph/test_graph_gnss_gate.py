@@ -46,6 +46,6 @@ def test_gnss_jump_rejected_by_the_gate(tmp_path, backend):
     print(f"\n{backend} after a 100 m jump of {n_jumped} fixes: {errors['jumped']:.3f} m, "
           f"clean run {errors['clean']:.3f} m")
     gnss = next(s.name for s in config.sensors if s.kind == "gnss")
-    assert summaries["jumped"]["sensors"][gnss].get("rejected by gate", 0) >= n_jumped
-    assert summaries["clean"]["sensors"][gnss].get("rejected by gate", 0) <= 2  # inliers pass
+    assert summaries["jumped"]["sensors"][gnss]["rejected_by_gate"] >= n_jumped
+    assert summaries["clean"]["sensors"][gnss]["rejected_by_gate"] <= 2  # inliers pass
     assert errors["jumped"] < 2 * errors["clean"]

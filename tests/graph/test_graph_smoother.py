@@ -14,6 +14,7 @@ from graphloc.config import Config, Sensor, StaticTransform
 from graphloc.frames import FrameTree, quat_to_rpy
 from graphloc.graph import GraphSmoother
 from graphloc.measurements import Ackermann, FixStatus, Gnss, Imu, Twist
+from graphloc.sources import MessageChecks, StreamReport
 
 WHEELBASE = 2.7
 ARM = (1.0, 0.5, 1.5)  # antenna in base_link
@@ -60,6 +61,13 @@ def test_ackermann_and_gnss_with_lever_arm(backend):
         # the husky and fault tests give it.
         config = with_graph(config, lag=2.0)
     smoother = GraphSmoother(config, FrameTree(config.static_transforms), backend)
+    report = StreamReport()
+    prepare = MessageChecks(config, report)  # as the stream prepares every message
+
+    def process(m):
+        prepared = prepare(m)
+        return None if prepared is None else smoother.process(prepared)
+
     truth = _drive(speed=speed, steering=steering)
     fixes_at = {round(t, 2) for t, _ in truth if abs(t - round(t)) < 1e-9}
     outputs = []
@@ -69,9 +77,9 @@ def test_ackermann_and_gnss_with_lever_arm(backend):
             status = FixStatus.NO_FIX if round(t) == 7 else FixStatus.FIX
             # Stamped 3 ms after the chassis sample: between samples, as fixes come.
             at_fix = kinematics.integrate(pose, speed, steering, WHEELBASE, 0.003)
-            outputs.append(smoother.process(_fix(t + 0.003, at_fix, status)))
-        outputs.append(smoother.process(Ackermann(t, "chassis", "base_link", speed, steering,
-                                                  0.01, 1e-4)))
+            outputs.append(process(_fix(t + 0.003, at_fix, status)))
+        outputs.append(process(Ackermann(t, "chassis", "base_link", speed, steering,
+                                         0.01, 1e-4)))
     states = [s for s in outputs if s is not None]
     assert states, "never initialized"
     # Start-up waited for GNSS motion (heading_baseline metres): nothing before.
@@ -89,7 +97,7 @@ def test_ackermann_and_gnss_with_lever_arm(backend):
     assert np.max(np.abs(yaw_err)) < 0.01
     assert np.max(np.abs(final.position[:, 2])) < 0.05  # two_d_mode: z stays at the start's
     s = smoother.summary()
-    assert s["skipped_fixes"] == 1
+    assert report["gps"].dropped == {"no_fix": 1}
     assert s["factors"]["ackermann"] >= len(final) - 1
     assert s["factors"]["planar"] >= len(final) - 1
     assert s["recoveries"] == 0
