@@ -24,13 +24,14 @@ two_d_mode: every part also carries z roll pitch vz vroll vpitch az = 0, varianc
 
 from __future__ import annotations
 
+from collections import defaultdict
 from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
 
 from graphloc.config import Config, Sensor
-from graphloc.counts import Reason
+from graphloc.counts import Reason, SensorFusion
 from graphloc.ekf.fastpath import DirectImu, Memo
 from graphloc.ekf.layout import Groups, Layout, Mount
 from graphloc.ekf.parts import TWO_D_FIELDS, TWO_D_VARIANCE, Part
@@ -98,8 +99,8 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         self._initial: dict[str, tuple] = {}  # relative: the first pose
         # (sensor, why a message or a part of it is not used): the node's counts; alone
         # (a test of the models), they are kept here.
-        self.skipped: dict[str, dict[Reason, int]] = {}
-        self._skip = skip or self._keep_skip
+        self.skipped: defaultdict[str, SensorFusion] = defaultdict(SensorFusion)
+        self._skip = skip or (lambda sensor, reason: self.skipped[sensor].skip(reason))
         self._groups = {s.name: Groups.of(s.fuse) for s in config.sensors}
         # The direct path of the commonest message (fastpath.DirectImu)
         self.stacked_imu = DirectImu(self)
@@ -110,10 +111,6 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         self.source_yaw: dict[str, tuple[float, float]] = {}
 
     # -- helpers -------------------------------------------------------------------------
-    def _keep_skip(self, sensor: str, reason: Reason) -> None:
-        d = self.skipped.setdefault(sensor, {})
-        d[reason] = d.get(reason, 0) + 1
-
     def mount(self, target: str, frame: str) -> Mount:
         key = (target, frame)
         m = self._mounts.get(key)

@@ -10,7 +10,7 @@ sources: not yet, their frames are taken as the world's.)
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Mapping
 from typing import Any
 
 import gtsam
@@ -39,7 +39,7 @@ class Alignments:
 
     def add_orientations(self, kf: Keyframe, update: Update,
                          orientations: dict[str, Orientation],
-                         sensor_counts: Callable[[str], SensorFusion]) -> None:
+                         sensor_counts: Mapping[str, SensorFusion]) -> None:
         """The orientations held (fresh ones) as priors on the new keyframe ``kf``: plain, or
         through the source's alignment to ENU."""
         for name, o in orientations.items():
@@ -52,7 +52,7 @@ class Alignments:
                     self.start(j, kf, update, gtsam.Pose3(o.rotation, np.zeros(3)))
                     update.add(Kind.ALIGNED_ORIENTATION, self.factor(
                         j, kf, gtsam.Pose3(o.rotation, np.zeros(3)), o.cov, o.mask), kf.index)
-                sensor_counts(name).fuse("orientation")
+                sensor_counts[name].fuse("orientation")
 
     def start(self, j: int, kf: Keyframe, update: Update, measured: gtsam.Pose3) -> None:
         """Source j's first measurement: its alignment A(j, i) starts here, where the

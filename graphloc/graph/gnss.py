@@ -9,7 +9,7 @@ antenna P(j, i), tied to X(i) by the receiver's lever arm L(j) (made at its firs
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gtsam
@@ -29,7 +29,7 @@ from graphloc.graph.records import Keyframe, Kind, NewFactor, Update
 
 class GnssReceivers:
     def __init__(self, config: Config, backend: Callable[[], Backend],
-                 sensor_counts: Callable[[str], SensorFusion]):
+                 sensor_counts: Mapping[str, SensorFusion]):
         self.cfg = config.graph
         self._backend = backend  # the solver's current one (recovery replaces it)
         self.sensor_counts = sensor_counts  # the smoother's, by sensor name
@@ -183,7 +183,7 @@ class GnssReceivers:
                 c = None
             if c is None:
                 if math.isfinite(threshold):
-                    self.sensor_counts(sensor.name).note("not_gated_no_covariance")
+                    self.sensor_counts[sensor.name].note("not_gated_no_covariance")
                 return True
             pose_cov = pose_covariance_to_ros(kf.pose, c)
         pred, kf = predict(t)
@@ -203,7 +203,7 @@ class GnssReceivers:
         elif since is None:
             self._gate_rejecting_since[sensor.name] = t
         elif t - since >= self.cfg.gnss_gate_reacquire:
-            self.sensor_counts(sensor.name).let_in_after_gate_rejected_all += 1
+            self.sensor_counts[sensor.name].let_in_after_gate_rejected_all += 1
             self._gate_rejecting_since.pop(sensor.name, None)
             return True
         return passed

@@ -14,7 +14,7 @@ import gtsam
 import numpy as np
 
 from graphloc.config import Config, Sensor
-from graphloc.frames import FrameTree, Mounts, Transform, quat_to_matrix
+from graphloc.frames import FrameTree, Mounts, quat_to_matrix
 from graphloc.graph import factors as F
 from graphloc.graph.preintegration import cross
 from graphloc.measurements import Ackermann, Gnss, Imu, Odometry, Twist
@@ -81,15 +81,11 @@ class Inputs:
         self.cfg = config.graph
         self.mounts = Mounts(frames, config.frames.base_link_frame)
 
-    def sensor_transform(self, sensor: Sensor, frame_id: str) -> Transform:
-        """base_link <- the sensor's frame."""
-        return self.mounts.of(sensor, frame_id)
-
     def orientation(self, m: Imu, sensor: Sensor) -> Orientation | None:
         """The IMU's reported orientation as base_link's: R_wb = R_wi R_bi^T."""
         if m.orientation is None or not fuses_any(sensor, ("roll", "pitch", "yaw")):
             return None
-        tf = self.sensor_transform(sensor, m.frame_id)
+        tf = self.mounts.of(sensor, m.frame_id)
         r_wb = quat_to_matrix(m.orientation) @ tf.rotation.T
         cov = m.orientation_covariance if m.orientation_covariance is not None else np.eye(3) * 1e-2
         cov = tf.rotation @ cov @ tf.rotation.T
@@ -144,8 +140,8 @@ class Inputs:
             for i in range(3):
                 if fuse[i]:
                     cov[i, i] += slip * slip * speed2
-        tf = self.sensor_transform(sensor, m.child_frame_id if isinstance(m, Odometry)
-                                   else m.frame_id)
+        tf = self.mounts.of(sensor, m.child_frame_id if isinstance(m, Odometry)
+                            else m.frame_id)
         if not tf.is_identity:
             ang_b = tf.rotation @ ang
             lin = tf.rotation @ lin + cross(tf.translation, ang_b)

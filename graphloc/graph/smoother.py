@@ -17,7 +17,7 @@ IMU through an outage), startup, gnss and commit (recovery) say what each part d
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from typing import Any
 
@@ -61,7 +61,8 @@ class GraphSmoother:
         gnss_configured = any(s.kind == "gnss" for s in config.sensors)
         heading_sensor = next((s for s in config.sensors if s.kind in
                                ("imu", "pose", "odometry") and fuses_any(s, ("yaw",))), None)
-        self.sensor_counts: dict[str, SensorFusion] = {}  # the summary's "sensors"
+        # The summary's "sensors"; a sensor's counts start at its first mention.
+        self.sensor_counts: defaultdict[str, SensorFusion] = defaultdict(SensorFusion)
         self.factor_counts: Counter = Counter()
         self.imu_noise: ImuNoise | None = None  # what the preintegration uses, once known
         self._z0 = 0.0
@@ -70,7 +71,7 @@ class GraphSmoother:
         self.motion = Motion(config, self.sensors)
         self.policy = KeyframePolicy(config)
         self.history = History(config, keep_history)
-        self.gnss = GnssReceivers(config, lambda: self.solver.backend, self._sensor)
+        self.gnss = GnssReceivers(config, lambda: self.solver.backend, self.sensor_counts)
         self.alignments = Alignments(config, self.sensors, gnss_configured)
         self.solver = Solver(config, make_backend(backend, self.cfg), self.history, self.gnss,
                              self.alignments, self._accept)
@@ -101,7 +102,7 @@ class GraphSmoother:
     # ------------------------------------------------------------------ public API
 
     def process(self, m: Measurement) -> State | None:
-        counts = self._sensor(m.sensor)
+        counts = self.sensor_counts[m.sensor]
         counts.messages += 1
         sensor = self.sensors.get(m.sensor)
         if sensor is None:
@@ -200,21 +201,15 @@ class GraphSmoother:
 
     # ------------------------------------------------------------------ measurements
 
-    def _sensor(self, name: str) -> SensorFusion:
-        counts = self.sensor_counts.get(name)
-        if counts is None:
-            counts = self.sensor_counts[name] = SensorFusion()
-        return counts
-
     def _sensor_summaries(self) -> dict[str, Any]:
         out = {name: c.to_dict() for name, c in self.sensor_counts.items()}
         for name, nis in self.gnss.innovations.items():
-            out.setdefault(name, SensorFusion().to_dict())["innovations"] = nis.to_dict()
+            out[name]["innovations"] = nis.to_dict()  # (its fixes were counted: process)
         return out
 
     def _startup(self, m: Measurement, sensor: Sensor) -> State | None:
         """Buffer until every variable of the first keyframe is determined, then make it."""
-        self._sensor(sensor.name).note("buffered_before_startup")
+        self.sensor_counts[sensor.name].note("buffered_before_startup")
         if isinstance(m, Imu):
             o = self.inputs.orientation(m, sensor)
             if o is not None:
@@ -249,9 +244,9 @@ class GraphSmoother:
                 self._keyframe(m.t, [])
             self._advance(m.t)
             imu.hold(m.t, m.linear_acceleration, m.angular_velocity)
-            self._sensor(sensor.name).fuse("imu")
+            self.sensor_counts[sensor.name].fuse("imu")
         elif o is None:
-            self._sensor(sensor.name).skip(Reason.NOTHING_FUSED)
+            self.sensor_counts[sensor.name].skip(Reason.NOTHING_FUSED)
         # (a held orientation counts as fused once a keyframe takes it: Alignments)
         return self._keyframe_or_prediction(m.t)
 
@@ -274,7 +269,7 @@ class GraphSmoother:
         if isinstance(m, Odometry) and fuses_any(sensor, ("x", "y", "z", "roll", "pitch", "yaw")):
             extra = self._pose_builders(self.inputs.pose(sensor, m.position, m.orientation,
                                                          m.pose_covariance))
-        counts = self._sensor(sensor.name)
+        counts = self.sensor_counts[sensor.name]
         if not used and not extra:
             counts.skip(Reason.NOTHING_FUSED)
             return None
@@ -296,16 +291,16 @@ class GraphSmoother:
 
     def _ackermann(self, m: Ackermann, sensor: Sensor) -> State | None:
         self._hold_ackermann(m, sensor)
-        self._sensor(sensor.name).fuse("ackermann")
+        self.sensor_counts[sensor.name].fuse("ackermann")
         return self._keyframe_or_prediction(m.t)
 
     def _gnss(self, m: Gnss, sensor: Sensor) -> State | None:
         fix = self.inputs.gnss_fix(m, sensor)
         j = self.gnss.receiver(sensor, fix.status)
         if not self.gnss.gate(fix, sensor, j, self._last_kf, self._advanced_pose):
-            self._sensor(sensor.name).rejected_by_gate += 1
+            self.sensor_counts[sensor.name].rejected_by_gate += 1
             return self._predicted(m.t)
-        self._sensor(sensor.name).fuse("gnss")
+        self.sensor_counts[sensor.name].fuse("gnss")
 
         def build(kf: Keyframe, shift: np.ndarray, update: Update):
             return self.gnss.fix_factor(sensor, j, kf, fix.position - shift, fix.cov, fix.arm,
@@ -317,9 +312,9 @@ class GraphSmoother:
         extra = self._pose_builders(self.inputs.pose(sensor, m.position, m.orientation,
                                                      m.covariance))
         if not extra:
-            self._sensor(sensor.name).skip(Reason.NOTHING_FUSED)
+            self.sensor_counts[sensor.name].skip(Reason.NOTHING_FUSED)
             return None
-        self._sensor(sensor.name).fuse("pose")
+        self.sensor_counts[sensor.name].fuse("pose")
         return self._absolute(m.t, extra)
 
     def _pose_builders(self, parts: PoseParts) -> list[Build]:
@@ -407,7 +402,8 @@ class GraphSmoother:
         kf.insert_into(update.new_values, update.new_timestamps, self.solver.with_imu)
         self.motion.add_factors(prev, kf, update)
         self.alignments.extend(prev, kf, update)
-        self.alignments.add_orientations(kf, update, self.motion.orientations, self._sensor)
+        self.alignments.add_orientations(kf, update, self.motion.orientations,
+                                         self.sensor_counts)
         if self.config.two_d_mode:
             update.add(Kind.PLANAR, F.planar_prior(
                 X(kf.index), pose, self._z0, self.cfg.planar_z_sigma,

@@ -81,7 +81,7 @@ class Initializer:
             self._imu_dts.append(m.t - self._last_imu.t)
             self._imu_dts = self._imu_dts[-200:]
         self._last_imu = m
-        tf = self.inputs.sensor_transform(sensor, m.frame_id)
+        tf = self.inputs.mounts.of(sensor, m.frame_id)
         self._gravity.append((m.t, tf.rotation @ m.linear_acceleration))
         self._samples.append((tf.rotation @ m.angular_velocity,
                               tf.rotation @ m.linear_acceleration))
@@ -234,7 +234,7 @@ class Initializer:
                                         self.cfg.message_imu_noise_scale, scatter,
                                         self.cfg.measured_imu_noise_scale)
             measured = noise
-        tf = self.inputs.sensor_transform(sensor, last.frame_id)
+        tf = self.inputs.mounts.of(sensor, last.frame_id)
         lat = self.cfg.earth_rotation_latitude
         if lat is None and self.config.datum is not None:
             lat = self.config.datum.latitude

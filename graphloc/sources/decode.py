@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import Sensor
+from graphloc.frames import sensor_frame
 from graphloc.measurements import (
     Accel,
     Ackermann,
@@ -48,7 +49,7 @@ def _quat(q: Any) -> np.ndarray:
 
 
 def _frame(header: Any, sensor: Sensor) -> str:
-    return (sensor.frame or header.frame_id).lstrip("/")
+    return sensor_frame(sensor, header.frame_id, "")
 
 
 def _imu(msg: Any, sensor: Sensor) -> Imu:

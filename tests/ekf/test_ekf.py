@@ -215,7 +215,7 @@ def test_differential_pose_becomes_a_body_velocity():
     assert list(p.idx) == [VX, VY, VYAW]
     np.testing.assert_allclose(p.z, [2.0, 0.0, 0.2], atol=1e-12)
     np.testing.assert_allclose(np.diag(p.R), 0.02 * 0.5)  # (R_now + R_prev) dt
-    assert models.skipped["pose0"] == {"differential_first": 1}
+    assert models.skipped["pose0"].skipped == {"differential_first": 1}
 
 
 def test_relative_pose_is_taken_from_the_first():
