@@ -5,7 +5,9 @@ the fixes' stamps, against the fixes the estimator did not see and against those
 in two experiments: GNSS withheld over 60-90, 200-230 and 300-330 s, and every other fix
 withheld. Speed: the real-time factor (log seconds per estimator second) and the p99
 keyframe update, beside the time to read the stream (the reference timed in the same run).
-The IMU's estimated heading offset (smoothed, per 50 s) is printed for isam2.
+The IMU's estimated heading offset (smoothed, per 50 s) is printed for isam2. A reference
+that needs no estimator is printed first: the gyro and odometry's dead reckoning through
+each gap, pinned to the fixes at both ends (pinned_dead_reckoning).
 
     .venv/bin/python benchmarks/bench_husky_gnss.py [--estimators ekf,isam2,fixed_lag,batch]
 
@@ -25,7 +27,7 @@ import numpy as np
 
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
-from graphloc.measurements import Gnss
+from graphloc.measurements import Gnss, Imu, Odometry
 from graphloc.sources import open_stream
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,6 +71,49 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
     return row
 
 
+def pinned_dead_reckoning(ms, frames, withheld, fixes, margin: float = 8.0) -> dict:
+    """An estimator-free reference for the gaps: the IMU's yaw rate (through its mount)
+    integrated to a heading, the wheel odometry's body velocity turned by it and integrated,
+    over each gap plus ``margin`` s either side, then rotated and shifted (no scale) onto
+    the fused fixes of those margins. Its RMSE against the withheld fixes is what the gyro
+    and the odometry alone say about the shape of the path inside the gaps."""
+    imu = [m for m in ms if isinstance(m, Imu)]
+    rot = frames.lookup("base_link", imu[0].frame_id).rotation
+    it = np.array([m.t for m in imu])
+    yaw_rate = np.array([m.angular_velocity for m in imu]) @ rot.T
+    heading = np.concatenate([[0.0], np.cumsum(yaw_rate[:-1, 2] * np.diff(it))])
+    odom = [m for m in ms if isinstance(m, Odometry) and m.linear_velocity is not None]
+    ot = np.array([m.t for m in odom])
+    ov = np.array([m.linear_velocity[:2] for m in odom])
+    t0 = ms[0].t
+    out, errors = {}, []
+    for a, b in GAPS:
+        t = np.arange(t0 + a - margin, t0 + b + margin, 0.01)
+        h = np.interp(t, it, heading)
+        v = np.stack([np.interp(t, ot, ov[:, k]) for k in range(2)], 1)
+        vw = np.stack([np.cos(h) * v[:, 0] - np.sin(h) * v[:, 1],
+                       np.sin(h) * v[:, 0] + np.cos(h) * v[:, 1]], 1)
+        path = np.concatenate([[[0.0, 0.0]], np.cumsum(vw[:-1] * np.diff(t)[:, None], 0)])
+        near = [f for f in fixes if t[0] <= f.t <= t[-1]]
+        inside = [f for f in withheld if t0 + a <= f.t <= t0 + b]
+        def at(fs, t=t, path=path):
+            return np.stack([np.interp([f.t for f in fs], t, path[:, k]) for k in range(2)], 1)
+
+        src, dst = at(near), np.array([f.position[:2] for f in near])
+        # Kabsch in 2-D: the rotation and shift that put the margins' path on their fixes
+        u, _, vt = np.linalg.svd((src - src.mean(0)).T @ (dst - dst.mean(0)))
+        r = (u @ vt).T
+        if np.linalg.det(r) < 0:
+            vt[-1] *= -1
+            r = (u @ vt).T
+        placed = (at(inside) - src.mean(0)) @ r.T + dst.mean(0)
+        e = np.linalg.norm(placed - np.array([f.position[:2] for f in inside]), axis=1)
+        out[f"{a:g}-{b:g}"] = float(np.sqrt(np.mean(e**2)))
+        errors.append(e)
+    out["all"] = float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--estimators", default="ekf,isam2,fixed_lag,batch")
@@ -92,6 +137,12 @@ def main() -> None:
                             [m for m in fixes if id(m) in odd],
                             [m for m in fixes if id(m) not in odd]),
     }
+    reference = pinned_dead_reckoning(gap_ms, stream.frames, gap_withheld,
+                                      [m for m in gap_ms if isinstance(m, Gnss)])
+    results["gaps_pinned_dead_reckoning"] = reference
+    print("gyro + odometry dead reckoning pinned to the fixes at both ends of each gap, "
+          "RMSE against the withheld fixes (m): " + ", ".join(
+              f"{k} {v:.2f}" for k, v in reference.items()))
     for label, (ms, withheld, fused) in experiments.items():
         print(f"\nhusky_bag1 + /fix, {label}: {len(withheld)} fixes withheld, {len(fused)} "
               f"fused; reading the stream {read_s:.2f} s")

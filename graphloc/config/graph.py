@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import NonNegativeFloat
+
 from graphloc.config.base import Model
 
 Backend = Literal["isam2", "fixed_lag", "batch", "batch_fixed_lag"]
@@ -86,6 +88,18 @@ class GraphConfig(Model):
     # Wheel odometry (nav_msgs/Odometry twists): a sigma of this fraction of the speed is
     # added to each fused linear axis (slip, tyre radius; 0: the message's alone).
     odometry_slip_fraction: float = 0.0
+    # Odometry's error need not be white at its message rate: slip and terrain persist for
+    # seconds, and many drivers report a placeholder covariance. husky_bag1's wheel speed
+    # errs against the GNSS track by 0.2 m/s RMS, correlated over ~1.5 s, where its messages
+    # say 0.03 m/s; taken sample by sample as independent, 25 s of it claimed +/-5 cm. The
+    # twist and Ackermann between-factors' translation gets a random walk of this density
+    # (m^2/s on base_link x, y, z) on top of the messages' covariance. "process_noise": the
+    # EKF's process noise on x, y, z (ekf.process_noise_covariance), the room robot_localization
+    # leaves its position while it dead-reckons: what reading a robot_localization file sets,
+    # so its user's smoother weighs odometry as their filter does. (0, 0, 0): the messages'
+    # covariance alone, for odometry whose reported errors are white and honest (the simulator's).
+    odometry_random_walk: Literal["process_noise"] | tuple[NonNegativeFloat, NonNegativeFloat,
+                                                           NonNegativeFloat] = (0.0, 0.0, 0.0)
     # Wheeled vehicles: base_link moves along the chord of its path, neither sideways
     # (nonholonomic_sigma) nor vertically: a factor between consecutive keyframes (IMU
     # only). Densities of white side-slip and vertical velocity, m/s per sqrt(Hz): the

@@ -79,9 +79,9 @@ def _graphloc_dict(data: dict[str, Any], path: Path, node: str | None) -> dict[s
     base_path = (path.parent / str(base_file)).resolve()
     base = read_robot_localization(read_yaml(base_path), base_path, node)
     extra_sensors = data.pop("sensors", []) or []
-    merged = {**base, **{k: v for k, v in data.items() if k not in ("ekf", "frames")}}
+    merged = {**base, **{k: v for k, v in data.items() if k not in ("ekf", "frames", "graph")}}
     merged["sensors"] = base["sensors"] + list(extra_sensors)
-    for section in ("ekf", "frames"):
+    for section in ("ekf", "frames", "graph"):
         merged[section] = {**base.get(section, {}), **(data.get(section) or {})}
     return merged
 

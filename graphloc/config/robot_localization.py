@@ -112,7 +112,10 @@ def read_robot_localization(
     node_name, params = blocks[0]
     prefix = f"{node_name}.ros__parameters." if node_name else ""
 
-    out: dict[str, Any] = {"sensors": [], "ekf": {}, "frames": {}}
+    # The smoother weighs odometry as this user's filter does: its process noise is how far
+    # they said the vehicle strays from its odometry (GraphConfig.odometry_random_walk).
+    out: dict[str, Any] = {"sensors": [], "ekf": {}, "frames": {},
+                           "graph": {"odometry_random_walk": "process_noise"}}
     sensors: dict[str, dict[str, Any]] = {}
     gravity = None
     known = list(_FILTER_KEYS) + list(_IGNORED_KEYS)

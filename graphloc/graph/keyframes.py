@@ -70,6 +70,11 @@ class Motion:
         # navigation state and gyro bias: made once, when it is accepted.
         self._nav: gtsam.NavState | None = None
         self._gyro_bias: np.ndarray | None = None
+        walk = self.cfg.odometry_random_walk
+        if walk == "process_noise":
+            walk = tuple(np.diag(config.ekf.Q)[:3])
+        # Per second of odometry, GTSAM order (rotation, translation): see GraphConfig.
+        self._odometry_walk = np.diag([0.0, 0.0, 0.0, *walk])
 
     # ------------------------------------------------------------------ holding
 
@@ -182,14 +187,16 @@ class Motion:
                     self.cfg.nonholonomic_sigma, self.cfg.nonholonomic_vertical_sigma), i)
         for integ in self.twists.values():
             if integ.duration > 0:
+                cov = integ.cov + self._odometry_walk * integ.duration + np.eye(6) * 1e-9
                 update.add(Kind.ODOMETRY, F.between_factor(
-                    X(prev.index), X(i), integ.increment, integ.cov + np.eye(6) * 1e-9), i)
+                    X(prev.index), X(i), integ.increment, cov), i)
                 motion = True
         for sensor_name, ack in self.ackermanns.items():
             if ack.duration > 0:
                 s = self.sensors[sensor_name]
                 inc, cov = ack.increment(s.lateral_stddev**2,
                                          self.cfg.ackermann_out_of_plane_sigma)
+                cov = cov + self._odometry_walk * ack.duration
                 update.add(Kind.ACKERMANN, F.between_factor(X(prev.index), X(i), inc, cov), i)
                 motion = True
         if not motion:

@@ -51,7 +51,8 @@ def config_from_parameters(
     where = server_path(node)
     raw = read_robot_localization(dict(params), where)
     if base is None:
-        data: dict[str, Any] = {"static_transforms": []}
+        # No file for the graph section: the one the robot_localization reader gives.
+        data: dict[str, Any] = {"static_transforms": [], "graph": raw["graph"]}
         if static_transforms is not None:
             data["static_transforms"] = [
                 st.model_dump() for st in load_static_transforms(static_transforms)

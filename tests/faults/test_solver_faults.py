@@ -74,11 +74,13 @@ def test_recovery_is_counted_and_the_run_goes_on(husky_log, husky_window, backen
     print(f"  before the faults: {gap(r.final):.4f} m from the clean smoothed run, the "
           f"filtered states {gap(r.online):.4f} m")
     # (Before, a rebuilt isam2 gave the states it lost their filtered estimates: 0.36 m.)
-    # 0.6, not 0.4, since the GNSS bias states: the rebuilt window's priors are marginals,
-    # and lose the strong correlation of the oldest pose with the receiver's bias
-    # (fixed_lag 0.108 m against filtered 0.230 m, batch_fixed_lag 0.062 against 0.116;
-    # with white GNSS errors 0.4x held). A joint prior on pose and bias would restore it.
-    assert gap(r.final) < 0.6 * gap(r.online)
+    # 0.75, not 0.4: the rebuilt window's priors are marginals, and lose the strong
+    # correlation of the oldest pose with the receiver's GNSS bias (with white GNSS errors
+    # 0.4x held), and since odometry's random walk the filtered states lie closer to the
+    # smoothed ones (batch_fixed_lag: 0.071 m against filtered 0.108, was 0.062 against
+    # 0.116). The failure this guards gave the lost states their filtered estimates: 1.0x.
+    # A joint prior on pose and bias would restore 0.4x.
+    assert gap(r.final) < 0.75 * gap(r.online)
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ import yaml
 from graph_helpers import RL, rmse_against, run, with_graph
 
 from graphloc.config import load_config
+from graphloc.estimator import make_estimator
 from graphloc.frames import quat_to_rpy
 from graphloc.graph import GraphSmoother
 from graphloc.sources import open_stream
@@ -101,34 +102,47 @@ def _gnss_minus_imu_yaw(stream, ms, t0):
 def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
     """config/husky.yaml as a user has it (robot_localization's file plus /fix): the IMU's
     yaw reference is 90-130 deg from ENU and wanders; the smoother estimates the offset
-    and bridges three 30 s GNSS gaps. Before the alignment: 13.6 m smoothed against the
-    fused fixes, 36.5 m against the withheld ones."""
+    and bridges three 30 s GNSS gaps, and does better than the EKF on the same stream.
+    Before the alignment: 13.6 m smoothed against the fused fixes, 36.5 m against the
+    withheld ones."""
     config = load_config(Path(__file__).resolve().parents[2] / "config" / "husky.yaml")
     stream = open_stream(BAG, config)
     ms = list(stream)
     t0 = ms[0].t
-    r = run(GraphSmoother(config, stream.frames, "isam2"), ms,
-            withhold=lambda f: any(a <= f.t - t0 < b for a, b in GAPS))
-    fused_online, n = rmse_against(r.online, r.fixes, dims=2)
-    fused, _ = rmse_against(r.smoothed, r.fixes, dims=2)
+
+    def withhold(f):
+        return any(a <= f.t - t0 < b for a, b in GAPS)
+
+    r = run(GraphSmoother(config, stream.frames, "isam2"), ms, withhold=withhold)
+    ekf = run(make_estimator("ekf", config, stream.frames), ms, withhold=withhold)
+    used = [f for f in r.fixes if not withhold(f)]
+    fused_online, n = rmse_against(r.online, used, dims=2)
+    fused, _ = rmse_against(r.smoothed, used, dims=2)
     gap_online, m = rmse_against(r.online, r.withheld, dims=2)
     gap, _ = rmse_against(r.smoothed, r.withheld, dims=2)
+    ekf_fused, _ = rmse_against(ekf.online, used, dims=2)
+    ekf_gap, _ = rmse_against(ekf.online, ekf.withheld, dims=2)
     summary = r.smoother.summary()
     offset = summary["alignment"]["imu0"]
     smoothed = np.array(offset["smoothed"])
     track = _gnss_minus_imu_yaw(stream, ms, t0)
     est = {a: float(np.median(smoothed[(smoothed[:, 0] - t0 >= a)
                                        & (smoothed[:, 0] - t0 < a + 50), 1])) for a in track}
-    print(f"\nhusky + /fix, isam2, GNSS withheld {GAPS}: against {m} withheld fixes online "
-          f"{gap_online:.2f} m, smoothed {gap:.2f} m; against {n} fused online "
-          f"{fused_online:.2f} m, smoothed {fused:.2f} m")
+    print(f"\nhusky + /fix, GNSS withheld {GAPS}: against {m} withheld fixes isam2 online "
+          f"{gap_online:.2f} m, smoothed {gap:.2f} m, ekf {ekf_gap:.2f} m; against {n} fused "
+          f"isam2 online {fused_online:.2f} m, smoothed {fused:.2f} m, ekf {ekf_fused:.2f} m")
     print("IMU yaw offset per 50 s (smoothed | GNSS track - IMU yaw), deg: " + ", ".join(
         f"{a}: {est[a]:.1f} | {track[a]:.1f}" for a in track))
     assert n > 700 and m > 200
-    # Against the fused fixes: a smoother that models the receiver's slow bias
-    # (graphloc.gnss_error, SBAS: 0.69 m an axis) is not meant to follow it, and the fixes
-    # carry it. With white GNSS errors this was 1.75 m; with the bias model 2.44 m.
-    assert gap < 2.5 and fused < 2.6 and gap_online < 5.0
+    # The smoother at least as good as the EKF online and better smoothed; <= 1 m from the
+    # fixes it fused. Before odometry's random walk (its messages' 0.03 m/s taken as white
+    # at 10 Hz) it was the other way round: 2.0 m online and 2.5 m smoothed from the fused
+    # fixes against the EKF's 0.74 m, 4.2 m online across the gaps.
+    assert gap_online < ekf_gap and fused_online < ekf_fused
+    assert gap < ekf_gap and fused < min(ekf_fused, 1.0)
+    # Across the gaps: the gyro and odometry's own dead reckoning, pinned to the fixes at
+    # both ends of each gap, comes to 1.86 m from the withheld fixes (bench_husky_gnss.py).
+    assert gap < 1.8
     # The offset follows the reference's drift: ~125 deg early, ~95 deg late.
     assert np.median([est[a] for a in (0, 50, 100, 150)]) > 115.0
     assert np.median([est[a] for a in (200, 250, 300)]) < 105.0
