@@ -40,8 +40,6 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from graphloc.config import Config
 from graphloc.counts import Reason
 from graphloc.errors import ConfigError
@@ -50,6 +48,7 @@ from graphloc.frames import FrameTree, Transform
 from graphloc.measurements import Measurement
 from graphloc.ros.convert import sensor_frames
 from graphloc.sources.checks import MessageChecks, StreamReport
+from graphloc.timing import Latency
 from graphloc.trajectory import State
 
 EstimatorFactory = Callable[[Config, FrameTree], Estimator]
@@ -237,12 +236,9 @@ class LiveFilter:
 
     # -- reporting -----------------------------------------------------------------------
 
-    def latency_ms(self) -> dict[str, float | int | None]:
-        lat = np.array(self.latencies) * 1e3
-        if not len(lat):
-            return {"n": 0, "p50": None, "p99": None, "max": None}
-        return {"n": int(len(lat)), "p50": float(np.percentile(lat, 50)),
-                "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+    def latency(self) -> Latency:
+        """Arrival to publish, per measurement published."""
+        return Latency.of(self.latencies)
 
     def summary(self, now_ros: float) -> dict[str, Any]:
         """What a node's summary says of its filter: status(), the last published state
@@ -277,7 +273,7 @@ class LiveFilter:
             "initialized": self.estimator is not None,
             "queued": queued,
             "sensors": sensors,
-            "latency_ms": self.latency_ms(),
+            "latency": self.latency().to_dict(),
             "datum": None if self.checks.datum is None else self.checks.datum.model_dump(),
         }
 
@@ -302,9 +298,9 @@ def live_filter_for(config: Config, estimator: str, reorder_window: float | None
 def print_node_summary(estimator: str, summary: dict[str, Any]) -> dict[str, Any]:
     """A node's last words on stdout (the tests read them): its latency and its summary
     as one JSON line. Returns the summary."""
-    lat = summary["latency_ms"]
-    if lat["n"]:
-        print(f"graphloc node {estimator}: latency p50 {lat['p50']:.2f} ms, p99 "
-              f"{lat['p99']:.2f} ms over {lat['n']} measurements", flush=True)
+    lat = summary["latency"]
+    if lat["count"]:
+        print(f"graphloc node {estimator}: latency p50 {lat['p50_ms']:.2f} ms, p99 "
+              f"{lat['p99_ms']:.2f} ms over {lat['count']} measurements", flush=True)
     print("GRAPHLOC_NODE_SUMMARY " + json.dumps(summary, default=str), flush=True)
     return summary

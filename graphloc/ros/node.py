@@ -173,14 +173,14 @@ class GraphlocNode:
         arr = DiagnosticArray()
         arr.header.stamp = rospy.Time.from_sec(now) if now > 0 else rospy.Time()
         node = rospy.get_name()
-        lat = status["latency_ms"]
+        lat = status["latency"]
         top = DiagnosticStatus(name=f"{node}: filter", hardware_id=self.name)
         top.level = DiagnosticStatus.OK if status["initialized"] else DiagnosticStatus.WARN
         top.message = "fusing" if status["initialized"] else "waiting for sensors / transforms"
         top.values = [KeyValue(k, str(v)) for k, v in (
             ("estimator", self.name), ("queued", status["queued"]),
-            ("latency_p50_ms", lat["p50"]), ("latency_p99_ms", lat["p99"]),
-            ("latency_samples", lat["n"]), ("tf_failures", self.tf_failures))]
+            ("latency_p50_ms", lat["p50_ms"]), ("latency_p99_ms", lat["p99_ms"]),
+            ("latency_samples", lat["count"]), ("tf_failures", self.tf_failures))]
         arr.status.append(top)
         for name, s in status["sensors"].items():
             d = DiagnosticStatus(name=f"{node}: {name}", hardware_id=s["topic"])

@@ -257,15 +257,15 @@ class Ros2Node:
         status = self.live.status(now)
         self._log_drops(status)
         S, KV = dds_type(STATUS), dds_type(KEY_VALUE)  # noqa: N806 - ROS message classes
-        node, lat = self.args.fq_name, status["latency_ms"]
+        node, lat = self.args.fq_name, status["latency"]
         top = S(name=f"{node}: filter", hardware_id=self.name,
                 level=OK if status["initialized"] else WARN,
                 message="fusing" if status["initialized"] else
                 "waiting for sensors / transforms")
         top.values = [KV(key=k, value=str(v)) for k, v in (
             ("estimator", self.name), ("queued", status["queued"]),
-            ("latency_p50_ms", lat["p50"]), ("latency_p99_ms", lat["p99"]),
-            ("latency_samples", lat["n"]), ("tf_failures", self.tf_failures),
+            ("latency_p50_ms", lat["p50_ms"]), ("latency_p99_ms", lat["p99_ms"]),
+            ("latency_samples", lat["count"]), ("tf_failures", self.tf_failures),
             ("transport", "ROS 2 / DDS"))]
         statuses = [top]
         for name, s in status["sensors"].items():

@@ -97,10 +97,10 @@ def test_ekf_node_reaches_robot_localizations_answer(scenario, expected, husky_b
     assert scenario["ekf"]["sim_time"]
     assert abs(scenario["ekf"]["ros_time"] - source.end_time) < 5.0
     d = _distance(last["position"], expected)
-    lat = scenario["ekf"]["latency_ms"]
+    lat = scenario["ekf"]["latency"]
     print(f"\nekf node: final {np.round(last['position'], 4).tolist()}, distance {d:.4f} m "
-          f"(tolerance {expected['ekf']['tolerance']} m), latency p50 {lat['p50']:.2f} ms "
-          f"p99 {lat['p99']:.2f} ms at {scenario['rate']:g}x, play {scenario['play_s']:.1f} s,"
+          f"(tolerance {expected['ekf']['tolerance']} m), latency p50 {lat['p50_ms']:.2f} ms "
+          f"p99 {lat['p99_ms']:.2f} ms at {scenario['rate']:g}x, play {scenario['play_s']:.1f} s,"
           f" scenario {scenario['wall_s']:.1f} s (netns {scenario['netns']})")
     assert d < expected["ekf"]["tolerance"]
 
@@ -128,8 +128,8 @@ def test_ekf_node_outputs(scenario, husky_bag, husky_rl_yaml):
     assert {f"/graphloc_ekf: {s.name}" for s in config.sensors} | {"/graphloc_ekf: filter"} \
         <= names
     n = sum(per_topic[s.topic] for s in config.sensors)
-    assert summary["latency_ms"]["n"] > 0.99 * n
-    assert 0 < summary["latency_ms"]["p50"] <= summary["latency_ms"]["p99"]
+    assert summary["latency"]["count"] > 0.99 * n
+    assert 0 < summary["latency"]["p50_ms"] <= summary["latency"]["p99_ms"]
 
 
 def test_smoother_node_runs_on_the_same_playback(scenario, expected):
@@ -137,10 +137,10 @@ def test_smoother_node_runs_on_the_same_playback(scenario, expected):
     assert last is not None, scenario["logs"].get("smoother.log")
     summary = scenario["smoother"]
     d = _distance(last["position"], expected)
-    lat = summary["latency_ms"]
+    lat = summary["latency"]
     dropped = {k: v["dropped"] for k, v in summary["sensors"].items()}
     print(f"\n{summary['estimator']} node: final {np.round(last['position'], 4).tolist()}, "
           f"distance {d:.4f} m from robot_localization's EKF answer; latency p50 "
-          f"{lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms; dropped {dropped}")
+          f"{lat['p50_ms']:.2f} ms p99 {lat['p99_ms']:.2f} ms; dropped {dropped}")
     assert np.isfinite(d)
     assert summary["estimator"] == SMOOTHER

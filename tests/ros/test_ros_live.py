@@ -190,8 +190,8 @@ def test_latency_runs_from_arrival_to_the_publication_that_includes_it():
     state = live.tick()
     live.mark_published(state, wall=5.030)
     np.testing.assert_allclose(sorted(live.latencies), [0.020, 0.030])
-    lat = live.latency_ms()
-    assert lat["n"] == 2 and lat["p50"] == pytest.approx(25.0)
+    lat = live.latency().to_dict()
+    assert lat["count"] == 2 and lat["p50_ms"] == pytest.approx(25.0)
 
 
 def test_status_reports_timeouts_per_sensor():

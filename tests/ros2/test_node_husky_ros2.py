@@ -96,10 +96,10 @@ def test_ekf_node_reaches_robot_localizations_answer(scenario, expected, bag_cou
     summary = scenario["ekf"]
     assert summary["sim_time"] and abs(summary["ros_time"] - end_time) < 5.0  # on /clock
     d = _distance(last["position"], expected)
-    lat = summary["latency_ms"]
+    lat = summary["latency"]
     print(f"\nekf node (ROS 2 / DDS): final {np.round(last['position'], 4).tolist()}, distance "
           f"{d:.4f} m (tolerance {expected['ekf']['tolerance']} m), latency p50 "
-          f"{lat['p50']:.2f} ms p99 {lat['p99']:.2f} ms at {scenario['rate']:g}x, play "
+          f"{lat['p50_ms']:.2f} ms p99 {lat['p99_ms']:.2f} ms at {scenario['rate']:g}x, play "
           f"{scenario['play_s']:.1f} s, scenario {scenario['wall_s']:.1f} s "
           f"(netns {scenario['netns']})")
     assert d < expected["ekf"]["tolerance"]
@@ -125,8 +125,8 @@ def test_ekf_node_outputs(scenario, husky_rl_yaml, bag_counts):
     assert {f"{NODE}: {s.name}" for s in config.sensors} | {f"{NODE}: filter"} \
         <= set(rec["/diagnostics"])
     n = sum(per_topic[s.topic] for s in config.sensors)
-    assert summary["latency_ms"]["n"] > 0.99 * n
-    assert 0 < summary["latency_ms"]["p50"] <= summary["latency_ms"]["p99"]
+    assert summary["latency"]["count"] > 0.99 * n
+    assert 0 < summary["latency"]["p50_ms"] <= summary["latency"]["p99_ms"]
     assert summary["alerts"] == {}
 
 
@@ -135,11 +135,11 @@ def test_smoother_node_runs_on_the_same_playback(scenario, expected):
     assert last is not None, scenario["logs"].get("smoother.log")
     summary = scenario["smoother"]
     d = _distance(last["position"], expected)
-    lat = summary["latency_ms"]
+    lat = summary["latency"]
     print(f"\n{summary['estimator']} node (ROS 2 / DDS): final "
           f"{np.round(last['position'], 4).tolist()}, distance {d:.4f} m from "
-          f"robot_localization's EKF answer; latency p50 {lat['p50']:.2f} ms p99 "
-          f"{lat['p99']:.2f} ms; tick {summary.get('tick_ms_mean', 0):.1f} ms mean")
+          f"robot_localization's EKF answer; latency p50 {lat['p50_ms']:.2f} ms p99 "
+          f"{lat['p99_ms']:.2f} ms; tick {summary.get('tick_ms_mean', 0):.1f} ms mean")
     assert np.isfinite(d)
     assert summary["estimator"] == SMOOTHER
 
