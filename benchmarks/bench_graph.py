@@ -125,15 +125,20 @@ def main() -> None:
               f"{r['online_real_time_factor']:10.1f} "
               f"{r['total_s']:8.2f} {r['update_ms_p50']:10.3f} {r['update_ms_p99']:10.3f} "
               f"{r['process_ms_p99']:11.3f} {r['keyframes']:9d} {r['recoveries']:5d}")
+    def target(backends: tuple[str, ...], ok) -> bool | None:
+        """Met by every run of ``backends``; None (JSON null) when none of them ran."""
+        runs = [r for r in rows if r["backend"] in backends]
+        return all(ok(r) for r in runs) if runs else None
+
     targets = {
-        "isam2_and_fixed_lag_rtf_ge_100": all(r["real_time_factor"] >= 100 for r in rows
-                                              if r["backend"] in ("isam2", "fixed_lag")),
-        "isam2_and_fixed_lag_p99_update_le_10ms": all(
-            r["update_ms_p99"] <= 10 for r in rows if r["backend"] in ("isam2", "fixed_lag")),
-        "batch_total_lt_10s": all(r["total_s"] < 10 for r in rows if r["backend"] == "batch"),
+        "isam2_and_fixed_lag_rtf_ge_100": target(("isam2", "fixed_lag"),
+                                                 lambda r: r["real_time_factor"] >= 100),
+        "isam2_and_fixed_lag_p99_update_le_10ms": target(("isam2", "fixed_lag"),
+                                                         lambda r: r["update_ms_p99"] <= 10),
+        "batch_total_lt_10s": target(("batch",), lambda r: r["total_s"] < 10),
     }
     for k, v in targets.items():
-        print(f"  {k}: {'met' if v else 'NOT met'}")
+        print(f"  {k}: {'not run' if v is None else 'met' if v else 'NOT met'}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
         "benchmark": "graph", "data": "kitti", "keyframe_period": args.keyframe_period,
