@@ -178,7 +178,11 @@ def main() -> int:
         wait_for("nodes to subscribe", everyone_listening, 60.0, alive)
         result["startup_s"] = time.monotonic() - t0
         t_play = time.monotonic()
-        play = procs.start("play", ["rosbag", "play", "--clock", "-q", "-r", str(args.rate),
+        # -d: after advertising each topic, wait for the subscribers to connect. The master
+        # lists a subscriber before its TCP link to the player is up; without the wait, the
+        # first messages of a topic can go to nobody (under load, 35 of odom0's 3952 did).
+        play = procs.start("play", ["rosbag", "play", "--clock", "-q", "-d", "0.5",
+                                    "-r", str(args.rate),
                                     args.bag])
         play.wait(timeout=3600)
         result["play_s"] = time.monotonic() - t_play

@@ -248,6 +248,9 @@ def test_parameter_server_block_reads_like_the_file(husky_rl_yaml, husky_expecte
     assert live.sensors == from_file.sensors
     assert live.ekf == from_file.ekf and live.frames == from_file.frames
     assert live.static_transforms == from_file.static_transforms
+    # and the smoother weighs odometry as that filter does, as from the file
+    assert live.graph.odometry_random_walk == from_file.graph.odometry_random_walk \
+        == "process_noise"
 
 
 def test_parameter_server_wins_over_the_file(husky_rl_yaml):
