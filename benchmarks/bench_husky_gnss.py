@@ -24,9 +24,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from evo.core.geometry import umeyama_alignment
 
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
+from graphloc.frames import Mounts
 from graphloc.measurements import Gnss, Imu, Odometry
 from graphloc.sources import open_stream
 
@@ -71,14 +73,15 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
     return row
 
 
-def pinned_dead_reckoning(ms, frames, withheld, fixes, margin: float = 8.0) -> dict:
+def pinned_dead_reckoning(config, ms, frames, withheld, fixes, margin: float = 8.0) -> dict:
     """An estimator-free reference for the gaps: the IMU's yaw rate (through its mount)
     integrated to a heading, the wheel odometry's body velocity turned by it and integrated,
     over each gap plus ``margin`` s either side, then rotated and shifted (no scale) onto
     the fused fixes of those margins. Its RMSE against the withheld fixes is what the gyro
     and the odometry alone say about the shape of the path inside the gaps."""
     imu = [m for m in ms if isinstance(m, Imu)]
-    rot = frames.lookup("base_link", imu[0].frame_id).rotation
+    sensor = next(s for s in config.sensors if s.name == imu[0].sensor)
+    rot = Mounts(frames, config.frames.base_link_frame).of(sensor, imu[0].frame_id).rotation
     it = np.array([m.t for m in imu])
     yaw_rate = np.array([m.angular_velocity for m in imu]) @ rot.T
     heading = np.concatenate([[0.0], np.cumsum(yaw_rate[:-1, 2] * np.diff(it))])
@@ -99,14 +102,9 @@ def pinned_dead_reckoning(ms, frames, withheld, fixes, margin: float = 8.0) -> d
         def at(fs, t=t, path=path):
             return np.stack([np.interp([f.t for f in fs], t, path[:, k]) for k in range(2)], 1)
 
-        src, dst = at(near), np.array([f.position[:2] for f in near])
-        # Kabsch in 2-D: the rotation and shift that put the margins' path on their fixes
-        u, _, vt = np.linalg.svd((src - src.mean(0)).T @ (dst - dst.mean(0)))
-        r = (u @ vt).T
-        if np.linalg.det(r) < 0:
-            vt[-1] *= -1
-            r = (u @ vt).T
-        placed = (at(inside) - src.mean(0)) @ r.T + dst.mean(0)
+        # The rotation and shift (no scale) that put the margins' path on their fixes
+        r, shift, _ = umeyama_alignment(at(near).T, np.array([f.position[:2] for f in near]).T)
+        placed = at(inside) @ r.T + shift
         e = np.linalg.norm(placed - np.array([f.position[:2] for f in inside]), axis=1)
         out[f"{a:g}-{b:g}"] = float(np.sqrt(np.mean(e**2)))
         errors.append(e)
@@ -137,7 +135,7 @@ def main() -> None:
                             [m for m in fixes if id(m) in odd],
                             [m for m in fixes if id(m) not in odd]),
     }
-    reference = pinned_dead_reckoning(gap_ms, stream.frames, gap_withheld,
+    reference = pinned_dead_reckoning(config, gap_ms, stream.frames, gap_withheld,
                                       [m for m in gap_ms if isinstance(m, Gnss)])
     results["gaps_pinned_dead_reckoning"] = reference
     print("gyro + odometry dead reckoning pinned to the fixes at both ends of each gap, "
