@@ -17,6 +17,15 @@ observed through the direction of travel that the fixes trace:
 
 navsat_transform's parameters give the prior: ``magnetic_declination_radians`` and
 ``yaw_offset`` (ENU yaw = IMU yaw + declination + yaw_offset).
+
+Which sources are aligned (``aligned_sources``): where a GNSS receiver makes the world ENU,
+every IMU whose yaw is fused, and every pose or odometry source whose absolute pose is
+fused (not ``differential``): an odometry frame starts wherever the vehicle was switched on,
+so its x axis points wherever the vehicle did, and its origin drifts with wheel slip. The
+graph estimates its world-from-source pose (yaw and position); the EKF its yaw offset, the
+position going in as the change since the source's previous pose (which no world-from-source
+shift changes: robot_localization's advice for a second absolute source, ``differential``).
+Without GNSS the world is the odometry frame, and nothing is aligned.
 """
 
 from __future__ import annotations
@@ -26,6 +35,23 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from graphloc.config import Config, Sensor
+
+
+def aligned_sources(config: Config) -> list[Sensor]:
+    """The sources whose reference is aligned to ENU by an estimated offset (module doc)."""
+    if not any(s.kind == "gnss" for s in config.sensors):
+        return []
+    return [s for s in config.sensors if aligned_to_enu(s)]
+
+
+def aligned_to_enu(s: Sensor) -> bool:
+    """Given GNSS: is ``s``'s reference aligned to ENU (module doc)?"""
+    if s.kind == "imu":
+        return "yaw" in s.fused
+    return s.kind in ("pose", "odometry") and not s.differential and any(
+        f in s.fused for f in ("x", "y", "yaw"))
 
 
 def wrap(a: float) -> float:

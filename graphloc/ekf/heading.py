@@ -2,13 +2,14 @@
 
 robot_localization leaves this to navsat_transform: one yaw offset, fixed at start-up from
 the IMU and a magnetic declination the user looks up, and a filter that starts heading east
-with a 1e-9 variance when nothing says otherwise. Here, per aligned IMU, the offset of its
-yaw reference to ENU is a random walk (alignment.OffsetFilter) beside the 15 states,
-observed by the direction of travel that the fixes trace (alignment.track_heading) minus
-the IMU's yaw at that time, once the vehicle has moved ``heading_baseline`` since the last
-observation (overlapping tracks are not independent). The IMU's yaw is fused offset by the
-current estimate, its variance with the offset's added; until the offset is known its yaw
-is not fused (roll, pitch and rates are).
+with a 1e-9 variance when nothing says otherwise. Here, per aligned source (an IMU, a pose
+or odometry source: alignment.aligned_sources), the offset of its yaw reference to ENU is a
+random walk (alignment.OffsetFilter) beside the 15 states, observed by the direction of
+travel that the fixes trace (alignment.track_heading) minus the source's yaw at that time,
+once the vehicle has moved ``heading_baseline`` since the last observation (overlapping
+tracks are not independent). The source's yaw is fused offset by the current estimate, its
+variance with the offset's added; until the offset is known its yaw is not fused (roll,
+pitch and rates are). An aligned pose's position goes in as its change (sensor_pose).
 
 Until something tells the heading (an aligned IMU with a prior offset, a pose or odometry
 yaw, or the first track), the filter's yaw is made up: the node publishes nothing and says
@@ -27,10 +28,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from graphloc.alignment import OffsetFilter, Track, track_heading, wrap
+from graphloc.alignment import OffsetFilter, Track, aligned_sources, track_heading, wrap
 from graphloc.config import Config
 from graphloc.ekf.state import VX, YAW
-from graphloc.measurements import Gnss, Imu, Measurement
+from graphloc.measurements import Gnss, Imu, Measurement, Odometry, Pose
 
 if TYPE_CHECKING:
     from graphloc.ekf.filter import Filter
@@ -43,12 +44,13 @@ class HeadingAligner:
         gnss = [s for s in config.sensors if s.kind == "gnss"]
         self.active = bool(gnss)
         self.filters: dict[str, OffsetFilter] = {}
+        aligned = {s.name for s in aligned_sources(config)}
         heading_sources = 0
         for s in config.sensors:
             if "yaw" not in s.fused or s.kind not in ("imu", "pose", "odometry") \
                     or s.differential:
                 continue
-            if self.active and s.kind == "imu":
+            if s.name in aligned:
                 self.filters[s.name] = OffsetFilter.with_prior(
                     s.yaw_offset_random_walk, s.yaw_offset, s.yaw_offset_sigma)
                 heading_sources += s.yaw_offset is not None
@@ -127,7 +129,7 @@ class HeadingSteps:
         """Heading alignment (ekf.heading): an aligned IMU's yaw goes in offset by the
         current estimate; a fix feeds the track, which sets the yaw the first time."""
         h = self.heading
-        if type(m) is Imu and m.sensor in h.filters:
+        if type(m) in (Imu, Odometry, Pose) and m.sensor in h.filters:
             self.models.yaw_offsets[m.sensor] = h.offset(m.sensor, m.t)
         elif type(m) is Gnss:
             f = self.filter

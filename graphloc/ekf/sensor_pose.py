@@ -11,7 +11,9 @@ robot_localization's preparation, kept to the letter:
   takes each pose relative to the first one.
 
 With heading alignment (ekf.heading) an aligned IMU's yaw goes in offset by the current
-estimate, the offset's variance added to the yaw's.
+estimate, the offset's variance added to the yaw's; so does an aligned pose's (an odometry
+frame is not ENU: alignment.aligned_sources), whose position goes in as its change since
+the previous pose (differential), which no world-from-source shift or turn changes.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ class PoseModels:
     world: str
     yaw_offsets: dict[str, tuple[float, float] | None]
     source_yaw: dict[str, tuple[float, float]]
+    aligned_poses: set[str]
     _layouts: dict[tuple, Layout]
     _previous: dict[str, tuple]
     _initial: dict[str, tuple]
@@ -63,8 +66,9 @@ class PoseModels:
     def _pose(self, s: Sensor, t: float, frame: str, position: np.ndarray | None,
               orientation: np.ndarray, cov: np.ndarray, mask6: tuple[bool, ...], imu: bool,
               x: np.ndarray, out: list[Part],
-              yaw_offset: tuple[float, float] | None = None) -> None:
-        differential = s.differential
+              yaw_offset: tuple[float, float] | None = None,
+              differential: bool | None = None) -> None:
+        differential = s.differential if differential is None else differential
         relative = s.relative and not differential  # differential wins
         # cov: 6x6 over the pose, or (an IMU's) 3x3 over the orientation alone
         start = 0 if cov.shape[0] == 6 else ROLL
@@ -146,3 +150,33 @@ class PoseModels:
         out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
                               self._threshold(s, "pose")))
 
+
+    def _aligned_pose(self, s: Sensor, t: float, position: np.ndarray, orientation: np.ndarray,
+                      cov: np.ndarray, mask6: tuple[bool, ...], x: np.ndarray,
+                      out: list[Part]) -> None:
+        """A pose or odometry source aligned to ENU (ekf.heading): its position as the change
+        since its previous pose (differential), its roll and pitch as they are, its yaw
+        offset by the aligner's estimate (not fused until that is known)."""
+        position_mask = (*mask6[:3], False, False, False)
+        if any(position_mask):
+            self._pose(s, t, "", position, orientation, cov, position_mask, False, x, out,
+                       differential=True)
+        r, p, y = quat_rpy(orientation)
+        self.source_yaw[s.name] = (t, y)
+        rotation_mask = [False, False, False, *mask6[3:]]
+        offset = self.yaw_offsets.get(s.name)
+        if rotation_mask[5] and offset is None:
+            rotation_mask[5] = False
+            self._skip(s.name, Reason.YAW_BEFORE_ALIGNMENT)
+        if not any(rotation_mask):
+            return
+        lay = self.layout((s.name, "aligned pose", tuple(rotation_mask)),
+                          (*rotation_mask, *(False,) * 9))
+        z15 = [0.0] * N
+        # Rz(offset) R_source: the same roll and pitch, the yaw turned by the offset.
+        z15[ROLL:ROLL + 3] = (r, p, y if offset is None else wrap(y + offset[0]))
+        c = np.array(cov[3:, 3:], dtype=float)
+        if offset is not None:
+            c[2, 2] += offset[1]
+        out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, ROLL, c),
+                              self._threshold(s, "pose")))

@@ -30,6 +30,7 @@ from typing import Protocol
 
 import numpy as np
 
+from graphloc.alignment import aligned_sources
 from graphloc.config import Config, Sensor
 from graphloc.counts import Reason, SensorFusion
 from graphloc.ekf.fastpath import DirectImu, Memo
@@ -109,6 +110,8 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         # and the base_link yaw each reported, before the offset, for the aligner.
         self.yaw_offsets: dict[str, tuple[float, float] | None] = {}
         self.source_yaw: dict[str, tuple[float, float]] = {}
+        # The pose and odometry sources among them (an odometry frame is not ENU).
+        self.aligned_poses = {a.name for a in aligned_sources(config) if a.kind != "imu"}
 
     # -- helpers -------------------------------------------------------------------------
     def mount(self, target: str, frame: str) -> Mount:
@@ -205,8 +208,8 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
                 if m.position is None or m.orientation is None or m.pose_covariance is None:
                     self._skip(s.name, Reason.POSE_MISSING)
                 elif self._newer(s.name, "pose", m.t):
-                    self._pose(s, m.t, frame or self.world, m.position, m.orientation,
-                               m.pose_covariance, fuse[0:6], False, x, out)
+                    self._pose_or_aligned(s, m.t, frame, m.position, m.orientation,
+                                          m.pose_covariance, x, out)
             if g.twist:
                 if (m.linear_velocity is None or m.angular_velocity is None
                         or m.twist_covariance is None):
@@ -220,8 +223,8 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
             if m.position is None or m.orientation is None or m.covariance is None:
                 self._skip(s.name, Reason.POSE_MISSING)
             elif g.pose and self._newer(s.name, "pose", m.t):
-                self._pose(s, m.t, frame or self.world, m.position, m.orientation,
-                           m.covariance, fuse[0:6], False, x, out)
+                self._pose_or_aligned(s, m.t, frame, m.position, m.orientation, m.covariance,
+                                      x, out)
         elif isinstance(m, Twist):
             if m.linear_velocity is None or m.angular_velocity is None or m.covariance is None:
                 self._skip(s.name, Reason.TWIST_MISSING)
@@ -243,6 +246,16 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         else:  # pragma: no cover - the Measurement union is closed
             self._skip(s.name, Reason.UNSUPPORTED_KIND)
         return out
+
+    def _pose_or_aligned(self, s: Sensor, t: float, frame: str, position: np.ndarray,
+                         orientation: np.ndarray, cov: np.ndarray, x: np.ndarray,
+                         out: list[Part]) -> None:
+        """A pose in its frame (ekf_node's), or, aligned to ENU, through its offset."""
+        if s.name in self.aligned_poses:
+            self._aligned_pose(s, t, position, orientation, cov, s.fuse[0:6], x, out)
+        else:
+            self._pose(s, t, frame or self.world, position, orientation, cov, s.fuse[0:6],
+                       False, x, out)
 
     # -- IMU ------------------------------------------------------------------------------
     def _imu(self, s: Sensor, g: Groups, m: Imu, frame: str, x: np.ndarray,

@@ -1,10 +1,12 @@
 """Orientation priors, and heading sources' offsets to ENU: the alignment variables A(j, i).
 
-Where a GNSS receiver makes the world ENU, every IMU whose yaw is fused is aligned to it by
-an estimated world-from-reference pose A(j, i) per keyframe, a random walk in yaw: its
-reference is not ENU (a magnetometer's, its own start-up's). Created at the source's first
-factor, from the estimate then, so an unknown offset needs no guess. (Pose and odometry
-sources: not yet, their frames are taken as the world's.)
+Where a GNSS receiver makes the world ENU, every IMU whose yaw is fused, and every pose or
+odometry source whose absolute pose is fused (graphloc.alignment.aligned_sources), is
+aligned to it by an estimated world-from-reference pose A(j, i) per keyframe: a random walk
+in yaw (an IMU's reference is a magnetometer's or its own start-up's), and in position for
+a source that measures one (an odometry frame starts where the vehicle was switched on and
+drifts with wheel slip). Created at the source's first factor, from the estimate then, so an
+unknown offset needs no guess. Its measurement is A^-1 X (factors.aligned_pose_factor).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
+from graphloc.alignment import aligned_sources
 from graphloc.config import Config, Sensor
 from graphloc.counts import SensorFusion
 from graphloc.graph import factors as F
@@ -26,13 +29,10 @@ from graphloc.graph.records import Keyframe, Kind, Update
 
 
 class Alignments:
-    def __init__(self, config: Config, sensors: dict[str, Sensor], gnss_configured: bool):
+    def __init__(self, config: Config, sensors: dict[str, Sensor]):
         self.cfg = config.graph
-        self.aligned: dict[str, int] = {}  # sensor name -> source index j
-        if gnss_configured:
-            for s in config.sensors:
-                if s.kind == "imu" and fuses_any(s, ("yaw",)):
-                    self.aligned[s.name] = len(self.aligned)
+        # sensor name -> source index j
+        self.aligned = {s.name: j for j, s in enumerate(aligned_sources(config))}
         self.sources = {j: sensors[n] for n, j in self.aligned.items()}
         self.history: dict[int, list[tuple[float, float, float]]] = {j: [] for j in self.sources}
         self.smoothed: dict[int, list[tuple[float, float]]] = {}
@@ -56,7 +56,8 @@ class Alignments:
 
     def start(self, j: int, kf: Keyframe, update: Update, measured: gtsam.Pose3) -> None:
         """Source j's first measurement: its alignment A(j, i) starts here, where the
-        estimate puts it (A = X measured^-1, yaw and position only), with its prior."""
+        estimate puts it (A = X measured^-1, yaw and position only), with its prior. (A
+        source that measures no yaw gives ``measured`` the estimate's rotation: offset 0.)"""
         if j in kf.alignment:
             return
         src = self.sources[j]
@@ -152,7 +153,7 @@ class Alignments:
                     entry["smoothed"] = [list(h) for h in self.smoothed[j]]
                 if latest is not None and j in latest.alignment and fuses_any(
                         sensors[name], ("x", "y")):
-                    entry["position_offset_m"] = list(np.asarray(
-                        latest.alignment[j].translation()))
+                    entry["position_offset_m"] = np.asarray(
+                        latest.alignment[j].translation()).tolist()
             out[name] = entry
         return out

@@ -80,6 +80,8 @@ class Inputs:
         self.config = config
         self.cfg = config.graph
         self.mounts = Mounts(frames, config.frames.base_link_frame)
+        # differential: per sensor, the previous pose (t, Pose3, ROS-order 6x6 covariance)
+        self._previous: dict[str, tuple[float, gtsam.Pose3, np.ndarray]] = {}
 
     def orientation(self, m: Imu, sensor: Sensor) -> Orientation | None:
         """The IMU's reported orientation as base_link's: R_wb = R_wi R_bi^T."""
@@ -168,3 +170,34 @@ class Inputs:
             r = gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float)))
             c_r = cov[3:, 3:].copy()
         return PoseParts(p, c_p, pmask, r, c_r, rmask)
+
+    def differential(self, sensor: Sensor, t: float, position, orientation, cov
+                     ) -> BodyTwist | None:
+        """A ``differential`` pose (robot_localization's): the change from the source's
+        previous pose, in that pose's frame, over the interval, as a body twist held from
+        ``t`` (the EKF's model, ekf.sensor_pose: the two covariances summed, times dt). No
+        frame is assumed: the change is the same in any world-from-source alignment. None:
+        the source's first pose, a repeated stamp, or nothing of it fused."""
+        if position is None or orientation is None:
+            return None
+        cov = np.eye(6) * 1e-2 if cov is None else np.asarray(cov, float)
+        pose = gtsam.Pose3(gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float))),
+                           np.asarray(position, float))
+        prev = self._previous.get(sensor.name)
+        self._previous[sensor.name] = (t, pose, cov)
+        fuse = sensor.fuse[0:6]  # x y z roll pitch yaw -> vx vy vz vroll vpitch vyaw
+        if prev is None or not t > prev[0] or not any(fuse):
+            return None
+        dt = t - prev[0]
+        xi = gtsam.Pose3.Logmap(prev[1].between(pose)) / dt  # (angular, linear)
+        both = (cov + prev[2]) * dt
+        perm = [3, 4, 5, 0, 1, 2]  # ROS order (linear, angular) -> GTSAM's
+        xi_cov = both[np.ix_(perm, perm)] + np.eye(6) * self.cfg.twist_min_sigma**2
+        for k, on in enumerate(fuse):
+            if not on:
+                g = perm.index(k)  # this ROS field's place in GTSAM order
+                xi[g] = 0.0
+                xi_cov[g, :] = 0.0
+                xi_cov[:, g] = 0.0
+                xi_cov[g, g] = self.cfg.unfused_twist_sigma**2
+        return BodyTwist(t, xi, xi_cov)

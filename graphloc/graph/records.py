@@ -31,6 +31,7 @@ class Kind(Enum):
     LINK = "link"
     ORIENTATION = "orientation"
     ALIGNED_ORIENTATION = "aligned orientation"
+    ALIGNED_POSE = "aligned pose"
     ALIGNMENT = "alignment"
     ALIGNMENT_PRIOR = "alignment prior"
     PLANAR = "planar"

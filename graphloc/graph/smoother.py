@@ -44,6 +44,7 @@ from graphloc.timing import Latency
 from graphloc.trajectory import State, Trajectory
 
 _IMU_MOTION = ("vroll", "vpitch", "vyaw", "ax", "ay", "az")
+_POSE_FIELDS = ("x", "y", "z", "roll", "pitch", "yaw")
 
 
 class GraphSmoother:
@@ -58,7 +59,6 @@ class GraphSmoother:
         self.sensors: dict[str, Sensor] = {s.name: s for s in config.sensors}
         imus = [s for s in config.sensors if s.kind == "imu" and fuses_any(s, _IMU_MOTION)]
         imu_sensor = imus[0] if imus else None
-        gnss_configured = any(s.kind == "gnss" for s in config.sensors)
         heading_sensor = next((s for s in config.sensors if s.kind in
                                ("imu", "pose", "odometry") and fuses_any(s, ("yaw",))), None)
         # The summary's "sensors"; a sensor's counts start at its first mention.
@@ -72,7 +72,7 @@ class GraphSmoother:
         self.policy = KeyframePolicy(config)
         self.history = History(config, keep_history)
         self.gnss = GnssReceivers(config, lambda: self.solver.backend, self.sensor_counts)
-        self.alignments = Alignments(config, self.sensors, gnss_configured)
+        self.alignments = Alignments(config, self.sensors)
         self.solver = Solver(config, make_backend(backend, self.cfg), self.history, self.gnss,
                              self.alignments, self._accept)
         self.startup = Initializer(config, self.sensors, imu_sensor, heading_sensor,
@@ -266,9 +266,12 @@ class GraphSmoother:
     def _twist_or_odometry(self, m: Odometry | Twist, sensor: Sensor) -> State | None:
         used = self._hold_twist(m, sensor)
         extra = []
-        if isinstance(m, Odometry) and fuses_any(sensor, ("x", "y", "z", "roll", "pitch", "yaw")):
-            extra = self._pose_builders(self.inputs.pose(sensor, m.position, m.orientation,
-                                                         m.pose_covariance))
+        if isinstance(m, Odometry) and sensor.differential:
+            used = self._hold_differential(m.t, m.position, m.orientation, m.pose_covariance,
+                                           sensor) or used
+        elif isinstance(m, Odometry) and fuses_any(sensor, _POSE_FIELDS):
+            extra = self._pose_builders(sensor, self.inputs.pose(
+                sensor, m.position, m.orientation, m.pose_covariance))
         counts = self.sensor_counts[sensor.name]
         if not used and not extra:
             counts.skip(Reason.NOTHING_FUSED)
@@ -308,17 +311,39 @@ class GraphSmoother:
 
         return self._absolute(m.t, [build], fix.arm)
 
+    def _hold_differential(self, t: float, position, orientation, cov, sensor: Sensor
+                           ) -> bool:
+        """A differential pose's change since the previous one, held as a body twist (its
+        own integrator: an odometry's twist may be fused beside it)."""
+        obs = self.inputs.differential(sensor, t, position, orientation, cov)
+        if obs is None:
+            return False
+        self._advance(t)
+        self.motion.twist(f"{sensor.name} (differential)").hold(obs.t, obs.xi, obs.xi_cov)
+        return True
+
     def _pose(self, m: Pose, sensor: Sensor) -> State | None:
-        extra = self._pose_builders(self.inputs.pose(sensor, m.position, m.orientation,
-                                                     m.covariance))
+        if sensor.differential:
+            if not self._hold_differential(m.t, m.position, m.orientation, m.covariance,
+                                           sensor):
+                self.sensor_counts[sensor.name].skip(Reason.DIFFERENTIAL_FIRST)
+                return None
+            self.sensor_counts[sensor.name].fuse("differential pose")
+            return self._keyframe_or_prediction(m.t)
+        extra = self._pose_builders(sensor, self.inputs.pose(sensor, m.position,
+                                                             m.orientation, m.covariance))
         if not extra:
             self.sensor_counts[sensor.name].skip(Reason.NOTHING_FUSED)
             return None
         self.sensor_counts[sensor.name].fuse("pose")
         return self._absolute(m.t, extra)
 
-    def _pose_builders(self, parts: PoseParts) -> list[Build]:
-        """Partial pose priors: translation and rotation, as the sensor fuses them."""
+    def _pose_builders(self, sensor: Sensor, parts: PoseParts) -> list[Build]:
+        """Partial pose priors: translation and rotation, as the sensor fuses them; through
+        the source's alignment A(j) when it has one (alignments)."""
+        j = self.alignments.aligned.get(sensor.name)
+        if j is not None:
+            return [self._aligned_pose_builder(j, parts)]
         out: list[Build] = []
         if parts.position is not None:
             p, pmask = parts.position, parts.position_mask
@@ -337,6 +362,24 @@ class GraphSmoother:
                     self.motion.imu.t  # type: ignore[arg-type]
                     if self.motion.imu else self._last_kf.t)[0].rotation())))
         return out
+
+    def _aligned_pose_builder(self, j: int, parts: PoseParts) -> Build:
+        """The pose in the source's own frame, A(j)^-1 X: its fused parts, the rest free."""
+        def build(kf: Keyframe, shift: np.ndarray, update: Update):
+            # Unfused: the estimate's rotation (A's yaw then starts at 0), the origin.
+            rot = parts.rotation if parts.rotation is not None else kf.pose.rotation()
+            pos = parts.position if parts.position is not None else np.zeros(3)
+            self.alignments.start(j, kf, update, gtsam.Pose3(rot, pos))
+            # ``shift`` is the world's motion since kf: into the source's frame.
+            pos = pos - np.asarray(kf.alignment[j].rotation().unrotate(shift))
+            zero = np.zeros((3, 3))
+            return Kind.ALIGNED_POSE, self.alignments.factor(
+                j, kf, gtsam.Pose3(rot, pos),
+                parts.rotation_cov if parts.rotation_cov is not None else zero,
+                parts.rotation_mask if parts.rotation is not None else (False,) * 3,
+                parts.position_cov, parts.position_mask if parts.position is not None
+                else (False,) * 3)
+        return build
 
     # ------------------------------------------------------------------ keyframes
 

@@ -335,7 +335,7 @@ def test_pose_priors_take_their_own_covariance_blocks():
     c_r = np.diag([0.4, 0.5, 0.6])
     parts = PoseParts(np.array([1.0, 2.0, 3.0]), c_p, (True, True, True),
                       gtsam.Rot3(), c_r, (True, True, True))
-    builders = smoother._pose_builders(parts)
+    builders = smoother._pose_builders(config.sensors[0], parts)
     kf = Keyframe(0, 0.0, gtsam.Pose3(), np.zeros(3), gtsam.imuBias.ConstantBias(), np.zeros(3))
     kind, factor = builders[0](kf, np.zeros(3), None)
     assert kind is Kind.POSE
