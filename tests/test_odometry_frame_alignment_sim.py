@@ -99,7 +99,8 @@ def test_odometry_pose_in_its_own_frame_is_aligned_to_enu(simulated, twist_only_
     print(f"\n{name}: online ATE twist only {ate_twist:.3f} m, with the odometry's pose "
           f"{ate_pose:.3f} m; world-from-odom yaw {entry['yaw_offset_deg']:.2f} +/- "
           f"{entry['yaw_offset_sigma_deg']:.2f} deg, true {true_offset:.2f} deg "
-          f"(60 at the start); position offset {entry.get('position_offset_m')}")
+          f"(60 at the start); position offset {entry.get('position_offset_m')} +/- "
+          f"{entry.get('position_offset_sigma_m')} m")
     assert entry["estimated"]
     assert ate_pose <= 1.25 * ate_twist
     if name == "isam2":
@@ -107,6 +108,7 @@ def test_odometry_pose_in_its_own_frame_is_aligned_to_enu(simulated, twist_only_
         # distance from its origin times the yaw error): the ATE above judges the pair.
         assert abs(entry["yaw_offset_deg"] - true_offset) < 1.5
         assert len(entry["position_offset_m"]) == 3
+        assert all(0.0 < sig < 5.0 for sig in entry["position_offset_sigma_m"][:2])
     else:
         # One track every 5 m: the EKF's offset filter is slower and says so.
         assert abs(entry["yaw_offset_deg"] - true_offset) < 2.0 * entry["yaw_offset_sigma_deg"]

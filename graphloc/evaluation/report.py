@@ -265,7 +265,7 @@ def _input_notes(result: ComparisonResult) -> list[str]:
 
 
 def _alignment_section(result: ComparisonResult) -> list[str]:
-    """Each run's estimated heading offsets (IMU yaw reference to ENU) and the warnings
+    """Each run's estimated offsets (a yaw source's reference to ENU) and the warnings
     the estimators raised (the fixes' NIS is in the consistency section)."""
     rows: list[list[str]] = []
     notes: list[str] = []
@@ -273,16 +273,22 @@ def _alignment_section(result: ComparisonResult) -> list[str]:
         est = run.summary.get("estimator_summary", {})
         for sensor, a in est.get("alignment", {}).items():
             if "yaw_offset_deg" in a:
+                pos, sig = a.get("position_offset_m"), a.get("position_offset_sigma_m")
                 rows.append([name, sensor, _f(a["yaw_offset_deg"], 2),
-                             _f(a.get("yaw_offset_sigma_deg"), 2)])
+                             _f(a.get("yaw_offset_sigma_deg"), 2),
+                             "-" if pos is None else f"{pos[0]:.2f}, {pos[1]:.2f}",
+                             "-" if sig is None else f"{sig[0]:.2f}, {sig[1]:.2f}"])
         notes.extend(f"- {name}: **{w}**" for w in est.get("warnings", []))
     if not rows and not notes:
         return []
     parts = ["\n## Alignment and warnings\n"]
     if rows:
-        parts.append("Heading offsets estimated at the end of each run (ENU yaw = source "
-                     "yaw + offset); the history is in each run's summary.json.\n")
-        parts.append(_table(["estimator", "sensor", "yaw offset (deg)", "sigma (deg)"], rows))
+        parts.append("Offsets of each source's reference to ENU estimated at the end of "
+                     "each run (ENU yaw = source yaw + offset; a pose or odometry source's "
+                     "origin in ENU, graph only); the history is in each run's "
+                     "summary.json.\n")
+        parts.append(_table(["estimator", "sensor", "yaw offset (deg)", "sigma (deg)",
+                             "position offset (m)", "sigma (m)"], rows))
     if notes:
         parts.append("\n" + "\n".join(notes) + "\n")
     return parts

@@ -36,6 +36,7 @@ class Alignments:
         self.sources = {j: sensors[n] for n, j in self.aligned.items()}
         self.history: dict[int, list[tuple[float, float, float]]] = {j: [] for j in self.sources}
         self.smoothed: dict[int, list[tuple[float, float]]] = {}
+        self.covariance: dict[int, np.ndarray | None] = {}  # A(j)'s newest marginal read
 
     def add_orientations(self, kf: Keyframe, update: Update,
                          orientations: dict[str, Orientation],
@@ -113,6 +114,7 @@ class Alignments:
                 # Its marginal once a period (one more call; the history is for people).
                 cov = backend.covariance(A(j, i)) if self.cfg.covariances else None
                 kf.covariances[f"a{j}"] = cov
+                self.covariance[j] = cov
                 sigma = math.degrees(math.sqrt(cov[2, 2])) if cov is not None else math.nan
                 hist.append((kf.t, math.degrees(kf.alignment[j].rotation().yaw()), sigma))
 
@@ -153,7 +155,12 @@ class Alignments:
                     entry["smoothed"] = [list(h) for h in self.smoothed[j]]
                 if latest is not None and j in latest.alignment and fuses_any(
                         sensors[name], ("x", "y")):
-                    entry["position_offset_m"] = np.asarray(
-                        latest.alignment[j].translation()).tolist()
+                    a = latest.alignment[j]
+                    entry["position_offset_m"] = np.asarray(a.translation()).tolist()
+                    cov = self.covariance.get(j)
+                    if cov is not None:  # the marginal's translation block, turned to ENU
+                        r = a.rotation().matrix()
+                        entry["position_offset_sigma_m"] = np.sqrt(np.diag(
+                            r @ cov[3:, 3:] @ r.T)).tolist()
             out[name] = entry
         return out
