@@ -5,14 +5,20 @@ measurements queued since the last tick in stamp order, then publishes. ``LiveFi
 that loop with the ROS parts passed in (a transform lookup, the clocks), so it is tested
 without a ROS installation and the node (graphloc.ros.node) is only wiring.
 
-Ordering. The estimators take measurements in non-decreasing stamp order. A tick fuses
-everything queued up to ``newest stamp - reorder_window`` (0 by default, the way
-robot_localization fuses each tick). A message stamped before one already fused (the husky
-IMU arrives ~26 ms after its stamp, the wheel odometry at once) is ``late``: with
-``late="fuse"`` it is given to the estimator all the same (graphloc's Ekf then corrects
-without predicting, as ekf_node does; counted as the issue ``late_fused``), with
-``late="drop"`` (estimators that need stamp order: the smoothers) it is dropped and counted.
-A window of ~0.05 s keeps them in order at the cost of that much latency.
+Ordering. The estimators take measurements in non-decreasing stamp order. A message stamped
+before one already fused (the husky IMU arrives 21-36 ms after its stamp, the wheel odometry
+and the fixes within a millisecond) is ``late``: with ``late="fuse"`` (the EKF and UKF) it
+is given to the estimator all the same (graphloc's Ekf then corrects without predicting, as
+ekf_node does; counted as the issue ``late_fused``), and a tick fuses everything queued,
+the way robot_localization does. With ``late="drop"`` (the smoothers, which need stamp
+order) a late message is dropped and counted, so a tick fuses only what is in order: the
+queue up to the stamp no sensor can still deliver an older message for (``in_order_to``:
+per sensor heard and not timed out, its newest stamp, or its longest recent transport delay
+before now, if that is later), and everything older than ``reorder_window`` s of stamps
+before the newest (the longest a message is held for a sensor slower than its record).
+Those nodes also tick at each arrival (``tick_on_arrival``), not only on the timer: an IMU
+sample is fused as it lands, and the odometry waits only for the IMU samples stamped
+before it. That wait is the floor of the smoothers' latency: the slowest sensor's delay.
 
 Validation is the offline Stream's own (graphloc.sources.checks.validate and the sensor's
 covariance override), with the Stream's drop reasons; GNSS fixes get their ENU position about
@@ -25,7 +31,9 @@ A sensor frame first seen later is looked up then; one tf cannot resolve is drop
 (``no_transform``).
 
 Latency: the wall time from a message's arrival in its callback to the publication of the
-first estimate stamped at or after it.
+first estimate stamped at or after it. Messages fused before the first publication (the
+start-up, until the heading is known) are not counted: ``first_estimate_s`` says how long
+that took, from the first arrival.
 """
 
 from __future__ import annotations
@@ -61,9 +69,35 @@ NODE_ESTIMATORS = ("ekf", "ukf", "isam2", "fixed_lag")
 # Estimators that take a measurement older than one already fused the way ekf_node does
 # (a correction without prediction); the smoothers need stamp order, late ones are dropped.
 FUSES_LATE = ("ekf", "ukf")
-# Stamp order the smoothers need: hold a measurement this long (s of stamps) so that a
-# message arriving late (the husky IMU: 20-36 ms after its stamp) still comes in order.
-SMOOTHER_REORDER_WINDOW = 0.05
+# Stamp order the smoothers need: hold a measurement at most this long (s of stamps) for a
+# sensor whose delay exceeds its recent record (in_order_to holds it as long as needed).
+SMOOTHER_REORDER_WINDOW = 0.3
+# A sensor's transport delay (arrival minus stamp): the longest of its last messages, and
+# a margin for jitter beyond it, plus the longest recent tick: a callback cannot run (and
+# stamp its arrival) while a tick holds the interpreter, so a tick delays what lands in it.
+DELAY_HISTORY = 60.0  # s of ROS time
+DELAY_MARGIN = 0.002  # s
+TICK_HISTORY = 50
+
+
+class LongestDelay:
+    """The longest of a sensor's delays over the last ``window`` s (a sliding maximum:
+    each delay is kept only while no longer one came after it)."""
+
+    def __init__(self, window: float):
+        self.window = window
+        self._kept: deque[tuple[float, float]] = deque()  # (arrival, delay), delays falling
+
+    def add(self, arrival: float, delay: float) -> None:
+        while self._kept and self._kept[-1][1] <= delay:
+            self._kept.pop()
+        self._kept.append((arrival, delay))
+        while self._kept[0][0] < arrival - self.window:
+            self._kept.popleft()
+
+    @property
+    def longest(self) -> float:
+        return self._kept[0][1]
 
 
 @dataclasses.dataclass(order=True)
@@ -111,9 +145,20 @@ class LiveFilter:
         self._fused = -math.inf  # stamp of the last measurement given to the estimator
         self._last_stamp: dict[str, float] = {}
         self._first_arrival_ros: float | None = None
+        self._first_arrival: float | None = None
+        self.first_estimate_s: float | None = None  # first arrival -> first publication
         self.last_arrival_ros: dict[str, float] = {}
-        self._unpublished: deque[tuple[float, float]] = deque()  # (stamp, arrival) fused
+        self._newest_by_sensor: dict[str, float] = {}
+        self._delays: dict[str, LongestDelay] = {}  # s, arrival (ROS) - stamp
+        self._clock_pairs: deque[tuple[float, float]] = deque(maxlen=10)  # (wall, ROS)
+        self.tick_on_arrival = late == "drop"
+        self._tick_lock = threading.Lock()  # one tick at a time (callbacks and timer)
+        self._timeouts = {s.name: s.timeout if s.timeout is not None
+                          else DEFAULT_SENSOR_TIMEOUT for s in config.sensors}
+        # (stamp, arrival, sensor) fused, not yet published
+        self._unpublished: deque[tuple[float, float, str]] = deque()
         self.latencies: list[float] = []  # s, arrival -> publication
+        self.sensor_latencies: dict[str, list[float]] = {}  # the same, per sensor
         self.published: State | None = None
         self.tick_times: list[float] = []  # s of wall time per tick that fused something
         self.errors: list[str] = []  # estimator exceptions, newest last (the node logs them)
@@ -137,6 +182,15 @@ class LiveFilter:
                 return
             self._last_stamp[m.sensor] = m.t
             self._newest = max(self._newest, m.t)
+            self._newest_by_sensor[m.sensor] = max(self._newest_by_sensor.get(m.sensor,
+                                                                            -math.inf), m.t)
+            if self._first_arrival is None:
+                self._first_arrival = arrival
+            if math.isfinite(arrival_ros):
+                self._delays.setdefault(m.sensor, LongestDelay(DELAY_HISTORY)).add(
+                    arrival_ros, arrival_ros - m.t)
+                if not self._clock_pairs or arrival - self._clock_pairs[-1][0] >= 0.5:
+                    self._clock_pairs.append((arrival, arrival_ros))
             heapq.heappush(self._queue, _Queued(m.t, self._seq, m, arrival, arrival_ros))
             self._seq += 1
 
@@ -176,15 +230,65 @@ class LiveFilter:
         first = self._first_arrival_ros
         return first is not None and now_ros - first >= self.tf_wait
 
+    def next_due(self) -> float | None:
+        """The ROS time at which the oldest queued message will be in stamp order with no
+        further arrival (the longest delay of a sensor not yet past its stamp, after it);
+        None: nothing held for order. A node ticks then, not only on its timer."""
+        with self._lock:
+            if self.late != "drop" or not self._queue or self.estimator is None:
+                return None
+            head = self._queue[0].t
+            margin = self._margin()
+            waits = [d.longest + margin for name, d in self._delays.items()
+                     if self._newest_by_sensor.get(name, math.inf) < head]
+            return head + max(waits) if waits else None
+
+    def _margin(self) -> float:
+        """s of ROS time added to each sensor's longest delay: jitter, and the longest of
+        the recent ticks (wall time, turned into ROS time at the rate it runs: a bag played
+        at 4x runs it 4x as fast)."""
+        ticks = self.tick_times[-TICK_HISTORY:]
+        return DELAY_MARGIN + (max(ticks) * self._ros_rate() if ticks else 0.0)
+
+    def _ros_rate(self) -> float:
+        """ROS seconds per wall second, from the arrivals (1 until two are 0.5 s apart)."""
+        if len(self._clock_pairs) < 2:
+            return 1.0
+        (w0, r0), (w1, r1) = self._clock_pairs[0], self._clock_pairs[-1]
+        return (r1 - r0) / (w1 - w0) if w1 - w0 > 0.5 and r1 > r0 else 1.0
+
+    def in_order_to(self, now_ros: float) -> float:
+        """The stamp up to which no sensor can still deliver an older message: per sensor
+        heard and not timed out, its newest stamp or, if later, ``now_ros`` minus its
+        longest recent delay (and a margin). Call with the queue's lock held."""
+        mark, margin = math.inf, self._margin()
+        for name, newest in self._newest_by_sensor.items():
+            last = self.last_arrival_ros.get(name, math.nan)
+            if now_ros - last > self._timeouts.get(name, DEFAULT_SENSOR_TIMEOUT):
+                continue  # silent: nothing to wait for (math.nan compares False: waited)
+            delays = self._delays.get(name)
+            if delays is not None and math.isfinite(now_ros):
+                newest = max(newest, now_ros - delays.longest - margin)
+            mark = min(mark, newest)
+        return mark
+
     def tick(self, now_ros: float = math.inf) -> State | None:
         """Fuse what is due; the estimate to publish, if there is a new one."""
+        with self._tick_lock:
+            return self._tick(now_ros)
+
+    def _tick(self, now_ros: float) -> State | None:
         with self._lock:
             if self.estimator is None:
                 if not self._queue or not self._ready(now_ros):
                     return None
                 self.estimator = self.factory(self.config, self.frames)
             due: list[_Queued] = []
-            while self._queue and self._queue[0].t <= self._newest - self.window:
+            # Everything (the EKF's way, window 0), or what is in stamp order (module doc).
+            upto = self._newest - self.window
+            if self.late == "drop":
+                upto = max(upto, min(self.in_order_to(now_ros), self._newest))
+            while self._queue and self._queue[0].t <= upto:
                 due.append(heapq.heappop(self._queue))
         if not due and not hasattr(self.estimator, "advance"):
             return None
@@ -224,15 +328,22 @@ class LiveFilter:
         if late:
             self.report.issue(m.sensor, "late_fused")
         self._fused = max(self._fused, m.t)
-        self._unpublished.append((m.t, q.arrival))
+        self._unpublished.append((m.t, q.arrival, m.sensor))
 
     def mark_published(self, state: State, wall: float | None = None) -> None:
         """The node published ``state``: the latency of every measurement it includes."""
         wall = self.clock() if wall is None else wall
+        if self.published is None:
+            # The start-up (until the heading is known) is not latency: its own figure.
+            self.first_estimate_s = None if self._first_arrival is None else \
+                wall - self._first_arrival
+            while self._unpublished and self._unpublished[0][0] <= state.t:
+                self._unpublished.popleft()
         self.published = state
         while self._unpublished and self._unpublished[0][0] <= state.t:
-            _, arrival = self._unpublished.popleft()
+            _, arrival, sensor = self._unpublished.popleft()
             self.latencies.append(wall - arrival)
+            self.sensor_latencies.setdefault(sensor, []).append(wall - arrival)
 
     # -- reporting -----------------------------------------------------------------------
 
@@ -259,12 +370,13 @@ class LiveFilter:
             arrivals = dict(self.last_arrival_ros)
             queued = len(self._queue)
         for s in self.config.sensors:
-            timeout = s.timeout if s.timeout is not None else DEFAULT_SENSOR_TIMEOUT
+            timeout = self._timeouts[s.name]
             last = arrivals.get(s.name)
             age = None if last is None or not math.isfinite(last) else now_ros - last
             sensors[s.name] = {
                 "topic": s.topic,
                 **counts.get(s.name, {}),
+                "latency": Latency.of(self.sensor_latencies.get(s.name, [])).to_dict(),
                 "age_s": age,
                 "timeout_s": timeout,
                 "timed_out": age is None or age > timeout,
@@ -274,6 +386,7 @@ class LiveFilter:
             "queued": queued,
             "sensors": sensors,
             "latency": self.latency().to_dict(),
+            "first_estimate_s": self.first_estimate_s,
             "datum": None if self.checks.datum is None else self.checks.datum.model_dump(),
         }
 

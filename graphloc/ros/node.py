@@ -8,7 +8,8 @@ Same topics as ekf_node: subscribes to the configured sensor topics, publishes
 nav_msgs/Odometry on ``odometry/filtered`` and the world -> base_link transform on /tf
 (world_frame == odom_frame: odom -> base_link; == map_frame: map -> odom, through the
 odom -> base_link another node publishes), and diagnostic_msgs/DiagnosticArray on
-/diagnostics (per sensor: counts, drops and why, age and timeout; latency p50/p99). With
+/diagnostics (per sensor: counts, drops and why, age and timeout; latency p50/p99). The EKF
+fuses on its timer, as ekf_node; a smoother also as each message arrives. With
 a node name, the parameters a robot_localization launch file loaded into /<node name>
 configure it. /use_sim_time is honoured by rospy itself.
 
@@ -31,6 +32,7 @@ import argparse
 import json
 import math
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -100,6 +102,8 @@ class GraphlocNode:
             # AnyMsg: the bytes go through the offline reader's converters (convert.py).
             self.subscribers.append(rospy.Subscriber(
                 topic, rospy.AnyMsg, self._callback, callback_args=sensors, queue_size=200))
+        self._step_lock = threading.Lock()
+        self._wake_at = -math.inf  # a smoother's pending one-shot tick (ROS time)
         period = rospy.Duration(1.0 / self.config.ekf.frequency)
         self.timer = rospy.Timer(period, self._tick)
 
@@ -124,6 +128,8 @@ class GraphlocNode:
                 self.live.drop(sensor.name, Reason.UNREADABLE)
                 continue
             self.live.push(m, arrival, arrival_ros)
+        if self.live.tick_on_arrival:  # the smoothers: fused as it lands, in stamp order
+            self._step(arrival_ros)
 
     def _lookup(self, target: str, source: str) -> Transform | None:
         try:
@@ -135,6 +141,19 @@ class GraphlocNode:
 
     def _tick(self, event: Any) -> None:
         now = rospy.get_rostime().to_sec()
+        self._step(now)
+        if now >= self._next_diag:
+            self._next_diag = now + DIAGNOSTICS_PERIOD
+            self._publish_diagnostics(now)
+
+    def _step(self, now: float) -> None:
+        """Fuse what is due, publish the estimate; a smoother holding a message for stamp
+        order ticks again when it comes due (a one-shot timer), not a timer period later.
+        Callbacks and timers run on their own threads: one step at a time."""
+        with self._step_lock:
+            self._step_locked(now)
+
+    def _step_locked(self, now: float) -> None:
         try:
             state = self.live.tick(now)
         except Exception as exc:  # noqa: BLE001 - report, keep the node alive
@@ -149,9 +168,11 @@ class GraphlocNode:
             if self.publish_tf:
                 self._publish_tf(state)
             self.live.mark_published(state)
-        if now >= self._next_diag:
-            self._next_diag = now + DIAGNOSTICS_PERIOD
-            self._publish_diagnostics(now)
+        due = self.live.next_due()
+        if due is not None and due > now and not now < self._wake_at <= due:
+            self._wake_at = due  # (one pending wake-up at a time: the earliest needed)
+            rospy.Timer(rospy.Duration(due - now),
+                        lambda _e: self._step(rospy.get_rostime().to_sec()), oneshot=True)
 
     def _publish_tf(self, state: Any) -> None:
         tf = world_transform(state, self.config.frames,
@@ -220,8 +241,9 @@ def run_node(
     ``node_name`` also says where on the parameter server robot_localization parameters
     are read from (/<node name>); without it the node is called ``graphloc`` and reads only
     ``config_path``. ``argv`` may hold ROS remappings (``odometry/filtered:=/other``).
-    ``reorder_window`` (s) holds measurements for stamp order (default: 0 for the EKF,
-    which fuses a late one as ekf_node does, 0.05 for the smoothers, which drop late ones).
+    ``reorder_window`` (s of stamps) is the longest a measurement is held for stamp order
+    (default: 0 for the EKF, which fuses a late one as ekf_node does; 0.3 for the smoothers,
+    which hold each only until every sensor is past its stamp: graphloc.ros.live).
     ``factory`` replaces ``make_estimator(estimator, ...)`` (tests).
     """
     if estimator not in NODE_ESTIMATORS and factory is None:
@@ -259,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--node-name", default=None)
     ap.add_argument("--no-publish-tf", action="store_true")
     ap.add_argument("--reorder-window", type=float, default=None,
-                    help="s of stamps to hold for ordering (default: 0 ekf, 0.05 smoothers)")
+                    help="longest hold for stamp order, s (default: 0 ekf, 0.3 smoothers)")
     ap.add_argument("--tf-wait", type=float, default=1.0)
     args = ap.parse_args(ours)
     try:

@@ -66,6 +66,7 @@ class Ros2Node:
                                                  frames.odom_frame)
         self.publish_tf = publish_tf
         self.clock = RosClock(sim_time)
+        self._arrived = threading.Event()  # a message a smoother fuses at once
         self.tf = TfBuffer()
         live.lookup = self.tf.lookup
         self.alerts: dict[str, str] = {}  # diagnostics entry -> what is wrong, for /diagnostics
@@ -124,6 +125,9 @@ class Ros2Node:
             m = CONVERTERS[sensor.kind](msg, sensor)
             self._frames[sensor.name] = sensor_frames(m)
             self.live.push(m, arrival, arrival_ros)
+        if self.live.tick_on_arrival:  # the smoothers: the timer loop fuses it at once
+            self._arrived.set()
+            self.clock.poke()
 
     def _on_tf(self, raw: bytes) -> None:
         try:
@@ -184,7 +188,9 @@ class Ros2Node:
     # -- out -----------------------------------------------------------------------------
 
     def spin(self, stop: threading.Event) -> None:
-        """The timer: ``frequency`` Hz of ROS time until ``stop`` is set."""
+        """The timer: ``frequency`` Hz of ROS time until ``stop`` is set; a smoother also
+        ticks when a message arrives and when a held one comes in stamp order
+        (LiveFilter.next_due)."""
         period = 1.0 / self.config.ekf.frequency
         next_tick, next_diag, next_discovery = -math.inf, -math.inf, 0.0
         while not stop.is_set():
@@ -192,13 +198,17 @@ class Ros2Node:
                 next_discovery = time.monotonic() + 0.5
                 self._check_types()
             now = self.clock.now()
-            if now < next_tick:
-                self.clock.wait(next_tick, 0.05)
+            due = self.live.next_due()
+            wake = next_tick if due is None else min(next_tick, due)
+            if now < wake and not self._arrived.is_set():
+                self.clock.wait(wake, 0.05)
                 continue
             if self.clock.sim and now == 0.0:  # no /clock yet: ROS time stands still
                 self.clock.wait(1e-9, 0.05)
                 continue
-            next_tick = now + period if now - next_tick > period else next_tick + period
+            if now >= next_tick:
+                next_tick = now + period if now - next_tick > period else next_tick + period
+            self._arrived.clear()
             self._tick(now)
             if now >= next_diag:
                 next_diag = now + DIAGNOSTICS_PERIOD

@@ -36,14 +36,19 @@ class RosClock:
                 self.changed.notify_all()
 
     def wait(self, until: float, timeout: float) -> None:
-        """Until ROS time reaches ``until`` (or ``timeout`` s of wall time)."""
-        if not self.sim:
-            time.sleep(max(0.0, min(until - time.time(), timeout)))
-            return
+        """Until ROS time reaches ``until`` (or ``timeout`` s of wall time, or a poke)."""
         with self.changed:
+            if not self.sim:
+                self.changed.wait(max(0.0, min(until - time.time(), timeout)))
+                return
             self.wake_at = until
             if self._sim_now < until:
                 self.changed.wait(timeout)
+
+    def poke(self) -> None:
+        """Wake a waiter now (a message arrived that a node fuses at once)."""
+        with self.changed:
+            self.changed.notify_all()
 
 
 class TfBuffer:

@@ -110,17 +110,44 @@ def test_late_messages_are_dropped_or_fused_and_counted():
             assert (counts.passed, counts.issues) == (2, {"late_fused": 1})
 
 
-def test_a_reorder_window_holds_back_the_newest_stamps():
+def test_a_smoother_holds_a_message_until_every_sensor_is_past_its_stamp():
     live, made = _live(reorder_window=0.05)
     live.push(_odom(10.1))
     live.push(_imu(10.07))
     live.tick()
-    assert [m.t for m in made[0].seen] == []  # 10.07 > 10.1 - 0.05: not due yet
-    live.push(_imu(10.09))  # older than the odometry, but inside the window: kept in order
+    # Both sensors are past 10.07; the odometry waits for the IMU (10.1 - 0.05 < 10.1).
+    assert [m.t for m in made[0].seen] == [10.07]
+    live.push(_imu(10.09))  # older than the odometry, held: it comes in order
     live.push(_odom(10.2))
     live.tick()
     assert [m.t for m in made[0].seen] == [10.07, 10.09, 10.1]
     assert live.report["imu0"].dropped == {}
+    live.push(_odom(10.3))  # the window caps the wait: 10.2 <= 10.3 - 0.05
+    live.tick()
+    assert [m.t for m in made[0].seen][-1] == 10.2
+
+
+def test_a_sensors_delay_says_when_nothing_older_can_come():
+    # The husky's way: the IMU lands 25 ms after its stamp, the odometry at once.
+    live, made = _live(reorder_window=0.3, clock=lambda: 0.0)  # ticks take no time
+    for k in range(5):  # the record: each sensor's delay
+        live.push(_imu(10.0 + 0.033 * k), arrival_ros=10.025 + 0.033 * k)
+        live.push(_odom(10.0 + 0.033 * k + 0.001), arrival_ros=10.0012 + 0.033 * k)
+    live.tick(now_ros=10.2)
+    live.push(_odom(10.2), arrival_ros=10.2004)
+    live.tick(now_ros=10.2004)
+    assert made[0].seen[-1].t < 10.2  # an IMU sample stamped before it may still come
+    due = live.next_due()
+    assert due == pytest.approx(10.2 + 0.025 + 0.002)  # its delay and the margin
+    live.tick(now_ros=due - 0.001)
+    assert made[0].seen[-1].t < 10.2
+    live.tick(now_ros=due)
+    assert made[0].seen[-1].t == 10.2  # no arrival needed
+    assert live.next_due() is None
+    # A sensor silent past its timeout is not waited for.
+    live.push(_odom(11.5), arrival_ros=11.5)
+    live.tick(now_ros=11.5)
+    assert made[0].seen[-1].t == 11.5
 
 
 def test_duplicates_and_nan_stamps_are_dropped_as_the_stream_drops_them():
@@ -184,9 +211,17 @@ def test_an_unresolvable_mount_is_dropped_after_tf_wait():
 def test_latency_runs_from_arrival_to_the_publication_that_includes_it():
     clock = iter([])  # every time is given explicitly below
     live, made = _live(clock=lambda: next(clock))
+    # The first publication ends the start-up: its own figure, not a latency.
+    live.push(_imu(9.0), arrival=4.000)
+    live.push(_odom(9.0), arrival=4.001)
+    clock = iter([4.5, 4.5])  # tick start, tick end
+    first = live.tick()
+    assert first is not None
+    live.mark_published(first, wall=4.600)
+    assert live.latencies == [] and live.first_estimate_s == pytest.approx(0.6)
     live.push(_imu(10.0), arrival=5.000)
     live.push(_odom(10.02), arrival=5.010)
-    clock = iter([5.020, 5.021])  # tick start, tick end
+    clock = iter([5.020, 5.021])
     state = live.tick()
     live.mark_published(state, wall=5.030)
     np.testing.assert_allclose(sorted(live.latencies), [0.020, 0.030])

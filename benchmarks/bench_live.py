@@ -1,0 +1,169 @@
+"""The live nodes' latency on a real robot's arrival times: husky_bag1 with /fix.
+
+The nodes' core (graphloc.ros.live.LiveFilter, what the ROS 1 and ROS 2 nodes run) is fed
+each message at the time the bag recorded it arriving (the IMU lands 21-36 ms after its
+stamp, the wheel odometry and the fixes within a millisecond), and run as one node thread
+would run it: a tick starts at its timer time, or (smoothers) when a message arrives or
+the oldest held one comes in stamp order (LiveFilter.next_due), or when the previous tick
+ends if that is later, and takes the compute time it measures here.
+Latency is each message's arrival to the end of the tick whose published estimate includes
+it, as the nodes report it; no sleeping, so the log runs as fast as the estimators do.
+
+What a latency is made of: the wait for stamp order (the smoothers need it; the EKF fuses a
+late message as ekf_node does) and the tick's compute. Both are printed, beside the EKF
+replayed the same way (the reference).
+
+    .venv/bin/python benchmarks/bench_live.py [--estimators ekf,fixed_lag,isam2]
+
+Prints a table and writes benchmarks/results/live.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import math
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+
+from graphloc.config import load_config
+from graphloc.estimator import make_estimator
+from graphloc.measurements import Measurement
+from graphloc.ros.live import LiveFilter, live_filter_for
+from graphloc.sources.decode import CONVERTERS
+from graphloc.timing import Latency
+
+ROOT = Path(__file__).resolve().parents[1]
+BAG = ROOT.parent / "shared" / "data" / "robot_localization" / "husky_bag1.bag"
+
+
+def arrivals(config) -> list[tuple[float, Measurement]]:
+    """(receive time s, measurement) of every configured topic, in the bag's order."""
+    by_topic: dict[str, list] = {}
+    for s in config.sensors:
+        by_topic.setdefault(s.topic, []).append(s)
+    out = []
+    with AnyReader([BAG]) as reader:
+        conns = [c for c in reader.connections if c.topic in by_topic]
+        for conn, stamp, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            for sensor in by_topic[conn.topic]:
+                out.append((stamp * 1e-9, CONVERTERS[sensor.kind](msg, sensor)))
+    return out
+
+
+class FixedWindow(LiveFilter):
+    """The smoothers' node as it was (the reference for the stamp-order rule): it ticks on
+    its timer alone and holds a fixed 0.05 s of stamps, whatever the sensors' delays."""
+
+    def __init__(self, config, name: str):
+        super().__init__(config, lambda c, f: make_estimator(name, c, f),
+                         reorder_window=0.05, late="drop")
+        self.tick_on_arrival = False
+
+    def in_order_to(self, now_ros: float) -> float:
+        return -math.inf
+
+
+class VirtualClock:
+    """The node's wall clock in the replay: the log's receive time, plus compute."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def replay(live: LiveFilter, clock: VirtualClock, messages, period: float,
+           on_arrival: bool) -> dict:
+    """One node thread: ticks at ``period`` (and at each arrival when ``on_arrival``)."""
+    times = [a for a, _ in messages]
+    events = np.arange(times[0], times[-1] + 1.0, period).tolist()
+    if on_arrival:
+        events = events + times
+    heapq.heapify(events)
+    busy, i, compute = -np.inf, 0, []
+    while events:
+        start = max(heapq.heappop(events), busy)
+        while i < len(messages) and messages[i][0] <= start:
+            arrival, m = messages[i]
+            live.push(m, arrival=arrival, arrival_ros=arrival)
+            i += 1
+        clock.now = start
+        c0 = time.perf_counter()
+        state = live.tick(start)
+        spent = time.perf_counter() - c0
+        busy = start + spent
+        if state is not None:
+            compute.append(spent)
+            live.mark_published(state, wall=busy)
+        due = live.next_due() if on_arrival else None
+        if due is not None and due > start:
+            heapq.heappush(events, due)  # the node's one-shot timer
+    lat = live.latency().to_dict()
+    c = Latency.of(compute).to_dict()
+    dropped = {name: counts["dropped"] for name, counts in live.report.to_dict().items()
+               if counts["dropped"]}
+    per_sensor = {n: Latency.of(v).to_dict() for n, v in live.sensor_latencies.items()}
+    return {"latency": lat, "per_sensor": per_sensor, "publishing_tick": c, "dropped": dropped,
+            "published": lat["count"], "messages": len(messages)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--estimators", default="ekf,fixed_lag,isam2")
+    args = ap.parse_args()
+    config = load_config(ROOT / "config" / "husky.yaml")
+    start = time.perf_counter()
+    messages = arrivals(config)
+    read_s = time.perf_counter() - start
+    period = 1.0 / config.ekf.frequency
+    delays = {}
+    for arrival, m in messages:
+        delays.setdefault(m.sensor, []).append(arrival - m.t)
+    delays = {n: {"p50_ms": 1e3 * float(np.median(d)), "max_ms": 1e3 * float(np.max(d))}
+              for n, d in delays.items()}
+    results: dict = {"machine": platform.machine(), "cpus": os.cpu_count(),
+                     "load_avg": os.getloadavg(), "read_bag_s": read_s,
+                     "timer_hz": config.ekf.frequency, "delays": delays, "runs": {}}
+    print(f"husky_bag1 + /fix: {len(messages)} messages, read in {read_s:.1f} s; timer "
+          f"{config.ekf.frequency:g} Hz; arrival minus stamp: " + ", ".join(
+              f"{n} {d['p50_ms']:.1f} ms (max {d['max_ms']:.1f})" for n, d in delays.items()))
+    names = [s.name for s in config.sensors]
+    print(f"{'estimator':<22}{'ticks':<17}{'p50 ms':>8}{'p99 ms':>8}{'tick p99 ms':>13}"
+          f"{'dropped':>10}   p99 ms per sensor ({', '.join(names)})")
+    runs = [(name, name) for name in args.estimators.split(",")]
+    if "fixed_lag" in args.estimators:
+        runs.append(("fixed_lag, as before", "fixed_lag"))
+    for label, name in runs:
+        clock = VirtualClock()
+        live = live_filter_for(config, name) if label == name else FixedWindow(config, name)
+        live.clock = clock
+        on_arrival = live.tick_on_arrival
+        row = replay(live, clock, messages, period, on_arrival)
+        row["ticks"] = "timer + arrival" if on_arrival else "timer"
+        row["first_estimate_s"] = live.first_estimate_s
+        results["runs"][label] = row
+        lat, c = row["latency"], row["publishing_tick"]
+        print(f"{label:<22}{row['ticks']:<17}{lat['p50_ms']:8.1f}{lat['p99_ms']:8.1f}"
+              f"{c['p99_ms']:13.2f}{sum(sum(d.values()) for d in row['dropped'].values()):10d}"
+              "   " + ", ".join(f"{row['per_sensor'].get(n, {}).get('p99_ms', math.nan):.1f}"
+                            for n in names))
+    ref = results["runs"].get("ekf")
+    if ref:
+        for name, row in results["runs"].items():
+            row["p99_ratio_to_ekf"] = row["latency"]["p99_ms"] / ref["latency"]["p99_ms"]
+    out = ROOT / "benchmarks" / "results" / "live.json"
+    out.write_text(json.dumps(results, indent=2, default=str) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
