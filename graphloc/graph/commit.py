@@ -144,10 +144,7 @@ class Solver:
         for f in self._priors(kf, loose=False):
             graph.add(f)
         kf.insert_into(values, stamps, self.with_imu)
-        for j, arm in self.gnss.arms.items():  # the lever arms go on; the antennas start anew
-            values.insert(L(j), point3=arm)
-            graph.add(self.gnss.arm_prior(j))
-        kf.antenna.clear()
+        kf.antenna.clear()  # the antennas (and their arms) start anew
         self.backend.update(graph, values, stamps)
         self.history.window.clear()
         self._accept(Update(update.t, update.keyframe), kf)
@@ -183,13 +180,11 @@ class Solver:
         for kf in window:
             kf.insert_into(values, stamps, self.with_imu)
         arms = self.gnss.arms
-        for j, arm in arms.items():
-            values.insert(L(j), point3=arm)
-            graph.add(self.gnss.arm_prior(j))
         for kf in window[1:]:  # (the oldest one's antenna factors stay out, as its others)
             for j in kf.antenna:  # P = X * L: from the pose, not read back each update
+                values.insert(L(j, kf.index), point3=arms[j])
                 values.insert(P(j, kf.index), point3=kf.pose.transformFrom(arms[j]))
-                stamps[P(j, kf.index)] = kf.t
+                stamps[L(j, kf.index)] = stamps[P(j, kf.index)] = kf.t
             for f in kf.factors:
                 if f.kind is Kind.GNSS_BIAS and not values.exists(f.factor.keys()[0]):
                     # Its step from a bias before the window: a prior stands in.

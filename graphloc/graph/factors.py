@@ -5,8 +5,9 @@ Key layout: X(i) pose of base_link at keyframe i, V(i) its world-frame velocity,
 IMU bias, A(j, i) the world-from-reference alignment of heading source j at keyframe i.
 A GNSS receiver j whose errors have a bias (graphloc.gnss_error), at keyframes with its
 fixes: P(j, i) its antenna's world position, G(j, i) minus its bias (the world position of
-the origin of the frame its fixes are in), and L(j) its lever arm, a constant, so that
-P = X * L (ReferenceFrameFactor) and a fix z = P - G (BetweenFactorPoint3): all native.
+the origin of the frame its fixes are in), and L(j, i) its lever arm, held to the
+configured one, so that P = X * L (ReferenceFrameFactor) and a fix z = P - G
+(BetweenFactorPoint3): all native.
 """
 
 from __future__ import annotations
@@ -41,9 +42,12 @@ def P(receiver: int, index: int) -> int:
     return gtsam.symbol(GNSS_ANTENNA_CHARS[receiver], index)
 
 
-def L(receiver: int) -> int:
-    """The lever arm (a Point3 in base_link, m) of receiver ``receiver``."""
-    return gtsam.symbol(GNSS_ARM_CHARS[receiver], 0)
+def L(receiver: int, index: int) -> int:
+    """The lever arm (a Point3 in base_link, m) of receiver ``receiver`` at keyframe
+    ``index``: one per fix, each held to the configured arm by its prior. (One arm shared
+    by every fix tied them all together in the Bayes tree: on husky_bag1 + /fix, isam2 ran
+    at 12.5x real time with it and 22.8x with one per fix, every RMSE the same.)"""
+    return gtsam.symbol(GNSS_ARM_CHARS[receiver], index)
 
 
 GNSS_BIAS_CHARS, GNSS_ANTENNA_CHARS, GNSS_ARM_CHARS = "ghjk", "mnop", "rstu"

@@ -3,7 +3,8 @@
 Time-correlated GNSS error (graphloc.gnss_error): receiver j's bias G(j, i) lives at the
 keyframes with its fixes, chained by Gauss-Markov steps. Its model is resolved at the
 receiver's first fix (the class "auto" reads the fix status). A biased fix measures the
-antenna P(j, i), tied to X(i) by the receiver's lever arm L(j) (made at its first fix).
+antenna P(j, i), tied to X(i) by the receiver's lever arm L(j, i) (one per fix, each held
+to the configured arm: factors.L).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ class GnssReceivers:
         self.last_bias: dict[int, Keyframe] = {}  # the newest keyframe holding each bias
         self.bias_history: dict[int, list[tuple[float, list[float], list[float]]]] = {
             j: [] for j in self.receivers.values()}
-        self.arms: dict[int, np.ndarray] = {}  # receiver -> its lever arm L(j), once made
+        self.arms: dict[int, np.ndarray] = {}  # receiver -> its lever arm, from its first fix
         self._gate_rejecting_since: dict[str, float] = {}  # sensor -> first rejected stamp
         self.innovations: dict[str, NisStats] = {}  # GNSS fixes' NIS, per sensor
 
@@ -84,24 +85,24 @@ class GnssReceivers:
                                               sensor.robust_kernel, sensor.robust_kernel_width)
 
     def _antenna_key(self, j: int, kf: Keyframe, arm: np.ndarray, update: Update) -> int:
-        """P(j, i), tied to X(i) by the lever arm L(j) (made at the receiver's first fix)."""
+        """P(j, i), tied to X(i) by the lever arm L(j, i), held to the receiver's arm."""
         index = kf.index
         key = P(j, index)
         if j in kf.antenna:
             return key
-        if j not in self.arms:
-            self.arms[j] = np.asarray(arm, dtype=float)
-            update.new_values.insert(L(j), point3=self.arms[j])  # no stamp: never leaves
-            update.add(Kind.GNSS_ARM_PRIOR, self.arm_prior(j), index)
+        self.arms.setdefault(j, np.asarray(arm, dtype=float))
         kf.antenna.add(j)
+        update.new_values.insert(L(j, index), point3=self.arms[j])
+        update.new_timestamps[L(j, index)] = kf.t
+        update.add(Kind.GNSS_ARM_PRIOR, self.arm_prior(j, index), index)
         update.new_values.insert(key, point3=kf.pose.transformFrom(self.arms[j]))
         update.new_timestamps[key] = kf.t
-        update.add(Kind.GNSS_ANTENNA, F.antenna_factor(L(j), X(index), key), index)
+        update.add(Kind.GNSS_ANTENNA, F.antenna_factor(L(j, index), X(index), key), index)
         return key
 
-    def arm_prior(self, j: int) -> gtsam.NonlinearFactor:
-        return gtsam.PriorFactorPoint3(L(j), self.arms[j], gtsam.noiseModel.Isotropic.Sigma(
-            3, 1e-4))
+    def arm_prior(self, j: int, index: int) -> gtsam.NonlinearFactor:
+        return gtsam.PriorFactorPoint3(L(j, index), self.arms[j],
+                                       gtsam.noiseModel.Isotropic.Sigma(3, 1e-4))
 
     def _bias_key(self, j: int, kf: Keyframe, update: Update) -> int:
         index = kf.index

@@ -27,10 +27,10 @@ def test_antenna_and_fix_factors_are_the_model():
     z = antenna + bias
     v = gtsam.Values()
     v.insert(X(0), pose3=pose)
-    v.insert(L(0), point3=arm)
+    v.insert(L(0, 0), point3=arm)
     v.insert(P(0, 0), point3=antenna)
     v.insert(G(0, 0), point3=-bias)
-    link = F.antenna_factor(L(0), X(0), P(0, 0))
+    link = F.antenna_factor(L(0, 0), X(0), P(0, 0))
     fix = F.biased_fix_factor(G(0, 0), P(0, 0), z, np.eye(3) * 0.04)
     assert link.error(v) == pytest.approx(0.0, abs=1e-12)
     assert fix.error(v) == pytest.approx(0.0, abs=1e-12)
@@ -50,8 +50,8 @@ def test_gauss_markov_chain_matches_generalized_least_squares():
     # The pose's rotation pinned; its position free.
     graph.add(gtsam.PriorFactorPose3(X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(
         np.array([1e-6] * 3 + [1e3] * 3))))
-    values.insert(L(0), point3=np.zeros(3))
-    graph.add(gtsam.PriorFactorPoint3(L(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
+    values.insert(L(0, 0), point3=np.zeros(3))
+    graph.add(gtsam.PriorFactorPoint3(L(0, 0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
     for k in range(n):
         values.insert(G(0, k), point3=np.zeros(3))
         values.insert(P(0, k), point3=np.zeros(3))
@@ -61,7 +61,7 @@ def test_gauss_markov_chain_matches_generalized_least_squares():
         else:
             graph.add(F.gauss_markov_factor(G(0, k - 1), G(0, k), phi,
                                             np.eye(3) * sigma_b**2 * (1 - phi**2)))
-        graph.add(F.antenna_factor(L(0), X(0), P(0, k)))
+        graph.add(F.antenna_factor(L(0, 0), X(0), P(0, k)))
         graph.add(F.biased_fix_factor(G(0, k), P(0, k), z[k], np.eye(3) * sigma_w**2))
     result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
     # By hand: z_k = p + e_k with cov(e) = sigma_b^2 phi^|i-j| + sigma_w^2 I, a weak prior on p.
