@@ -33,9 +33,18 @@ class GraphConfig(Model):
     relinearize_skip: int = 10
     # Only look for relinearization along the path the new factors touch (cheaper updates).
     partial_relinearization_check: bool = True
-    # Back-substitution stops below this change. KITTI, 0.1 s keyframes: 0.01 instead of
-    # 0.001 took isam2's p99 update from 7.0 to 1.4 ms, smoothed RMSE unchanged (1 mm).
+    # Back-substitution stops below this change (m, rad). KITTI, 0.1 s keyframes: 0.01
+    # instead of 0.001 took isam2's p99 update from 7.0 to 1.4 ms, smoothed RMSE unchanged
+    # (1 mm). The fixed-lag backends take it: their states leave the window with the
+    # estimate they then have.
     wildfire_threshold: float = 0.01
+    # isam2's: online it reads the newest state alone (the root, always solved), and its
+    # finish() re-solves the whole graph (final_relinearization_iterations; with 0 passes,
+    # wildfire_threshold is used instead), so what the wildfire leaves stale deep in the
+    # tree reaches no output. husky_bag1 + /fix: 0.1 instead of 0.01 took the p99 update
+    # from 18.3 to 5.1 ms (reading the newest pose after a relinearization back-substituted
+    # most of the tree), every RMSE the same to 0.01 m.
+    isam2_wildfire_threshold: float = 0.1
     batch_max_iterations: int = 100
     # isam2's finish(): full relinearization passes over the whole graph (0: none).
     final_relinearization_iterations: int = 5

@@ -51,14 +51,15 @@ def relinearize_thresholds(cfg: GraphConfig) -> float | gtsam.ISAM2ThresholdMap:
 NEVER = 1e9  # a relinearization threshold no change reaches
 
 
-def isam2_params(cfg: GraphConfig) -> gtsam.ISAM2Params:
+def isam2_params(cfg: GraphConfig, wildfire: float | None = None) -> gtsam.ISAM2Params:
+    """``wildfire``: the back-substitution threshold (None: cfg.wildfire_threshold)."""
     p = gtsam.ISAM2Params()
     p.setFactorization(cfg.factorization)
     p.setRelinearizeThreshold(relinearize_thresholds(cfg))
     p.relinearizeSkip = cfg.relinearize_skip
     p.enablePartialRelinearizationCheck = cfg.partial_relinearization_check
     gn = gtsam.ISAM2GaussNewtonParams()
-    gn.setWildfireThreshold(cfg.wildfire_threshold)
+    gn.setWildfireThreshold(cfg.wildfire_threshold if wildfire is None else wildfire)
     p.setOptimizationParams(gn)
     return p
 
@@ -124,8 +125,10 @@ class Isam2(Backend):
 
     def __init__(self, cfg: GraphConfig):
         super().__init__(cfg)
-        self.solver = gtsam.ISAM2(isam2_params(cfg))
         self.refine = cfg.final_relinearization_iterations
+        # (Stale deltas deep in the tree reach no output when finish() re-solves it all.)
+        self.solver = gtsam.ISAM2(isam2_params(
+            cfg, cfg.isam2_wildfire_threshold if self.refine else None))
         # After rebuilds: the failed solvers' estimates of the keys the new one does not
         # hold (those before the rebuilt window), final as they were then.
         self.earlier = gtsam.Values()

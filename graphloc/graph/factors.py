@@ -62,9 +62,16 @@ _ROTATION_FREE_INFO[:3, :3] = np.eye(3) / BIG_VARIANCE
 
 def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
     """A full Gaussian from a covariance (symmetrized, tiny eigenvalues lifted)."""
-    cov = 0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T)
-    if np.count_nonzero(cov - np.diag(np.diag(cov))) == 0:
-        return gtsam.noiseModel.Diagonal.Variances(np.maximum(np.diag(cov), 1e-12))
+    cov = np.asarray(cov, dtype=float)
+    cov = 0.5 * (cov + cov.T)
+    var = np.diag(cov)
+    if not (cov - np.diag(var)).any():
+        return gtsam.noiseModel.Diagonal.Variances(np.maximum(var, 1e-12))
+    try:  # the common case, well conditioned: no eigendecomposition (4x faster)
+        if np.linalg.cholesky(cov).diagonal().min() > 1e-6:
+            return gtsam.noiseModel.Gaussian.Covariance(cov)
+    except np.linalg.LinAlgError:
+        pass
     w, u = np.linalg.eigh(cov)
     cov = (u * np.maximum(w, 1e-12)) @ u.T
     return gtsam.noiseModel.Gaussian.Covariance(cov)
