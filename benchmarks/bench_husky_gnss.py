@@ -5,6 +5,8 @@ the fixes' stamps, against the fixes the estimator did not see and against those
 in two experiments: GNSS withheld over 60-90, 200-230 and 300-330 s, and every other fix
 withheld. Speed: the real-time factor (log seconds per estimator second) and the p99
 keyframe update, beside the time to read the stream (the reference timed in the same run).
+Where isam2's and fixed_lag's time goes (solver update, reading the newest state,
+marginals, the gate's joint marginal, finish(), the rest) is printed after the tables.
 The IMU's estimated heading offset (smoothed, per 50 s) is printed for isam2. A reference
 that needs no estimator is printed first: the gyro and odometry's dead reckoning through
 each gap, pinned to the fixes at both ends (pinned_dead_reckoning).
@@ -71,6 +73,49 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
     if summary.get("alignment"):
         row["alignment"] = summary["alignment"]
     return row
+
+
+# Where a smoother's time goes: its solver's calls, by what they are for.
+_SOLVER_CALLS = {"update": "solver update", "pose": "reading the newest state",
+                 "velocity": "reading the newest state", "bias": "reading the newest state",
+                 "point": "reading the newest state", "covariance": "marginals",
+                 "joint_covariance": "gate and NIS (joint marginal)",
+                 "estimate": "finish: the whole graph re-solved"}
+
+
+def time_split(name: str, config, frames, ms) -> dict[str, float]:
+    """One run of backend ``name`` with its solver's calls timed (wrapped on the class for
+    this run only): seconds per purpose, and the rest (Python: inputs, prediction,
+    factors, bookkeeping)."""
+    backend_class = type(make_estimator(name, config, frames).backend)
+    spent: dict[str, float] = {}
+    saved = {m: vars(backend_class).get(m) for m in _SOLVER_CALLS}  # None: inherited
+    for method, purpose in _SOLVER_CALLS.items():
+        original = getattr(backend_class, method)
+
+        def timed(self, *a, _f=original, _p=purpose):
+            t0 = time.perf_counter()
+            try:
+                return _f(self, *a)
+            finally:
+                spent[_p] = spent.get(_p, 0.0) + time.perf_counter() - t0
+        setattr(backend_class, method, timed)
+    try:
+        est = make_estimator(name, config, frames)
+        start = time.perf_counter()
+        for m in ms:
+            est.process(m)
+        est.finish()
+        total = time.perf_counter() - start
+    finally:
+        for method, original in saved.items():
+            if original is None:
+                delattr(backend_class, method)
+            else:
+                setattr(backend_class, method, original)
+    spent["the rest (Python)"] = total - sum(spent.values())
+    spent["total"] = total
+    return spent
 
 
 def pinned_dead_reckoning(config, ms, frames, withheld, fixes, margin: float = 8.0) -> dict:
@@ -160,6 +205,15 @@ def main() -> None:
                   f"{f('smoothed_withheld'):>18} {f('smoothed_fused'):>15} "
                   f"{row['real_time_factor']:12.1f} {row['wall_s'] / read_s:7.1f} "
                   f"{float('nan') if p99 is None else p99:7.1f}", flush=True)
+    log_seconds = gap_ms[-1].t - gap_ms[0].t
+    for name in ("isam2", "fixed_lag"):
+        if name in args.estimators.split(","):
+            split = time_split(name, config, stream.frames, gap_ms)
+            results.setdefault("time_split_s", {})[name] = split
+            print(f"\n{name}, gaps: where the time goes (s of {split['total']:.1f} for "
+                  f"{log_seconds:.0f} s of log): " + ", ".join(
+                      f"{k} {v:.2f} ({100 * v / split['total']:.0f} %)"
+                      for k, v in split.items() if k != "total"))
     iso = results["gaps"].get("isam2", {}).get("alignment", {}).get("imu0", {})
     if iso.get("smoothed"):
         sm = np.array(iso["smoothed"])
