@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import argparse
 import heapq
-import math
 import json
+import math
 import os
 import platform
 import time
@@ -158,7 +158,7 @@ def main() -> None:
                             for n in names))
     ref = results["runs"].get("ekf")
     if ref:
-        for name, row in results["runs"].items():
+        for row in results["runs"].values():
             row["p99_ratio_to_ekf"] = row["latency"]["p99_ms"] / ref["latency"]["p99_ms"]
     out = ROOT / "benchmarks" / "results" / "live.json"
     out.write_text(json.dumps(results, indent=2, default=str) + "\n")

@@ -51,7 +51,8 @@ def test_gauss_markov_chain_matches_generalized_least_squares():
     graph.add(gtsam.PriorFactorPose3(X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(
         np.array([1e-6] * 3 + [1e3] * 3))))
     values.insert(L(0, 0), point3=np.zeros(3))
-    graph.add(gtsam.PriorFactorPoint3(L(0, 0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
+    graph.add(gtsam.PriorFactorPoint3(L(0, 0), np.zeros(3),
+                                      gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
     for k in range(n):
         values.insert(G(0, k), point3=np.zeros(3))
         values.insert(P(0, k), point3=np.zeros(3))
