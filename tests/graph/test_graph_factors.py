@@ -340,3 +340,38 @@ def test_pose_priors_take_their_own_covariance_blocks():
     kind, factor = builders[0](kf, np.zeros(3), None)
     assert kind is Kind.POSE
     np.testing.assert_allclose(factor.noiseModel().covariance(), c_p, rtol=1e-9)
+
+
+def test_a_differential_pose_is_its_change_as_a_body_twist():
+    # Hand values: a base turning at 0.2 rad/s while driving 2 m/s along its x axis, seen
+    # as absolute poses in some odometry frame (rotated and shifted: the change is the
+    # same in any). The twist from two poses 0.1 s apart is the arc's, in the first pose's
+    # frame; its covariance robot_localization's (the two summed, times dt); an unfused
+    # field is free.
+    from graphloc.config import Config, Sensor
+    from graphloc.frames import FrameTree
+    from graphloc.graph.inputs import Inputs
+
+    sensor = Sensor(name="odom", kind="odometry", topic="/o", differential=True,
+                    fuse=["x", "y", "yaw"])
+    inputs = Inputs(Config(sensors=(sensor,)), FrameTree(()))
+    frame = gtsam.Pose3(gtsam.Rot3.Rz(1.0), np.array([5.0, -3.0, 0.0]))
+    xi = np.array([0.0, 0.0, 0.2, 2.0, 0.0, 0.0])  # (angular, linear), GTSAM order
+    cov = np.diag([0.01, 0.02, 1e-6, 1e-6, 1e-6, 0.03])  # ROS order
+
+    def message(t):
+        pose = frame.compose(gtsam.Pose3.Expmap(xi * t))
+        q = pose.rotation().toQuaternion()
+        return pose.translation(), np.array([q.x(), q.y(), q.z(), q.w()])
+
+    assert inputs.differential(sensor, 10.0, *message(0.0), cov) is None  # the first
+    obs = inputs.differential(sensor, 10.1, *message(0.1), cov)
+    assert obs is not None and obs.t == 10.1
+    np.testing.assert_allclose(obs.xi, xi, atol=1e-9)
+    floor = inputs.cfg.twist_min_sigma**2
+    # x, y (linear 3, 4 in GTSAM order) and yaw (angular 2): 2 cov dt, plus the floor
+    np.testing.assert_allclose(np.diag(obs.xi_cov)[[3, 4, 2]],
+                               np.array([0.01, 0.02, 0.03]) * 2 * 0.1 + floor, rtol=1e-9)
+    # z, roll, pitch: not fused, free
+    assert np.all(np.diag(obs.xi_cov)[[0, 1, 5]] == inputs.cfg.unfused_twist_sigma**2)
+    assert inputs.differential(sensor, 10.1, *message(0.1), cov) is None  # the same stamp
