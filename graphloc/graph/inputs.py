@@ -82,6 +82,7 @@ class Inputs:
         self.mounts = Mounts(frames, config.frames.base_link_frame)
         # differential: per sensor, the previous pose (t, Pose3, ROS-order 6x6 covariance)
         self._previous: dict[str, tuple[float, gtsam.Pose3, np.ndarray]] = {}
+        self._first: dict[str, gtsam.Pose3] = {}  # relative: per sensor, its first pose
 
     def orientation(self, m: Imu, sensor: Sensor) -> Orientation | None:
         """The IMU's reported orientation as base_link's: R_wb = R_wi R_bi^T."""
@@ -159,17 +160,32 @@ class Inputs:
                                m.steering_variance)
 
     def pose(self, sensor: Sensor, position, orientation, cov) -> PoseParts:
-        """Partial pose: translation and rotation, masked by the sensor's fuse fields."""
+        """Partial pose: translation and rotation, masked by the sensor's fuse fields; with
+        ``relative`` (robot_localization's), relative to the source's first pose."""
         cov = np.eye(6) * 1e-2 if cov is None else np.asarray(cov, float)
         pmask, rmask = tuple(sensor.fuse[0:3]), tuple(sensor.fuse[3:6])
+        rotation: gtsam.Rot3 | None
+        if sensor.relative and position is not None and orientation is not None:
+            position, rotation = self._relative(sensor, position, orientation)
+        else:
+            rotation = None if orientation is None else gtsam.Rot3(
+                quat_to_matrix(np.asarray(orientation, float)))
         p = c_p = r = c_r = None
         if position is not None and any(pmask):
             p = np.asarray(position, float)
             c_p = cov[:3, :3].copy()
-        if orientation is not None and any(rmask):
-            r = gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float)))
+        if rotation is not None and any(rmask):
+            r = rotation
             c_r = cov[3:, 3:].copy()
         return PoseParts(p, c_p, pmask, r, c_r, rmask)
+
+    def _relative(self, sensor: Sensor, position, orientation) -> tuple[np.ndarray, gtsam.Rot3]:
+        """The pose in the frame of the source's first one (as the EKF's: sensor_pose)."""
+        pose = gtsam.Pose3(gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float))),
+                           np.asarray(position, float))
+        first = self._first.setdefault(sensor.name, pose)
+        rel = first.between(pose)
+        return np.asarray(rel.translation()), rel.rotation()
 
     def differential(self, sensor: Sensor, t: float, position, orientation, cov
                      ) -> BodyTwist | None:

@@ -375,3 +375,29 @@ def test_a_differential_pose_is_its_change_as_a_body_twist():
     # z, roll, pitch: not fused, free
     assert np.all(np.diag(obs.xi_cov)[[0, 1, 5]] == inputs.cfg.unfused_twist_sigma**2)
     assert inputs.differential(sensor, 10.1, *message(0.1), cov) is None  # the same stamp
+
+
+def test_a_relative_pose_is_taken_from_the_sources_first_one():
+    # robot_localization's _relative: each pose in the frame of the source's first pose
+    # (hand values: the second pose 2 m ahead and turned 0.3 rad from the first).
+    from graphloc.config import Config, Sensor
+    from graphloc.frames import FrameTree
+    from graphloc.graph.inputs import Inputs
+
+    sensor = Sensor(name="mocap", kind="pose", topic="/p", relative=True,
+                    fuse=["x", "y", "yaw"])
+    inputs = Inputs(Config(sensors=(sensor,)), FrameTree(()))
+    first = gtsam.Pose3(gtsam.Rot3.Rz(1.0), np.array([5.0, -3.0, 0.0]))
+    second = first.compose(gtsam.Pose3(gtsam.Rot3.Rz(0.3), np.array([2.0, 0.0, 0.0])))
+
+    def parts(pose):
+        q = pose.rotation().toQuaternion()
+        return inputs.pose(sensor, pose.translation(), np.array([q.x(), q.y(), q.z(), q.w()]),
+                           np.eye(6) * 0.01)
+
+    zero = parts(first)
+    np.testing.assert_allclose(zero.position, np.zeros(3), atol=1e-12)
+    assert abs(zero.rotation.yaw()) < 1e-12
+    moved = parts(second)
+    np.testing.assert_allclose(moved.position, [2.0, 0.0, 0.0], atol=1e-12)
+    assert moved.rotation.yaw() == pytest.approx(0.3)
