@@ -241,7 +241,8 @@ class LiveFilter:
             margin = self._margin()
             waits = [d.longest + margin for name, d in self._delays.items()
                      if self._newest_by_sensor.get(name, math.inf) < head]
-            return head + max(waits) if waits else None
+            # (1 us late: at exactly that time rounding could keep it held one spin more)
+            return head + max(waits) + 1e-6 if waits else None
 
     def _margin(self) -> float:
         """s of ROS time added to each sensor's longest delay: jitter, and the longest of

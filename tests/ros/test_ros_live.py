@@ -138,7 +138,7 @@ def test_a_sensors_delay_says_when_nothing_older_can_come():
     live.tick(now_ros=10.2004)
     assert made[0].seen[-1].t < 10.2  # an IMU sample stamped before it may still come
     due = live.next_due()
-    assert due == pytest.approx(10.2 + 0.025 + 0.002)  # its delay and the margin
+    assert due == pytest.approx(10.2 + 0.025 + 0.002, abs=1e-5)  # its delay and margin
     live.tick(now_ros=due - 0.001)
     assert made[0].seen[-1].t < 10.2
     live.tick(now_ros=due)
