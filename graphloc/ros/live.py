@@ -167,12 +167,17 @@ class LiveFilter:
 
     def push(self, m: Measurement, arrival: float | None = None,
              arrival_ros: float = math.nan) -> None:
-        """Queue one converted message (any thread)."""
+        """Queue one converted message (any thread). ``arrival_ros`` 0: ROS time has not
+        started (sim time before the first /clock), taken as unknown."""
         arrival = self.clock() if arrival is None else arrival
+        if not arrival_ros > 0.0:
+            # (else its delay, arrival minus stamp, would be the stamp's -1.4e9 s, and the
+            # sensor never waited for: the husky IMU's first samples then came late)
+            arrival_ros = math.nan
         with self._lock:
             self.report[m.sensor].read += 1
             self.last_arrival_ros[m.sensor] = arrival_ros
-            if self._first_arrival_ros is None:
+            if self._first_arrival_ros is None and math.isfinite(arrival_ros):
                 self._first_arrival_ros = arrival_ros
             if not math.isfinite(m.t):
                 self.report.drop(m.sensor, Reason.NAN_STAMP)
