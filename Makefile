@@ -29,10 +29,12 @@ demo: $(BIN)/graphloc
 # runs in two passes: all but the live nodes spread over two cores (pytest-xdist, a module to
 # a worker, so a module's shared runs are made once), then the live nodes with nothing else
 # running (their latency and replay figures are the machine's): the ROS 1 and the ROS 2 node
-# side by side, a core each.
+# side by side, a core each. OpenBLAS's own threads, one per core in each of the two
+# workers, fought over the two cores: one BLAS thread each took the first pass from 441-490 s
+# to 378 s (a batch_fixed_lag test, dense inversions, from 33 s to under 2 s).
 test: $(BIN)/graphloc ros1
 ifeq ($(strip $(PYTEST_ARGS)),)
-	$(BIN)/python -m pytest -q -n 2 --dist loadscope --ignore=tests/ros --ignore=tests/ros2
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -q -n 2 --dist loadscope --ignore=tests/ros --ignore=tests/ros2
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile tests/ros tests/ros2
 else
 	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
