@@ -150,7 +150,6 @@ class PoseModels:
         out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
                               self._threshold(s, "pose")))
 
-
     def _aligned_pose(self, s: Sensor, t: float, position: np.ndarray, orientation: np.ndarray,
                       cov: np.ndarray, mask6: tuple[bool, ...], x: np.ndarray,
                       out: list[Part]) -> None:

@@ -14,6 +14,7 @@ import gtsam
 import numpy as np
 
 from graphloc.config import Config, Sensor
+from graphloc.counts import Reason
 from graphloc.frames import FrameTree, Mounts, quat_to_matrix
 from graphloc.graph import factors as F
 from graphloc.graph.preintegration import cross
@@ -67,6 +68,11 @@ class PoseParts:
     rotation: gtsam.Rot3 | None
     rotation_cov: np.ndarray | None
     rotation_mask: tuple
+
+
+def _rot3(orientation) -> gtsam.Rot3:
+    """A quaternion (x, y, z, w) as a Rot3."""
+    return gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float)))
 
 
 def fuses_any(sensor: Sensor, fields: tuple[str, ...]) -> bool:
@@ -168,8 +174,7 @@ class Inputs:
         if sensor.relative and position is not None and orientation is not None:
             position, rotation = self._relative(sensor, position, orientation)
         else:
-            rotation = None if orientation is None else gtsam.Rot3(
-                quat_to_matrix(np.asarray(orientation, float)))
+            rotation = None if orientation is None else _rot3(orientation)
         p = c_p = r = c_r = None
         if position is not None and any(pmask):
             p = np.asarray(position, float)
@@ -181,29 +186,31 @@ class Inputs:
 
     def _relative(self, sensor: Sensor, position, orientation) -> tuple[np.ndarray, gtsam.Rot3]:
         """The pose in the frame of the source's first one (as the EKF's: sensor_pose)."""
-        pose = gtsam.Pose3(gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float))),
-                           np.asarray(position, float))
+        pose = gtsam.Pose3(_rot3(orientation), np.asarray(position, float))
         first = self._first.setdefault(sensor.name, pose)
         rel = first.between(pose)
         return np.asarray(rel.translation()), rel.rotation()
 
     def differential(self, sensor: Sensor, t: float, position, orientation, cov
-                     ) -> BodyTwist | None:
+                     ) -> BodyTwist | Reason:
         """A ``differential`` pose (robot_localization's): the change from the source's
         previous pose, in that pose's frame, over the interval, as a body twist held from
         ``t`` (the EKF's model, ekf.sensor_pose: the two covariances summed, times dt). No
-        frame is assumed: the change is the same in any world-from-source alignment. None:
-        the source's first pose, a repeated stamp, or nothing of it fused."""
+        frame is assumed: the change is the same in any world-from-source alignment. Else
+        why not, as the EKF counts it: no pose, the source's first, a repeated stamp."""
         if position is None or orientation is None:
-            return None
+            return Reason.POSE_MISSING
         cov = np.eye(6) * 1e-2 if cov is None else np.asarray(cov, float)
-        pose = gtsam.Pose3(gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float))),
-                           np.asarray(position, float))
+        pose = gtsam.Pose3(_rot3(orientation), np.asarray(position, float))
         prev = self._previous.get(sensor.name)
         self._previous[sensor.name] = (t, pose, cov)
         fuse = sensor.fuse[0:6]  # x y z roll pitch yaw -> vx vy vz vroll vpitch vyaw
-        if prev is None or not t > prev[0] or not any(fuse):
-            return None
+        if not any(fuse):
+            return Reason.NOTHING_FUSED
+        if prev is None:
+            return Reason.DIFFERENTIAL_FIRST
+        if not t > prev[0]:
+            return Reason.DIFFERENTIAL_ZERO_DT
         dt = t - prev[0]
         xi = gtsam.Pose3.Logmap(prev[1].between(pose)) / dt  # (angular, linear)
         both = (cov + prev[2]) * dt

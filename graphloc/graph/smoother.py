@@ -266,12 +266,13 @@ class GraphSmoother:
     def _twist_or_odometry(self, m: Odometry | Twist, sensor: Sensor) -> State | None:
         used = self._hold_twist(m, sensor)
         extra = []
-        if isinstance(m, Odometry) and sensor.differential:
-            used = self._hold_differential(m.t, m.position, m.orientation, m.pose_covariance,
-                                           sensor) or used
-        elif isinstance(m, Odometry) and fuses_any(sensor, _POSE_FIELDS):
-            extra = self._pose_builders(sensor, self.inputs.pose(
-                sensor, m.position, m.orientation, m.pose_covariance))
+        if isinstance(m, Odometry) and fuses_any(sensor, _POSE_FIELDS):
+            if sensor.differential:
+                used = self._hold_differential(m.t, m.position, m.orientation,
+                                               m.pose_covariance, sensor) or used
+            else:
+                extra = self._pose_builders(sensor, self.inputs.pose(
+                    sensor, m.position, m.orientation, m.pose_covariance))
         counts = self.sensor_counts[sensor.name]
         if not used and not extra:
             counts.skip(Reason.NOTHING_FUSED)
@@ -314,9 +315,10 @@ class GraphSmoother:
     def _hold_differential(self, t: float, position, orientation, cov, sensor: Sensor
                            ) -> bool:
         """A differential pose's change since the previous one, held as a body twist (its
-        own integrator: an odometry's twist may be fused beside it)."""
+        own integrator: an odometry's twist may be fused beside it); else why not, counted."""
         obs = self.inputs.differential(sensor, t, position, orientation, cov)
-        if obs is None:
+        if isinstance(obs, Reason):
+            self.sensor_counts[sensor.name].skip(obs)
             return False
         self._advance(t)
         self.motion.twist(f"{sensor.name} (differential)").hold(obs.t, obs.xi, obs.xi_cov)
@@ -326,7 +328,6 @@ class GraphSmoother:
         if sensor.differential:
             if not self._hold_differential(m.t, m.position, m.orientation, m.covariance,
                                            sensor):
-                self.sensor_counts[sensor.name].skip(Reason.DIFFERENTIAL_FIRST)
                 return None
             self.sensor_counts[sensor.name].fuse("differential pose")
             return self._keyframe_or_prediction(m.t)

@@ -237,17 +237,29 @@ class LiveFilter:
 
     def next_due(self) -> float | None:
         """The ROS time at which the oldest queued message will be in stamp order with no
-        further arrival (the longest delay of a sensor not yet past its stamp, after it);
-        None: nothing held for order. A node ticks then, not only on its timer."""
+        further arrival; None: nothing held for order, or only an arrival can release it.
+        A node ticks then, not only on its timer. The rule is in_order_to's, in time: a
+        sensor not yet past the message's stamp stops holding it when its longest delay
+        (and the margin) has passed since that stamp, or when it times out."""
         with self._lock:
             if self.late != "drop" or not self._queue or self.estimator is None:
                 return None
-            head = self._queue[0].t
-            margin = self._margin()
-            waits = [d.longest + margin for name, d in self._delays.items()
-                     if self._newest_by_sensor.get(name, math.inf) < head]
+            head, margin = self._queue[0].t, self._margin()
+            due = -math.inf
+            for name, newest in self._newest_by_sensor.items():
+                if newest >= head:
+                    continue
+                candidates = [self.last_arrival_ros.get(name, math.nan) + self._timeouts.get(
+                    name, DEFAULT_SENSOR_TIMEOUT)]  # (nan: no arrival with a ROS time)
+                delays = self._delays.get(name)
+                if delays is not None:
+                    candidates.append(head + delays.longest + margin)
+                finite = [c for c in candidates if math.isfinite(c)]
+                if not finite:
+                    return None  # only its next message can release the head
+                due = max(due, min(finite))
             # (1 us late: at exactly that time rounding could keep it held one spin more)
-            return head + max(waits) + 1e-6 if waits else None
+            return due + 1e-6 if math.isfinite(due) else None
 
     def _margin(self) -> float:
         """s of ROS time added to each sensor's longest delay: jitter, and the longest of
@@ -339,17 +351,15 @@ class LiveFilter:
     def mark_published(self, state: State, wall: float | None = None) -> None:
         """The node published ``state``: the latency of every measurement it includes."""
         wall = self.clock() if wall is None else wall
-        if self.published is None:
-            # The start-up (until the heading is known) is not latency: its own figure.
-            self.first_estimate_s = None if self._first_arrival is None else \
-                wall - self._first_arrival
-            while self._unpublished and self._unpublished[0][0] <= state.t:
-                self._unpublished.popleft()
+        start_up = self.published is None  # (not latency: its own figure)
+        if start_up and self._first_arrival is not None:
+            self.first_estimate_s = wall - self._first_arrival
         self.published = state
         while self._unpublished and self._unpublished[0][0] <= state.t:
             _, arrival, sensor = self._unpublished.popleft()
-            self.latencies.append(wall - arrival)
-            self.sensor_latencies.setdefault(sensor, []).append(wall - arrival)
+            if not start_up:
+                self.latencies.append(wall - arrival)
+                self.sensor_latencies.setdefault(sensor, []).append(wall - arrival)
 
     # -- reporting -----------------------------------------------------------------------
 

@@ -349,6 +349,7 @@ def test_a_differential_pose_is_its_change_as_a_body_twist():
     # frame; its covariance robot_localization's (the two summed, times dt); an unfused
     # field is free.
     from graphloc.config import Config, Sensor
+    from graphloc.counts import Reason
     from graphloc.frames import FrameTree
     from graphloc.graph.inputs import Inputs
 
@@ -364,9 +365,10 @@ def test_a_differential_pose_is_its_change_as_a_body_twist():
         q = pose.rotation().toQuaternion()
         return pose.translation(), np.array([q.x(), q.y(), q.z(), q.w()])
 
-    assert inputs.differential(sensor, 10.0, *message(0.0), cov) is None  # the first
+    first = inputs.differential(sensor, 10.0, *message(0.0), cov)
+    assert first is Reason.DIFFERENTIAL_FIRST
     obs = inputs.differential(sensor, 10.1, *message(0.1), cov)
-    assert obs is not None and obs.t == 10.1
+    assert not isinstance(obs, Reason) and obs.t == 10.1
     np.testing.assert_allclose(obs.xi, xi, atol=1e-9)
     floor = inputs.cfg.twist_min_sigma**2
     # x, y (linear 3, 4 in GTSAM order) and yaw (angular 2): 2 cov dt, plus the floor
@@ -374,7 +376,8 @@ def test_a_differential_pose_is_its_change_as_a_body_twist():
                                np.array([0.01, 0.02, 0.03]) * 2 * 0.1 + floor, rtol=1e-9)
     # z, roll, pitch: not fused, free
     assert np.all(np.diag(obs.xi_cov)[[0, 1, 5]] == inputs.cfg.unfused_twist_sigma**2)
-    assert inputs.differential(sensor, 10.1, *message(0.1), cov) is None  # the same stamp
+    again = inputs.differential(sensor, 10.1, *message(0.1), cov)
+    assert again is Reason.DIFFERENTIAL_ZERO_DT
 
 
 def test_a_relative_pose_is_taken_from_the_sources_first_one():

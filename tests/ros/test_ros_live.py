@@ -117,6 +117,7 @@ def test_a_smoother_holds_a_message_until_every_sensor_is_past_its_stamp():
     live.tick()
     # Both sensors are past 10.07; the odometry waits for the IMU (10.1 - 0.05 < 10.1).
     assert [m.t for m in made[0].seen] == [10.07]
+    assert live.next_due() is None  # no ROS times, no delays: only the IMU's next message
     live.push(_imu(10.09))  # older than the odometry, held: it comes in order
     live.push(_odom(10.2))
     live.tick()
