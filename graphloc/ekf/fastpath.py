@@ -86,19 +86,26 @@ F_ENTRIES = (
        (YAW, ROLL), (YAW, PITCH), (YAW, VPITCH), (YAW, VYAW),
        (VX, AX), (VY, AY), (VZ, AZ)]
 )
-F_FLAT = np.array([i * N + j for i, j in F_ENTRIES], dtype=np.intp)
+def f_flat(n: int) -> np.ndarray:
+    """The flat positions of F_ENTRIES in an n x n F (n >= 15)."""
+    return np.array([i * n + j for i, j in F_ENTRIES], dtype=np.intp)
+
+
+F_FLAT = f_flat(N)
 # The entries as packed doubles: numpy reads them ~0.2 us faster from those bytes than it
 # converts a list of Python floats (the same bits either way).
 _F_PACK = struct.Struct(f"{len(F_ENTRIES)}d").pack
 EYE = np.eye(N)
 
 
-def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None,
+               flat: np.ndarray = F_FLAT) -> tuple[np.ndarray, np.ndarray]:
     """The predicted state after dt (angles wrapped) and the Jacobian F of the prediction.
 
     ``out``: an F from an earlier call to fill in place (only its non-constant entries are
-    written; the rest stays the identity). Without it F is a new array."""
+    written; the rest stays the identity). Without it F is a new array. ``flat``: the
+    entries' flat positions in ``out`` (f_flat(n) for a wider state whose first 15 fields
+    these are: the GNSS bias states')."""
     px, py, pz, r, p, y, vx, vy, vz, wr, wp, wy, ax, ay, az = x.tolist()
     # graphloc.frames.rpy_rows_and_derivatives and apply_rows written out: this runs once per
     # message. Products are formed left to right as there, so the numbers are the same to
@@ -150,7 +157,7 @@ def transition(x: np.ndarray, dt: float, out: np.ndarray | None = None
         dt, dt, dt,
     ]
     f = EYE.copy() if out is None else out
-    f.put(F_FLAT, np.frombuffer(_F_PACK(*values)))
+    f.put(flat, np.frombuffer(_F_PACK(*values)))
     return new, f
 
 # -- the correction --------------------------------------------------------------------------

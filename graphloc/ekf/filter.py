@@ -17,6 +17,10 @@ Correction of the fields ``idx`` with measurement z and covariance Rm:
 
 with covariance entries below NEGLIGIBLE flushed to zero now and then (slow subnormals).
 
+GNSS receivers whose errors are not white add three bias states each after the 15
+(gnss_bias.py): F holds their Gauss-Markov phi, Q their noise, and a fix's H their columns.
+Without such a receiver the filter is the 15 states alone, as robot_localization's.
+
 The prediction's arithmetic and the small inverse are the fast paths of fastpath.py (Python
 floats for the scalar trigonometry, a handful of small numpy ops); that module lists every
 speed trick of the EKF and what checks it.
@@ -28,7 +32,8 @@ import math
 
 import numpy as np
 
-from graphloc.ekf.fastpath import EYE, inverse, transition
+from graphloc.ekf.fastpath import EYE, f_flat, inverse, transition
+from graphloc.ekf.gnss_bias import BiasObservation, GnssBiases
 from graphloc.ekf.state import (
     ANGLES,
     AX,
@@ -86,7 +91,8 @@ def transition_points(xs: np.ndarray, dt: float) -> np.ndarray:
     against transition() row by row."""
     f = xs.T.copy()  # one row per field: each a contiguous run over the points
     c, s = np.cos(f[ROLL:VX]), np.sin(f[ROLL:VX])
-    d = f[VX:VZ + 1] * dt + f[AX:] * (0.5 * dt * dt)  # body displacement v dt + a dt^2 / 2
+    acc = f[AX:AZ + 1]  # (any GNSS bias rows after it are the caller's)
+    d = f[VX:VZ + 1] * dt + acc * (0.5 * dt * dt)  # body displacement v dt + a dt^2 / 2
     m0, m1, m2 = rpy_rotate_many(c, s, d[0], d[1], d[2])
     f[X] += m0
     f[Y] += m1
@@ -99,7 +105,7 @@ def transition_points(xs: np.ndarray, dt: float) -> np.ndarray:
     f[ROLL] += dt * (wr + sp * cpi * q)
     f[PITCH] += dt * (cr * wp - sr * wy)
     f[YAW] += dt * cpi * q
-    f[VX:VZ + 1] += f[AX:] * dt
+    f[VX:VZ + 1] += acc * dt
     return f.T
 
 
@@ -138,10 +144,21 @@ class Filter:
     """State, covariance and time of the filter; predict and correct as the equations read."""
 
     def __init__(self, process_noise: np.ndarray, initial_covariance: np.ndarray,
-                 initial_state: np.ndarray | None = None, dynamic_process_noise: bool = False):
+                 initial_state: np.ndarray | None = None, dynamic_process_noise: bool = False,
+                 gnss_biases: GnssBiases | None = None):
         self.Q = np.array(process_noise, dtype=float)
-        self.x = np.zeros(N) if initial_state is None else np.array(initial_state, dtype=float)
-        self.P = np.array(initial_covariance, dtype=float)
+        self.biases = gnss_biases if gnss_biases is not None and gnss_biases.extra else None
+        extra = 0 if self.biases is None else self.biases.extra
+        self.n = N + extra  # the 15, then any GNSS bias states
+        self.x = np.zeros(self.n)
+        if initial_state is not None:
+            self.x[:N] = initial_state
+        self.P = np.eye(self.n)  # bias states: unit variance until their receiver's first fix
+        self.P[:N, :N] = initial_covariance
+        self.bias_noise: np.ndarray | None = None  # the last prediction's (the RTS's Q)
+        self._F_full = np.eye(self.n) if extra else None  # F with the biases' phi
+        self._F_full_flat = f_flat(self.n)  # where transition() fills it
+        self._bias_diag = (N + np.arange(extra)) * (self.n + 1)  # flat: the biases' phi
         self.time = math.nan  # robot_localization's lastMeasurementTime
         self.initialized = False
         self.dynamic_process_noise = dynamic_process_noise
@@ -167,6 +184,8 @@ class Filter:
         """Advance by dt; returns F (valid until the next prediction, which refills it) and
         the pose-block noise scale (for a smoother). (None for F: a core without one, the
         UKF's.)"""
+        if self.biases is not None:
+            return self._predict_with_biases(dt)
         self.x, f = transition(self.x, dt, self._F)
         if self.dynamic_process_noise:
             q, scale = self.process_noise()
@@ -177,13 +196,31 @@ class Filter:
         self.P = p
         return f, scale
 
+    def _predict_with_biases(self, dt: float) -> tuple[np.ndarray, float]:
+        """predict() with GNSS bias states: the 15 as there, the biases a Gauss-Markov step
+        (gnss_bias.py)."""
+        assert self.biases is not None and self._F_full is not None
+        x15, f = transition(self.x[:N], dt, self._F_full, self._F_full_flat)
+        q, scale = self.process_noise()
+        phi, noise = self.biases.step(dt)
+        f.put(self._bias_diag, phi)
+        self.x = np.concatenate((x15, phi * self.x[N:]))
+        p = f.dot(self.P).dot(f.T)
+        p[:N, :N] += dt * q
+        p[N:, N:] += noise
+        self.P = p
+        self.bias_noise = noise
+        return f, scale
+
     def innovation(self, idx: np.ndarray, z: np.ndarray, angle_pos: tuple[int, ...] | None,
-                   lever: tuple[np.ndarray, np.ndarray] | None = None
+                   lever: tuple[np.ndarray, np.ndarray] | None = None,
+                   bias: BiasObservation | None = None
                    ) -> tuple[np.ndarray, np.ndarray | None]:
         """y = z - h(x) (angle components wrapped), and the dense H when h is not a selection.
 
         ``lever`` = (lever arm in base_link, rows of z that carry it): those rows measure a
-        point at p + R(rpy) lever (a GNSS antenna), not base_link itself.
+        point at p + R(rpy) lever (a GNSS antenna), not base_link itself. ``bias``: rows
+        that also measure a receiver's bias states.
         """
         y = z - self.x.take(idx)
         if angle_pos is not None:
@@ -191,6 +228,13 @@ class Filter:
                 v = y.item(k)
                 if not -_PI <= v <= _PI:
                     y[k] = wrap(v)
+        if bias is not None:
+            y[bias.rows] -= self.x.take(bias.cols)
+            h = np.zeros((len(idx), self.n))
+            h[np.arange(len(idx)), idx] = 1.0
+            h[bias.rows, bias.cols] = 1.0
+            if lever is None:
+                return y, h
         if lever is None:
             return y, None
         arm, rows = lever
@@ -198,8 +242,9 @@ class Filter:
         t = tuple(arm.tolist())
         ra, ga = apply_rows(rot, t), apply_rows(d_r, t)
         gb, gc = apply_rows(d_p, t), apply_rows(d_y, t)
-        h = np.zeros((len(idx), N))
-        h[np.arange(len(idx)), idx] = 1.0
+        if bias is None:
+            h = np.zeros((len(idx), self.n))
+            h[np.arange(len(idx)), idx] = 1.0
         for k in rows:
             c = int(idx[k])  # X, Y or Z
             y[k] -= ra[c]
@@ -209,16 +254,19 @@ class Filter:
     def correct(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray, threshold: float,
                 angle_pos: tuple[int, ...] | None = None,
                 lever: tuple[np.ndarray, np.ndarray] | None = None,
-                nis: bool = False) -> bool:
+                nis: bool = False, bias: BiasObservation | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2. Returns whether it was fused. ``nis``: keep that distance in
-        ``last_nis`` (the normalized innovation squared), gated or not."""
+        ``last_nis`` (the normalized innovation squared), gated or not. ``bias``: the fix's
+        receiver bias (its rows measure it too)."""
         if rm is not self._rm_ok:
             ok = floored(rm)
             if ok is rm:
                 self._rm_ok = rm
             rm = ok
-        y, h = self.innovation(idx, z, angle_pos, lever)
+        if bias is not None:
+            self.observe_bias(bias)
+        y, h = self.innovation(idx, z, angle_pos, lever, bias)
         p = self.P
         if h is None:  # H selects fields: P H^T and H P are columns and rows of P
             pht = p.take(idx, 1)
@@ -247,10 +295,27 @@ class Filter:
         self.P = p
         return True
 
+    def restart_biases(self) -> None:
+        """The GNSS bias states afresh (GnssBiases.restart), if there are any."""
+        if self.biases is not None:
+            self.x, self.P = self.biases.restart(self.x, self.P)
+
+    def observe_bias(self, bias: BiasObservation) -> None:
+        """A fix is about to be fused: its receiver's bias states take its B (and start at
+        its first fix)."""
+        assert self.biases is not None  # (a part has a bias only where the filter has one)
+        self.x, self.P = self.biases.observe(bias, self.x, self.P)
+
     def initialize(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray,
-                   lever: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                   lever: tuple[np.ndarray, np.ndarray] | None = None,
+                   bias: BiasObservation | None = None) -> None:
         """robot_localization's start: the measured entries of x and P take the measurement's
-        values (its covariance as given, no floors); everything else keeps its initial value."""
+        values (its covariance as given, no floors); everything else keeps its initial value.
+        A biased fix starts its receiver's bias at 0 and gives the position the fix's whole
+        covariance (white share plus B), the two taken as uncorrelated."""
+        if bias is not None:
+            self.observe_bias(bias)
+            rm = bias.whole(idx, rm)
         x = self.x.copy()
         x[idx] = z
         if lever is not None:  # the antenna was measured: base_link sits a lever arm away

@@ -152,6 +152,7 @@ class HeadingSteps:
                                                       s * arm[0] + c * arm[1]])
                 for i in (0, 1):
                     f.reset_state(i, float(base[i]), float(m.covariance[i, i]))
+                f.restart_biases()
                 h.heading_known = True
 
     def _antenna_arm(self, m: Gnss) -> np.ndarray:

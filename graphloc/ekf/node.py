@@ -40,6 +40,7 @@ from graphloc.config import Config
 from graphloc.counts import Reason
 from graphloc.ekf.fastpath import StackedParts
 from graphloc.ekf.filter import ROLL, VX, Filter
+from graphloc.ekf.gnss_bias import GnssBiases
 from graphloc.ekf.heading import HeadingAligner, HeadingSteps
 from graphloc.ekf.processing import MeasurementSteps, SensorStats, Update
 from graphloc.ekf.rts import RtsHistory
@@ -65,7 +66,8 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         ekf = config.ekf
         self.filter = core
         self._stack = stack
-        self.models = SensorModels(config, frames, self._skip)
+        self.models = SensorModels(config, frames, self._skip,
+                                   core.biases or GnssBiases(config))
         self.heading = HeadingAligner(config, config.graph.heading_baseline)
         for name in self.heading.filters:
             self.models.yaw_offsets[name] = None
@@ -81,7 +83,8 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         self._last_published = -math.inf
         self._states: list[State] = []
         self._published = 0
-        self._history = RtsHistory(ekf.Q, compact=True) if rts else None
+        # (compact: only F's non-identity entries of the 15; with bias states, F whole)
+        self._history = RtsHistory(ekf.Q, compact=core.biases is None) if rts else None
         self._nodes: list[int] = []  # RTS node of each published state
         self._finished: Trajectory | None = None
         self.ticks = 0
@@ -198,6 +201,7 @@ class FilterNode(HeadingSteps, MeasurementSteps):
                          and (w := st.innovations.warning(name))],
             "withheld_before_heading": self.withheld_before_heading,
             "sensors": sensors,
+            "gnss_bias": {} if self.filter.biases is None else self.filter.biases.summary(),
             **self.filter.summary(),
         }
 
@@ -266,7 +270,8 @@ class Ekf(FilterNode):
                  keep_history: bool = True):
         ekf = config.ekf
         initial = None if ekf.initial_state is None else np.array(ekf.initial_state)
-        core = Filter(ekf.Q, ekf.P0, initial, ekf.dynamic_process_noise_covariance)
+        core = Filter(ekf.Q, ekf.P0, initial, ekf.dynamic_process_noise_covariance,
+                      GnssBiases(config))
         super().__init__(config, frames, core, "ekf_rts" if rts else "ekf", rts=rts,
                          keep_history=keep_history)
 
@@ -281,7 +286,8 @@ class Ukf(FilterNode):
         ekf = config.ekf
         initial = None if ekf.initial_state is None else np.array(ekf.initial_state)
         core = UnscentedFilter(ekf.Q, ekf.P0, initial, ekf.dynamic_process_noise_covariance,
-                               ekf.alpha, ekf.kappa, ekf.beta, letter=ekf.ukf_letter)
+                               ekf.alpha, ekf.kappa, ekf.beta, letter=ekf.ukf_letter,
+                               gnss_biases=GnssBiases(config))
         super().__init__(config, frames, core, "ukf", keep_history=keep_history,
                          stack=not ekf.ukf_letter)
 

@@ -8,10 +8,11 @@ two_d_mode: every part also carries z roll pitch vz vroll vpitch az = 0, varianc
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from graphloc.ekf.gnss_bias import BiasObservation
 from graphloc.ekf.state import PITCH, ROLL, Z
 
 TWO_D_FIELDS = (Z, ROLL, PITCH, 8, 9, 10, 14)  # z roll pitch vz vroll vpitch az
@@ -35,6 +36,7 @@ class Part:
     threshold: float
     angle_pos: tuple[int, ...] | None  # positions in idx holding angles (wrapped innovations)
     lever: tuple[np.ndarray, np.ndarray] | None = None  # (antenna lever arm, rows using it)
+    bias: BiasObservation | None = None  # a fix of a receiver with bias states (gnss_bias)
 
     @property
     def z(self) -> np.ndarray:
@@ -44,11 +46,11 @@ class Part:
     def again(self, t: float, values: tuple[float, ...]) -> Part:
         """This update (fields, R, gate) measured anew: for the cached stacks."""
         return Part(t, self.sensor, self.groups, self.idx, values, self.R, self.threshold,
-                    self.angle_pos, self.lever)
+                    self.angle_pos, self.lever, self.bias)
 
 
 def stack(parts: list[Part]) -> Part:
-    """Ungated, lever-free parts of one message as one update: fields and z end to end, R
+    """Ungated, lever-free, bias-free parts of one message as one update: fields and z end to end, R
     block-diagonal (the parts' noises are independent)."""
     idx = np.concatenate([p.idx for p in parts])
     r = np.zeros((len(idx), len(idx)))
@@ -80,5 +82,12 @@ def subset(part: Part, keep: np.ndarray) -> Part | None:
     if part.lever is not None:
         rows = [remap[int(k)] for k in part.lever[1] if int(k) in remap]
         lever = (part.lever[0], np.array(rows, dtype=np.intp)) if rows else None
+    bias = None
+    if part.bias is not None:
+        kept = [(remap[int(k)], c) for k, c in zip(part.bias.rows, part.bias.cols, strict=True)
+                if int(k) in remap]
+        if kept:
+            bias = replace(part.bias, rows=np.array([k for k, _ in kept], dtype=np.intp),
+                           cols=np.array([c for _, c in kept], dtype=np.intp))
     return Part(part.t, part.sensor, part.groups, part.idx[pos], tuple(part.z[pos].tolist()),
-                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever)
+                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever, bias)

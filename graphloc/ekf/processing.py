@@ -31,6 +31,8 @@ if TYPE_CHECKING:
     from graphloc.config import Config
     from graphloc.ekf.fastpath import StackedParts
     from graphloc.ekf.filter import Filter
+    from graphloc.ekf.gnss_bias import BiasObservation
+    from graphloc.ekf.heading import HeadingAligner
     from graphloc.ekf.rts import RtsHistory
 
 _MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
@@ -61,6 +63,7 @@ class MeasurementSteps:
     # The host's (FilterNode, node.py): what this part of it uses
     config: Config
     filter: Filter
+    heading: HeadingAligner
     stats: dict[str, SensorStats]
     _stack: bool
     _stacked: StackedParts
@@ -80,7 +83,7 @@ class MeasurementSteps:
         out: list[Update] = []
         group: list[Part] = []
         for part in parts:
-            if part.threshold == math.inf and part.lever is None:
+            if part.threshold == math.inf and part.lever is None and part.bias is None:
                 group.append(part)
                 continue
             if group:
@@ -106,8 +109,9 @@ class MeasurementSteps:
         elif dt < 0:
             self.stats[update.sensor].older_than_filter += len(update.groups)
         gnss = update.groups == ("gnss",)  # its innovations are kept (diagnostics)
-        fused = f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
-                          update.lever, gnss)
+        rm, bias = self._noise(update)
+        fused = f.correct(update.idx, update.z, rm, update.threshold, update.angle_pos,
+                          update.lever, gnss, bias)
         if gnss:
             st = self.stats[update.sensor]
             if st.innovations is None:
@@ -117,6 +121,8 @@ class MeasurementSteps:
                 two_d = TWO_D_FIELDS if self.config.two_d_mode else ()
                 st.innovations = NisStats(sum(1 for i in update.idx if i not in two_d))
             st.innovations.add(f.last_nis)
+            if bias is not None:
+                f.biases.record(t, f.x, f.P)  # type: ignore[union-attr]
             if fused:
                 st.rejecting_since = None
             else:
@@ -127,6 +133,14 @@ class MeasurementSteps:
             self.stats[update.sensor].rejected_by_gate += len(update.groups)
         if dt >= 0:
             f.time = t
+
+    def _noise(self, update: Part) -> tuple[np.ndarray, BiasObservation | None]:
+        """(R, bias) the update is fused with: a fix's whole covariance and no bias while the
+        heading is made up (gnss_bias.py says why)."""
+        bias = update.bias
+        if bias is not None and not self.heading.heading_known:
+            return bias.whole(update.idx, update.R), None
+        return update.R, bias
 
     def _process_unclean(self, parts: list[Part]) -> None:
         """_process before the filter is initialized or with NaN/Inf fields in z: those
@@ -145,7 +159,8 @@ class MeasurementSteps:
             return
         if not f.initialized:
             first = clean.pop(0)
-            f.initialize(first.idx, first.z, first.R, first.lever)
+            rm, bias = self._noise(first)
+            f.initialize(first.idx, first.z, rm, first.lever, bias)
             f.time = first.t
             if self._history is not None:
                 self._history.open()
@@ -166,7 +181,7 @@ class MeasurementSteps:
             h.close(self.filter.x, self.filter.P)
         jac, scale = self.filter.predict(dt)
         if h is not None:
-            h.open(jac, dt, scale, self.filter.x)
+            h.open(jac, dt, scale, self.filter.x, self.filter.bias_noise)
 
     def _count(self, update: Part) -> None:
         """The update was fused: each part stacked in it counts."""
@@ -185,8 +200,9 @@ class MeasurementSteps:
             return False
         if update.t - st.rejecting_since < wait:
             return False
-        self.filter.correct(update.idx, update.z, update.R, math.inf, update.angle_pos,
-                            update.lever)
+        rm, bias = self._noise(update)
+        self.filter.correct(update.idx, update.z, rm, math.inf, update.angle_pos,
+                            update.lever, bias=bias)
         st.let_in_after_gate_rejected_all += 1
         st.rejecting_since = None
         return True

@@ -33,6 +33,7 @@ class RtsHistory:
         self.f: list[np.ndarray | None] = []  # F of the step into node k, its non-identity part
         self.dt: list[float] = []
         self.q_scale: list[float] = []  # pose-block scale of Q (dynamic process noise)
+        self.q_bias: list[np.ndarray | None] = []  # the GNSS bias states' noise (gnss_bias)
         self.x_prior: list[np.ndarray | None] = []
 
     def __len__(self) -> int:
@@ -44,11 +45,13 @@ class RtsHistory:
         return len(self.f) - 1
 
     def open(self, f: np.ndarray | None = None, dt: float = 0.0, q_scale: float = 1.0,
-             x_prior: np.ndarray | None = None) -> None:
-        """Start a node: the first (at initialization) or one reached by a prediction."""
+             x_prior: np.ndarray | None = None, q_bias: np.ndarray | None = None) -> None:
+        """Start a node: the first (at initialization) or one reached by a prediction.
+        ``q_bias``: the noise of any GNSS bias states over the step (F is then whole)."""
         self.f.append(None if f is None else f.take(F_FLAT) if self.compact else f.copy())
         self.dt.append(dt)
         self.q_scale.append(q_scale)
+        self.q_bias.append(None if q_bias is None else q_bias.copy())
         self.x_prior.append(None if x_prior is None else x_prior.copy())
 
     def close(self, x: np.ndarray, p: np.ndarray) -> None:
@@ -57,10 +60,18 @@ class RtsHistory:
         self.p_post.append(p)
 
     def _q(self, k: int) -> np.ndarray:
-        if self.q_scale[k] == 1.0:
+        """Q of the step into node k, such that dt Q is its noise."""
+        bias = self.q_bias[k]
+        if self.q_scale[k] == 1.0 and bias is None:
             return self.Q
         q = self.Q.copy()
         q[:6, :6] *= self.q_scale[k]
+        if bias is not None:  # the 15's noise is dt Q, the biases' their own (dt > 0)
+            n = len(q)
+            full = np.zeros((n + len(bias), n + len(bias)))
+            full[:n, :n] = q
+            full[n:, n:] = bias / self.dt[k]
+            q = full
         return q
 
     def smooth(self) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -112,8 +123,7 @@ class RtsHistory:
             else:
                 f_t = f.T
             fp = f.dot(self.p_post[k])
-            scale = self.q_scale[k + 1]
-            q = self.Q if scale == 1.0 else self._q(k + 1)
+            q = self._q(k + 1)
             priors.append(fp.dot(f_t) + self.dt[k + 1] * q)
             fps.append(fp)
         try:

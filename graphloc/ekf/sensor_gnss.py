@@ -1,5 +1,6 @@
 """GNSS parts: a fix measures the antenna, at p + R(rpy) t_lever (the lever arm of the
-receiver's frame in base_link); robot_localization takes GNSS through navsat_transform's
+receiver's frame in base_link), plus the receiver's bias where it has one (gnss_bias.py:
+then R is the fix's white share); robot_localization takes GNSS through navsat_transform's
 odometry instead. Fixes come prepared by the stream (status, covariance override, ENU).
 """
 
@@ -12,6 +13,7 @@ import numpy as np
 
 from graphloc.config import Sensor
 from graphloc.counts import Reason
+from graphloc.ekf.gnss_bias import GnssBiases
 from graphloc.ekf.layout import Groups, Layout, Mount
 from graphloc.ekf.parts import TWO_D_FIELDS, Part
 from graphloc.ekf.state import N, X, Z
@@ -36,6 +38,7 @@ class GnssModel:
     _threshold: Callable[[Sensor, str], float]
     _covariance: CovarianceOf
     _part: PartOf
+    gnss_biases: GnssBiases
 
     def _gnss(self, s: Sensor, m: Gnss, frame: str, out: list[Part]) -> None:
         position = m.local_position()
@@ -54,5 +57,8 @@ class GnssModel:
         lever = None
         if len(rows) and np.any(mount.translation != 0.0):
             lever = (mount.translation, rows)
-        out.append(self._part(s, m.t, "gnss", lay, z15, self._covariance(lay, X, m.covariance),
-                              self._threshold(s, "pose"), lever))
+        r, bias = self.gnss_biases.split(s, int(m.status), self._covariance(lay, X, m.covariance),
+                                         rows, lay.idx, m.covariance)
+        part = self._part(s, m.t, "gnss", lay, z15, r, self._threshold(s, "pose"), lever)
+        part.bias = bias
+        out.append(part)

@@ -34,6 +34,7 @@ from graphloc.alignment import aligned_sources
 from graphloc.config import Config, Sensor
 from graphloc.counts import Reason, SensorFusion
 from graphloc.ekf.fastpath import DirectImu, Memo
+from graphloc.ekf.gnss_bias import GnssBiases
 from graphloc.ekf.layout import Groups, Layout, Mount
 from graphloc.ekf.parts import TWO_D_FIELDS, TWO_D_VARIANCE, Part
 from graphloc.ekf.sensor_accel import AccelModels
@@ -81,8 +82,11 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
     machinery and the dispatch here, the models per kind in the classes it is made of."""
 
     def __init__(self, config: Config, frames: FrameTree,
-                 skip: Callable[[str, Reason], None] | None = None):
+                 skip: Callable[[str, Reason], None] | None = None,
+                 gnss_biases: GnssBiases | None = None):
         self.config = config
+        # the receivers with bias states: the filter's (alone, a test's: every such receiver)
+        self.gnss_biases = gnss_biases if gnss_biases is not None else GnssBiases(config)
         self.frames = frames
         self.mounts = Mounts(frames, config.frames.base_link_frame)
         self.base = config.frames.base_link_frame

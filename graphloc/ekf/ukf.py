@@ -43,6 +43,10 @@ fuses the other parts of the first message with all-zero points (a no-op update)
 
 graphloc's heading alignment (heading.py, not ukf_node's) makes the yaw up until GNSS aligns
 it; meanwhile the node predicts linearized, as the EKF (Ukf._predict in node.py says why).
+
+GNSS bias states (gnss_bias.py), where a receiver has them, widen the state beyond 15 (n,
+and 2n + 1 points): the model scales them by phi, and a biased fix's rows are transformed
+as the antenna's are, p + R(rpy) arm + b.
 """
 
 from __future__ import annotations
@@ -66,6 +70,7 @@ from graphloc.ekf.filter import (
     transition_points,
     wrap,
 )
+from graphloc.ekf.gnss_bias import BiasObservation, GnssBiases
 
 _PI = math.pi
 _TAU = 2.0 * math.pi
@@ -162,10 +167,11 @@ class UnscentedFilter(Filter):
     def __init__(self, process_noise: np.ndarray, initial_covariance: np.ndarray,
                  initial_state: np.ndarray | None = None, dynamic_process_noise: bool = False,
                  alpha: float = 0.001, kappa: float = 0.0, beta: float = 2.0,
-                 letter: bool = True, model=transition_points):
+                 letter: bool = True, model=transition_points,
+                 gnss_biases: GnssBiases | None = None):
         super().__init__(process_noise, initial_covariance, initial_state,
-                         dynamic_process_noise)
-        self.weights = Weights(N, alpha, kappa, beta)
+                         dynamic_process_noise, gnss_biases)
+        self.weights = Weights(self.n, alpha, kappa, beta)
         self.letter = letter
         self.model = model  # (points, dt) -> points: the tests pass a linear one
         # (P, points, their covariance) of the last prediction: with ``letter`` a correction
@@ -188,7 +194,7 @@ class UnscentedFilter(Filter):
         self.repairs += 1
         p = self.P
         if not np.all(np.isfinite(p)):  # nothing to repair from: start the covariance over
-            p = np.eye(N)
+            p = np.eye(self.n)
         for relative in (_REPAIR_RELATIVE, 1e-9, 1e-6):  # firmer floors, should one not do
             self.P = repaired(p, relative)
             root = cholesky(scale * self.P)
@@ -208,9 +214,17 @@ class UnscentedFilter(Filter):
             self.linearized_predictions += 1
             return None, scale
         moved = self.model(self.points(), dt)
-        self.x, spread = moments(moved, self.weights)
         q, scale = self.process_noise()
-        p = spread + dt * q
+        if self.biases is None:
+            self.x, spread = moments(moved, self.weights)
+            p = spread + dt * q
+        else:  # (the model leaves the bias columns as they are)
+            phi, noise = self.biases.step(dt)
+            moved[:, N:] *= phi
+            self.x, spread = moments(moved, self.weights)
+            p = spread.copy()
+            p[:N, :N] += dt * q
+            p[N:, N:] += noise
         self.P = p
         # what ukf.cpp's next correction uses (ukf_letter): the points and their covariance,
         # the process noise not in it
@@ -232,23 +246,34 @@ class UnscentedFilter(Filter):
     def correct(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray, threshold: float,
                 angle_pos: tuple[int, ...] | None = None,
                 lever: tuple[np.ndarray, np.ndarray] | None = None,
-                nis: bool = False) -> bool:
+                nis: bool = False, bias: BiasObservation | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2 (Filter.correct's contract). Returns whether it was fused."""
         rm = floored(rm)
+        if bias is not None:
+            self.observe_bias(bias)
+            if lever is None:  # the antenna at the origin of base_link, plus the bias
+                lever = (np.zeros(3), bias.rows)
         pts, mean, cov = self._spread(lever is not None)
         cols = idx
+        n = self.n
         if lever is not None:
-            # The antenna rows measure p + R(rpy) arm: extra columns of the points, one per
-            # such row, transformed with the state's.
+            # The antenna rows measure p + R(rpy) arm (+ b): extra columns of the points, one
+            # per such row, transformed with the state's.
             arm, rows = lever
             # (pts is not None: _spread forms the points when there is a lever arm)
             tip = pts[:, :3] + rotated(pts, arm)  # type: ignore[index, operator, arg-type]
+            tip = tip[:, idx[rows]]
+            if bias is not None:
+                at = {int(r): c for r, c in zip(bias.rows, bias.cols, strict=True)}
+                for k, r in enumerate(rows):
+                    if int(r) in at:
+                        tip[:, k] += pts[:, at[int(r)]]  # type: ignore[index]
             cols = idx.copy()
-            cols[rows] = N + np.arange(len(rows))
-            mean, cov = moments(np.concatenate((pts, tip[:, idx[rows]]), axis=1),  # type: ignore[arg-type]
+            cols[rows] = n + np.arange(len(rows))
+            mean, cov = moments(np.concatenate((pts, tip), axis=1),  # type: ignore[arg-type]
                                 self.weights)
-        pxz = cov[:N].take(cols, 1)  # P_xz
+        pxz = cov[:n].take(cols, 1)  # P_xz
         pzz = pxz.take(cols, 0) if lever is None else cov.take(cols, 0).take(cols, 1)  # P_zz
         s = pzz + rm
         y = z - mean.take(cols)

@@ -10,10 +10,21 @@ from graphloc.frames import FrameTree, rpy_to_quat
 from graphloc.measurements import Pose
 
 
-def test_rts_equals_batch_least_squares_on_a_linear_model():
+@pytest.mark.parametrize("extra", [0, 3])
+def test_rts_equals_batch_least_squares_on_a_linear_model(extra):
+    """extra: states beyond the 15 with a noise of their own per step, not dt Q (the GNSS
+    bias states' Gauss-Markov noise, ekf/gnss_bias.py)."""
     rng = np.random.default_rng(11)
-    n, steps, dt = 15, 12, 0.1
-    q = np.diag(rng.uniform(0.01, 0.1, n))
+    n15, steps, dt = 15, 12, 0.1
+    n = n15 + extra
+    q15 = np.diag(rng.uniform(0.01, 0.1, n15))
+    q_bias = [np.diag(rng.uniform(0.001, 0.01, extra)) for _ in range(steps)]
+    noise = []  # each step's whole process noise
+    for k in range(steps):
+        w = np.zeros((n, n))
+        w[:n15, :n15] = dt * q15
+        w[n15:, n15:] = q_bias[k]
+        noise.append(w)
     m0 = rng.normal(size=n) * 0.1
     p0 = np.diag(rng.uniform(0.05, 0.2, n))
     fs = [np.eye(n) + 0.05 * rng.normal(size=(n, n)) for _ in range(steps)]
@@ -27,14 +38,14 @@ def test_rts_equals_batch_least_squares_on_a_linear_model():
         rs.append(np.diag(rng.uniform(0.01, 0.05, 4)))
 
     # Forward Kalman filter (textbook form), recorded as the EKF records it.
-    hist = RtsHistory(q)
+    hist = RtsHistory(q15)
     x, p = m0.copy(), p0.copy()
     hist.open()
     for k in range(steps):
         if k > 0:
             hist.close(x, p)
-            x, p = fs[k] @ x, fs[k] @ p @ fs[k].T + dt * q
-            hist.open(fs[k], dt, 1.0, x)
+            x, p = fs[k] @ x, fs[k] @ p @ fs[k].T + noise[k]
+            hist.open(fs[k], dt, 1.0, x, q_bias[k] if extra else None)
         s = hs[k] @ p @ hs[k].T + rs[k]
         gain = p @ hs[k].T @ np.linalg.inv(s)
         x = x + gain @ (zs[k] - hs[k] @ x)
@@ -53,10 +64,9 @@ def test_rts_equals_batch_least_squares_on_a_linear_model():
 
     blk = [np.arange(k * n, (k + 1) * n) for k in range(steps)]
     add(blk[0], np.eye(n), np.linalg.inv(p0), m0)
-    qi = np.linalg.inv(dt * q)
     for k in range(1, steps):
         rows = np.concatenate([blk[k - 1], blk[k]])
-        add(rows, np.hstack([-fs[k], np.eye(n)]), qi, np.zeros(n))
+        add(rows, np.hstack([-fs[k], np.eye(n)]), np.linalg.inv(noise[k]), np.zeros(n))
     for k in range(steps):
         add(blk[k], hs[k], np.linalg.inv(rs[k]), zs[k])
     cov = np.linalg.inv(info)

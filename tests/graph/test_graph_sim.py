@@ -36,13 +36,17 @@ def scenario(request, tmp_path_factory):
     spec = sim.scenario.gnss
     gnss_error = math.sqrt(2 * (spec.horizontal_stddev**2 + spec.bias_horizontal_stddev**2))
     ate, nees = {}, {}
-    for name_ in ("ekf", "isam2"):
+    for name_ in ("ekf", "ekf_rts", "ukf", "isam2"):
         est = make_estimator(name_, config, stream.frames)
         online = [s for m in measurements if (s := est.process(m)) is not None]
         smoothed = est.finish()
         metrics = evaluate(smoothed, truth)
         ate[name_] = metrics.ate["rmse"]
-        if name_ == "isam2":
+        if name_ in ("ekf", "ukf"):  # (finish() gives the filtered states)
+            nees[name_] = metrics.nees_xy
+        elif name_ == "ekf_rts":
+            nees["ekf_rts smoothed"] = metrics.nees_xy
+        else:
             nees["isam2 smoothed"] = metrics.nees_xy
             online_metrics = evaluate(Trajectory.from_states(online), truth)
             ate["isam2 online"] = online_metrics.ate["rmse"]
@@ -61,15 +65,17 @@ def test_smoother_beats_gnss_noise_and_ekf(scenario):
     assert ate["isam2"] < ate["ekf"]
 
 
-def test_smoother_covariance_matches_its_errors(scenario):
+def test_covariance_matches_its_errors(scenario):
     """With the receiver's class default (graphloc.gnss_error: code, not the simulator's
-    bias parameters) the smoother is no longer overconfident: nine stamps in ten or more
-    inside the one-stamp 95 % bound of the horizontal NEES against the truth, online and
-    smoothed. With white GNSS errors (before the bias model) it was 0.13-0.17 on
-    04_gnss_odometry_long, NEES 44. The mean is not held to 2: a 60 s run sees about one
-    realization of a bias correlated over 60 s, and full-length runs of these scenarios
-    over seeds 1-3 gave means of 0.3-6.6; a mean far below that would be a covariance
-    ten times too large."""
+    bias parameters) no estimator is overconfident: 85 % of the stamps or more inside the
+    one-stamp 95 % bound of the horizontal NEES against the truth, for the smoother online
+    and smoothed and for the filters (the EKF, its RTS pass and the UKF, which carry the
+    bias as augmented states: ekf/gnss_bias.py). With white GNSS errors (before the bias
+    model) isam2 had 0.13-0.17 on 04_gnss_odometry_long, NEES 44, and the EKF 0.67-0.75
+    on its full length. The mean is not held to 2: a 60 s run sees about one realization
+    of a bias correlated over 60 s, and full-length runs of these scenarios over seeds 1-3
+    gave means of 0.3-6.6; a mean far below that would be a covariance ten times too
+    large."""
     name, _, _, nees = scenario
     for kind, n in nees.items():
         print(f"\n{name}: {kind} NEES x-y mean {n['mean']:.2f} (ideal 2), "
