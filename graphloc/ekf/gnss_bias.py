@@ -13,14 +13,14 @@ graph. A run of small steps composes into one step over their sum (the phis mult
 noise accumulates to (1 - phi_total^2) B), so predicting at the IMU's rate is the same
 process as stepping from fix to fix.
 
-A receiver's model is resolved at its first fix (``auto`` reads the fix status). Until its
-first fix is fused with the bias its states sit at 0 with unit variance, uncorrelated and
-unchanging; that fix starts them at B. While the heading is made up (heading.py) the node
-fuses fixes whole (``whole``: white share plus B, no bias): fixes against a made-up heading
-would pour the start-up's error into the bias, where it would stay for a time constant
-(the KITTI drive: 6.8 m from its fixes over the first 20 s, against 1.5 m). The bias
-starts when the heading is known. robot_localization has no such states: ``gnss_error:
-white`` is its filter, and with no GNSS receiver (its own bag tests) the state stays its 15.
+A receiver's model is resolved at its first fix (``auto`` reads the fix status). Until then
+its states sit at 0 with unit variance, uncorrelated and unchanging; the first fix starts
+them at B. When the heading becomes known (heading.py: the filter's yaw and position start
+again from the GNSS track) the biases start again too (``restart``): fixes fused against a
+made-up heading pour the start-up's error into them, where it would stay for a time
+constant (the KITTI drive: 6.8 m from its fixes over the first 20 s, against 1.5 m).
+robot_localization has no such states: ``gnss_error: white`` is its filter, and with no
+GNSS receiver (its own bag tests) the state stays its 15.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ class BiasObservation:
 
     def whole(self, idx: np.ndarray, r: np.ndarray) -> np.ndarray:
         """The fix's R (over fields ``idx``) with the bias share added back: its reported
-        covariance, as a white receiver's."""
+        covariance (what a first fix initializes the position with)."""
         r = r.copy()
         axes = idx[self.rows]
         r[np.ix_(self.rows, self.rows)] += self.stationary[np.ix_(axes, axes)]

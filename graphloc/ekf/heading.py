@@ -16,8 +16,8 @@ yaw, or the first track), the filter's yaw is made up: the node publishes nothin
 so in the summary. The first track sets the yaw and its variance (correlations cleared).
 
 ``HeadingAligner`` keeps the offsets and the track; ``HeadingSteps`` is the node's side (a
-part of FilterNode): each message feeds the aligner before it is queued, and a fix the gate
-would reject makes no track.
+part of FilterNode): each message feeds the aligner before it is queued, and, once the
+heading is known, a fix the gate would reject makes no track.
 """
 
 from __future__ import annotations
@@ -133,8 +133,12 @@ class HeadingSteps:
             self.models.yaw_offsets[m.sensor] = h.offset(m.sensor, m.t)
         elif type(m) is Gnss:
             f = self.filter
-            if f.initialized and not self._passes_gate(m):
-                return  # the gate will reject it: no track through a jump
+            # The gate will reject it: no track through a jump. (Not while the heading is made
+            # up: the position then is dead reckoning on a made-up yaw, and the track's own
+            # fit leaves outliers out. After a long GNSS silence it had drifted so far that
+            # no fix passed, and the heading was never found: tests/faults, 120 s silence.)
+            if f.initialized and h.heading_known and not self._passes_gate(m):
+                return
             arm = self._antenna_arm(m)
             w, c, s = f.x[VX + 5], math.cos(f.x[YAW]), math.sin(f.x[YAW])
             lever = (-w * arm[1], w * arm[0])  # w x arm (yaw rate only), base_link

@@ -31,8 +31,6 @@ if TYPE_CHECKING:
     from graphloc.config import Config
     from graphloc.ekf.fastpath import StackedParts
     from graphloc.ekf.filter import Filter
-    from graphloc.ekf.gnss_bias import BiasObservation
-    from graphloc.ekf.heading import HeadingAligner
     from graphloc.ekf.rts import RtsHistory
 
 _MAX_DELTA = 100000.0  # filter_base::validateDelta: an absurd dt becomes 0.01 s
@@ -63,7 +61,6 @@ class MeasurementSteps:
     # The host's (FilterNode, node.py): what this part of it uses
     config: Config
     filter: Filter
-    heading: HeadingAligner
     stats: dict[str, SensorStats]
     _stack: bool
     _stacked: StackedParts
@@ -109,9 +106,8 @@ class MeasurementSteps:
         elif dt < 0:
             self.stats[update.sensor].older_than_filter += len(update.groups)
         gnss = update.groups == ("gnss",)  # its innovations are kept (diagnostics)
-        rm, bias = self._noise(update)
-        fused = f.correct(update.idx, update.z, rm, update.threshold, update.angle_pos,
-                          update.lever, gnss, bias)
+        fused = f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
+                          update.lever, gnss, update.bias)
         if gnss:
             st = self.stats[update.sensor]
             if st.innovations is None:
@@ -121,7 +117,7 @@ class MeasurementSteps:
                 two_d = TWO_D_FIELDS if self.config.two_d_mode else ()
                 st.innovations = NisStats(sum(1 for i in update.idx if i not in two_d))
             st.innovations.add(f.last_nis)
-            if bias is not None:
+            if update.bias is not None:
                 f.biases.record(t, f.x, f.P)  # type: ignore[union-attr]
             if fused:
                 st.rejecting_since = None
@@ -133,14 +129,6 @@ class MeasurementSteps:
             self.stats[update.sensor].rejected_by_gate += len(update.groups)
         if dt >= 0:
             f.time = t
-
-    def _noise(self, update: Part) -> tuple[np.ndarray, BiasObservation | None]:
-        """(R, bias) the update is fused with: a fix's whole covariance and no bias while the
-        heading is made up (gnss_bias.py says why)."""
-        bias = update.bias
-        if bias is not None and not self.heading.heading_known:
-            return bias.whole(update.idx, update.R), None
-        return update.R, bias
 
     def _process_unclean(self, parts: list[Part]) -> None:
         """_process before the filter is initialized or with NaN/Inf fields in z: those
@@ -159,8 +147,7 @@ class MeasurementSteps:
             return
         if not f.initialized:
             first = clean.pop(0)
-            rm, bias = self._noise(first)
-            f.initialize(first.idx, first.z, rm, first.lever, bias)
+            f.initialize(first.idx, first.z, first.R, first.lever, first.bias)
             f.time = first.t
             if self._history is not None:
                 self._history.open()
@@ -200,9 +187,8 @@ class MeasurementSteps:
             return False
         if update.t - st.rejecting_since < wait:
             return False
-        rm, bias = self._noise(update)
-        self.filter.correct(update.idx, update.z, rm, math.inf, update.angle_pos,
-                            update.lever, bias=bias)
+        self.filter.correct(update.idx, update.z, update.R, math.inf, update.angle_pos,
+                            update.lever, bias=update.bias)
         st.let_in_after_gate_rejected_all += 1
         st.rejecting_since = None
         return True
