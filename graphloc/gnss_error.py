@@ -66,11 +66,12 @@ CLASSES: dict[str, GnssErrorModel | None] = {
 def error_model(error_class: str, status: int, bias_fraction: float | None = None,
                 time_constant: float | None = None) -> GnssErrorModel | None:
     """The model of a receiver of ``error_class`` (``auto``: from the first fix's
-    ``status``), with the configuration's overrides. None: white errors."""
+    ``status``), with the configuration's overrides. None: white errors (also a bias share
+    of 0, which would leave a bias of zero variance)."""
     if error_class == "auto":
         error_class = "rtk" if status >= GBAS_FIX else "code"
     base = CLASSES[error_class]
-    if base is None:
+    if base is None or bias_fraction == 0.0:
         return None
     return GnssErrorModel(
         base.name,

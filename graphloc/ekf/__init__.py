@@ -13,7 +13,7 @@ The modules, one job each:
   kind in sensor_pose.py, sensor_twist.py, sensor_accel.py, sensor_gnss.py; parts.py: what
   an update is; layout.py: mounts, field layouts, mask rotation;
 - filter.py: the EKF core; ukf.py: the unscented core; rts.py: the smoother;
-  state.py: the 15-state layout;
+  state.py: the 15-state layout; gnss_bias.py: the GNSS receivers' bias states after it;
 - fastpath.py: every speed trick of the EKF, and what checks it.
 
 Rotations come from graphloc.frames, the package's one set of rotation helpers.

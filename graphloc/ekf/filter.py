@@ -295,10 +295,10 @@ class Filter:
         self.P = p
         return True
 
-    def restart_biases(self) -> None:
+    def restart_biases(self, tied: str, reported: np.ndarray) -> None:
         """The GNSS bias states afresh (GnssBiases.restart), if there are any."""
         if self.biases is not None:
-            self.x, self.P = self.biases.restart(self.x, self.P)
+            self.x, self.P = self.biases.restart(self.x, self.P, tied, reported)
 
     def observe_bias(self, bias: BiasObservation) -> None:
         """A fix is about to be fused: its receiver's bias states take its B (and start at
@@ -327,6 +327,9 @@ class Filter:
         self.x = x
         p = self.P.copy()
         p[np.ix_(idx, idx)] = rm
+        if bias is not None:
+            axes = idx[bias.rows]
+            GnssBiases.tie(p, axes, bias.cols, bias.stationary[np.ix_(axes, axes)])
         self.P = p
         self.initialized = True
 

@@ -2,8 +2,9 @@
 states of the EKF and the UKF.
 
 Each receiver whose errors are not white (graphloc.gnss_error: ``gnss_error`` other than
-``white``) gets three states b (ENU, m) after the 15, and a fix measures p + R(rpy) arm + b
-with the white share of its covariance. Between two stamps dt apart
+``white``, and a bias share other than 0) gets three states b (ENU, m) after the 15, and
+a fix measures p + R(rpy) arm + b with the white share of its covariance. Between two
+stamps dt apart
 
     b <- phi b,   P_bb <- phi^2 P_bb + (1 - phi^2) B,   phi = exp(-dt / tau)
 
@@ -15,9 +16,11 @@ process as stepping from fix to fix.
 
 A receiver's model is resolved at its first fix (``auto`` reads the fix status). Until then
 its states sit at 0 with unit variance, uncorrelated and unchanging; the first fix starts
-them at B. When the heading becomes known (heading.py: the filter's yaw and position start
-again from the GNSS track) the biases start again too (``restart``): fixes fused against a
-made-up heading pour the start-up's error into them, where it would stay for a time
+them at B (and when it initializes the filter, its position at the fix's whole covariance,
+-B to the bias: that position's error is the fix's white noise minus its bias). When the
+heading becomes known (heading.py: the filter's yaw and position start
+again from the GNSS track) the horizontal biases start again too (``restart``): fixes fused
+against a made-up heading pour the start-up's error into them, where it would stay for a time
 constant (the KITTI drive: 6.8 m from its fixes over the first 20 s, against 1.5 m).
 robot_localization has no such states: ``gnss_error: white`` is its filter, and with no
 GNSS receiver (its own bag tests) the state stays its 15.
@@ -80,7 +83,7 @@ class GnssBiases:
         self.receivers: dict[str, Receiver] = {}
         col = N
         for s in config.sensors:
-            if s.kind == "gnss" and s.gnss_error != "white":
+            if s.kind == "gnss" and s.gnss_error != "white" and s.gnss_bias_fraction != 0.0:
                 self.receivers[s.name] = Receiver(s, np.arange(col, col + 3))
                 col += 3
         self.extra = col - N
@@ -136,24 +139,43 @@ class GnssBiases:
         rc.stationary = obs.stationary
         return self._start(rc, x, p) if first else (x, p)
 
-    def restart(self, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every started receiver's bias afresh (0, covariance B, uncorrelated): the position
-        has started again (heading.py, once the heading is known), and what the biases took
-        in from fixes against a made-up heading must not stay."""
-        for rc in self.receivers.values():
-            if rc.stationary is not None:
-                x, p = self._start(rc, x, p)
+    def restart(self, x: np.ndarray, p: np.ndarray, tied: str, reported: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Every started receiver's horizontal (east, north) bias afresh: the horizontal
+        position has just been set from a fix of receiver ``tied`` (heading.py, once the
+        heading is known; its covariance ``reported``), and what the biases took in from
+        fixes against a made-up heading must not stay. The vertical bias keeps what it has
+        (no heading made it up). A fix carries its receiver's bias, so that position's
+        error is the white share minus the bias: the tied receiver's bias starts with
+        covariance -B to the position (``tie``), the others' uncorrelated."""
+        for name, rc in self.receivers.items():
+            if rc.stationary is None:
+                continue
+            x, p = self._start(rc, x, p, slice(0, 2))
+            if name == tied:
+                p[:2, :2] = reported[:2, :2]
+                self.tie(p, np.arange(2), rc.cols[:2], rc.stationary[:2, :2])
         return x, p
 
     @staticmethod
-    def _start(rc: Receiver, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        c = rc.cols
+    def tie(p: np.ndarray, fields: np.ndarray, cols: np.ndarray, b: np.ndarray) -> None:
+        """In place: the position ``fields`` set from a fix whose bias states are ``cols``
+        (their covariance b): cov(position, bias) = -b."""
+        p[np.ix_(fields, cols)] = -b
+        p[np.ix_(cols, fields)] = -b.T
+
+    @staticmethod
+    def _start(rc: Receiver, x: np.ndarray, p: np.ndarray, axes: slice = slice(0, 3)
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Receiver rc's bias on ``axes`` at 0 with covariance B, uncorrelated."""
+        assert rc.stationary is not None
+        c = rc.cols[axes]
         x = x.copy()
         x[c] = 0.0
         p = p.copy()
         p[c, :] = 0.0
         p[:, c] = 0.0
-        p[np.ix_(c, c)] = rc.stationary
+        p[np.ix_(c, c)] = rc.stationary[axes, axes]
         return x, p
 
     def record(self, t: float, x: np.ndarray, p: np.ndarray) -> None:

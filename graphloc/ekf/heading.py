@@ -156,7 +156,7 @@ class HeadingSteps:
                                                       s * arm[0] + c * arm[1]])
                 for i in (0, 1):
                     f.reset_state(i, float(base[i]), float(m.covariance[i, i]))
-                f.restart_biases()
+                f.restart_biases(m.sensor, m.covariance)
                 h.heading_known = True
 
     def _antenna_arm(self, m: Gnss) -> np.ndarray:
@@ -164,7 +164,8 @@ class HeadingSteps:
 
     def _passes_gate(self, m: Gnss) -> bool:
         """The fix's horizontal position against the filter's, moved on to its stamp, as the
-        sensor's gate will judge it at the tick (lever arm left out: a heading aid)."""
+        sensor's gate will judge it at the tick (lever arm left out: a heading aid): plus
+        the receiver's bias, with the fix's white share, where it has bias states."""
         threshold = self.config.sensor(m.sensor).pose_rejection_threshold
         if not math.isfinite(threshold):
             return True
@@ -175,5 +176,13 @@ class HeadingSteps:
         d = m.local_position()[:2] - (
             x[:2] + dt * np.array([c * vx - s * vy, s * vx + c * vy]))
         cov = p[:2, :2] + m.covariance[:2, :2]
+        biases = self.filter.biases
+        rc = None if biases is None else biases.receivers.get(m.sensor)
+        if rc is not None and rc.model is not None and rc.stationary is not None:
+            b = rc.cols[:2]  # the antenna at p + b: var(p + b), and the white share
+            d = d - x[b]
+            pb = p[:2].take(b, 1)  # cov(p, b)
+            cov = (p[:2, :2] + p[np.ix_(b, b)] + pb + pb.T
+                   + (1.0 - rc.model.bias_fraction) * m.covariance[:2, :2])
         return float(d @ np.linalg.solve(cov, d)) <= threshold * threshold
 

@@ -66,11 +66,12 @@ class RtsHistory:
             return self.Q
         q = self.Q.copy()
         q[:6, :6] *= self.q_scale[k]
-        if bias is not None:  # the 15's noise is dt Q, the biases' their own (dt > 0)
+        if bias is not None:  # the 15's noise is dt Q, the biases' their own
             n = len(q)
             full = np.zeros((n + len(bias), n + len(bias)))
             full[:n, :n] = q
-            full[n:, n:] = bias / self.dt[k]
+            if self.dt[k] > 0.0:  # (a step of 0 s adds no noise: its bias noise is 0 too)
+                full[n:, n:] = bias / self.dt[k]
             q = full
         return q
 

@@ -143,3 +143,54 @@ def test_bias_follows_a_constant_offset_between_fixes_and_a_twist():
     for name in ("ekf", "ukf"):
         assert sigmas[("code", name)] > 0.5
         assert sigmas[("code", name)] > 2 * sigmas[("white", name)]
+
+
+def test_two_receivers_each_have_their_own_states():
+    """Two code receivers: 21 states; a fix of the second moves its bias, not the first's
+    (which has seen no fix: unit variance, uncorrelated), and each steps with its own B."""
+    config = Config(sensors=(Sensor(name="gps", kind="gnss", topic="/fix"),
+                             Sensor(name="gps2", kind="gnss", topic="/fix2")),
+                    ekf=EkfConfig())
+    ekf = Ekf(config, FrameTree(()))
+    ekf.heading.heading_known = True  # (no track needed: this is about the bias states)
+    core = ekf.filter
+    assert core.n == N + 6
+    first, second = (ekf.filter.biases.receivers[n].cols for n in ("gps", "gps2"))  # type: ignore[union-attr]
+    np.testing.assert_array_equal(first, [N, N + 1, N + 2])
+    np.testing.assert_array_equal(second, [N + 3, N + 4, N + 5])
+    for k in range(10):
+        ekf.process(Gnss(0.2 * k, "gps2", "base_link", math.nan, math.nan, math.nan,
+                         np.eye(3) * 0.64, FixStatus.FIX, np.array([1.0, 0.0, 0.0])))
+    ekf.finish()
+    p = core.P
+    np.testing.assert_allclose(p[np.ix_(first, first)], np.eye(3))  # untouched
+    np.testing.assert_allclose(p[first][:, :N], 0.0)
+    assert np.abs(p[second][:, :3]).max() > 1e-3  # the second's bias is tied to the position
+    assert ekf.summary()["gnss_bias"]["gps2"]["model"] == "code"
+    assert "bias_m" not in ekf.summary()["gnss_bias"]["gps"]
+    phi, noise = core.biases.step(1.0)  # type: ignore[union-attr]
+    ph = math.exp(-1.0 / 60.0)
+    np.testing.assert_allclose(phi, [1.0] * 3 + [ph] * 3)
+    np.testing.assert_allclose(noise[3:, 3:], (1 - ph * ph) * 0.75 * 0.64 * np.eye(3))
+    np.testing.assert_allclose(noise[:3, :3], 0.0)
+
+
+def test_a_first_fix_leaves_the_antenna_with_its_white_share():
+    """The first fix initializes the position at its whole covariance W + B and the bias at
+    B; the antenna p + b is then known to W (cov(p, b) = -B), as one fix says of it."""
+    ekf = Ekf(_config(), FrameTree(()))
+    reported = np.diag([0.64, 0.64, 2.56])
+    ekf.process(Gnss(0.0, "gps", "base_link", math.nan, math.nan, math.nan, reported,
+                     FixStatus.FIX, np.array([1.0, 2.0, 3.0])))
+    ekf.finish()
+    p = ekf.filter.P
+    h = np.zeros((3, ekf.filter.n))
+    h[:, :3] = np.eye(3)
+    h[:, N:N + 3] = np.eye(3)
+    np.testing.assert_allclose(h @ p @ h.T, 0.25 * reported, atol=1e-12)
+    np.testing.assert_allclose(p[:3, :3], reported, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(p) > -1e-12)
+
+
+def test_a_bias_share_of_zero_is_a_white_receiver():
+    assert GnssBiases(_config(gnss_bias_fraction=0.0)).extra == 0
