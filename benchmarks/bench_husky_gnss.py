@@ -13,7 +13,9 @@ each gap, pinned to the fixes at both ends (pinned_dead_reckoning).
 
     .venv/bin/python benchmarks/bench_husky_gnss.py [--estimators ekf,isam2,fixed_lag,batch]
 
-Prints tables and writes benchmarks/results/husky_gnss.json.
+Prints tables and writes benchmarks/results/husky_gnss.json (``--out PATH`` elsewhere; a
+run of some of the estimators writes husky_gnss.<names>.json unless told, so the record of
+the whole comparison is not replaced by a part of it).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from graphloc.sources import open_stream
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT.parent / "shared" / "data" / "robot_localization" / "husky_bag1.bag"
 GAPS = ((60.0, 90.0), (200.0, 230.0), (300.0, 330.0))
+ALL = "ekf,isam2,fixed_lag,batch"
 
 
 def rmse(t: np.ndarray, xy: np.ndarray, fixes: list[Gnss]) -> tuple[float, float]:
@@ -159,7 +162,8 @@ def pinned_dead_reckoning(config, ms, frames, withheld, fixes, margin: float = 8
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--estimators", default="ekf,isam2,fixed_lag,batch")
+    ap.add_argument("--estimators", default=ALL)
+    ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     config = load_config(ROOT / "config" / "husky.yaml")
     results: dict = {"machine": platform.machine(), "cpus": os.cpu_count(),
@@ -222,7 +226,10 @@ def main() -> None:
         medians = [np.median(sm[(rel >= a) & (rel < a + 50), 1]) for a in range(0, 400, 50)]
         print("\nisam2: the IMU's yaw offset to ENU, smoothed, median per 50 s (deg): "
               + ", ".join(f"{50 * k}-{50 * k + 50}: {v:.1f}" for k, v in enumerate(medians)))
-    out = ROOT / "benchmarks" / "results" / "husky_gnss.json"
+    out = args.out
+    if out is None:
+        part = "" if args.estimators == ALL else "." + args.estimators.replace(",", "_")
+        out = ROOT / "benchmarks" / "results" / f"husky_gnss{part}.json"
     out.write_text(json.dumps(results, indent=1, default=float))
     print(f"wrote {out}")
 
