@@ -228,23 +228,20 @@ class Filter:
                 v = y.item(k)
                 if not -_PI <= v <= _PI:
                     y[k] = wrap(v)
+        if lever is None and bias is None:
+            return y, None
+        h = np.zeros((len(idx), self.n))
+        h[np.arange(len(idx)), idx] = 1.0
         if bias is not None:
             y[bias.rows] -= self.x.take(bias.cols)
-            h = np.zeros((len(idx), self.n))
-            h[np.arange(len(idx)), idx] = 1.0
             h[bias.rows, bias.cols] = 1.0
-            if lever is None:
-                return y, h
         if lever is None:
-            return y, None
+            return y, h
         arm, rows = lever
         rot, d_r, d_p, d_y = rpy_rows_and_derivatives(*self.x[ROLL:VX].tolist())
         t = tuple(arm.tolist())
         ra, ga = apply_rows(rot, t), apply_rows(d_r, t)
         gb, gc = apply_rows(d_p, t), apply_rows(d_y, t)
-        if bias is None:
-            h = np.zeros((len(idx), self.n))
-            h[np.arange(len(idx)), idx] = 1.0
         for k in rows:
             c = int(idx[k])  # X, Y or Z
             y[k] -= ra[c]
@@ -311,8 +308,9 @@ class Filter:
                    bias: BiasObservation | None = None) -> None:
         """robot_localization's start: the measured entries of x and P take the measurement's
         values (its covariance as given, no floors); everything else keeps its initial value.
-        A biased fix starts its receiver's bias at 0 and gives the position the fix's whole
-        covariance (white share plus B), the two taken as uncorrelated."""
+        A biased fix starts its receiver's bias at 0 (covariance B) and gives the position the
+        fix's whole covariance (white share plus B), -B to the bias: the position's error is
+        the fix's white noise minus its bias."""
         if bias is not None:
             self.observe_bias(bias)
             rm = bias.whole(idx, rm)

@@ -94,9 +94,9 @@ class GnssBiases:
 
     def split(self, s: Sensor, status: int, r: np.ndarray, rows: np.ndarray,
               idx: np.ndarray, reported: np.ndarray) -> tuple[np.ndarray, BiasObservation | None]:
-        """A fix's R over its fields as (R with the white share on ``rows``, the position
-        fields it measures, and its bias observation); R itself and None for a receiver
-        without a bias."""
+        """A fix's R over its fields ``idx`` and its bias observation: R with only the white
+        share left on ``rows`` (the position fields it measures), and the bias those rows
+        see; R itself and None for a receiver without a bias."""
         receiver = self.receivers.get(s.name)
         if receiver is None or not len(rows):
             return r, None

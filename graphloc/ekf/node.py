@@ -66,8 +66,7 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         ekf = config.ekf
         self.filter = core
         self._stack = stack
-        self.models = SensorModels(config, frames, self._skip,
-                                   core.biases or GnssBiases(config))
+        self.models = SensorModels(config, frames, self._skip, core.biases)
         self.heading = HeadingAligner(config, config.graph.heading_baseline)
         for name in self.heading.filters:
             self.models.yaw_offsets[name] = None

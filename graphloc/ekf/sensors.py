@@ -85,7 +85,9 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
                  skip: Callable[[str, Reason], None] | None = None,
                  gnss_biases: GnssBiases | None = None):
         self.config = config
-        # the receivers with bias states: the filter's (alone, a test's: every such receiver)
+        # the receivers with bias states: the filter's (None: a filter without any, or the
+        # models alone, a test's: every such receiver of the configuration, none of them if
+        # it has none)
         self.gnss_biases = gnss_biases if gnss_biases is not None else GnssBiases(config)
         self.frames = frames
         self.mounts = Mounts(frames, config.frames.base_link_frame)
