@@ -12,8 +12,9 @@ observed through the direction of travel that the fixes trace:
   fix cannot fix the start-up heading. A car drives forwards along its x axis (base_link
   at the rear axle, or a skid-steer's centre, does not slide sideways); the caller says
   when it reverses.
-- ``OffsetFilter``: a scalar Kalman filter of one offset as a random walk (the EKF's way
-  of carrying it beside its 15 states; the graph has a variable per keyframe instead).
+
+The offset itself is estimated by each family: the graph as a variable per keyframe
+(graph/alignments.py), the filters as an augmented state (ekf/yaw_offset.py).
 
 navsat_transform's parameters give the prior: ``magnetic_declination_radians`` and
 ``yaw_offset`` (ENU yaw = IMU yaw + declination + yaw_offset).
@@ -133,45 +134,3 @@ def track_heading(fixes: Sequence[tuple[float, np.ndarray, float]], baseline: fl
     return Track(float(t_new), math.atan2(v[1], v[0]), yaw_sigma,
                  np.array([v[0], v[1], 0.0]), np.array([*coef[0], fixes[-1][1][2]]),
                  int(keep.sum()), int((~keep).sum()))
-
-
-@dataclass
-class OffsetFilter:
-    """One yaw offset (rad) as a random walk, estimated from direct observations of it."""
-
-    random_walk: float  # rad/sqrt(s)
-    mean: float | None = None  # None: unknown until the first observation
-    variance: float = math.inf
-    t: float | None = None
-    updates: int = 0
-    rejected: int = 0
-
-    @classmethod
-    def with_prior(cls, random_walk: float, prior: float | None, sigma: float) -> OffsetFilter:
-        if prior is None:
-            return cls(random_walk)
-        return cls(random_walk, wrap(prior), sigma * sigma)
-
-    def predict(self, t: float) -> None:
-        if self.t is not None and t > self.t and self.mean is not None:
-            self.variance += self.random_walk**2 * (t - self.t)
-        self.t = t if self.t is None else max(self.t, t)
-
-    def update(self, t: float, observed: float, variance: float, gate: float = 4.0) -> bool:
-        """Fuse an observation of the offset; False when it lies more than ``gate`` sigmas
-        off (a fix jump, a skid) and is left out."""
-        self.predict(t)
-        if self.mean is None:
-            self.mean, self.variance = wrap(observed), variance
-            self.updates += 1
-            return True
-        innovation = wrap(observed - self.mean)
-        s = self.variance + variance
-        if innovation * innovation > gate * gate * s:
-            self.rejected += 1
-            return False
-        k = self.variance / s
-        self.mean = wrap(self.mean + k * innovation)
-        self.variance *= 1.0 - k
-        self.updates += 1
-        return True

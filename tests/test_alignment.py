@@ -1,13 +1,12 @@
-"""graphloc.alignment: heading from GNSS motion and the yaw offset filter, against hand values."""
+"""graphloc.alignment: heading from GNSS motion, against hand values."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
-import pytest
 
-from graphloc.alignment import OffsetFilter, track_heading, wrap
+from graphloc.alignment import track_heading, wrap
 
 
 def _fixes(heading_deg: float, speed: float, n: int, sigma: float, seed: int = 0,
@@ -60,23 +59,3 @@ def test_heading_in_a_turn_is_the_tangent_at_the_newest_fix():
     track = track_heading(fixes, baseline=5.0)
     expected = speed * fixes[-1][0] / radius  # tangent angle from +x
     assert abs(math.degrees(wrap(track.yaw - expected))) < 2.0
-
-
-def test_offset_filter_averages_a_constant_offset_as_a_kalman_filter_does():
-    f = OffsetFilter(random_walk=0.0)
-    rng = np.random.default_rng(1)
-    sigma, truth, n = 0.1, math.radians(114.0), 100
-    for k in range(n):
-        assert f.update(float(k), truth + rng.normal(0.0, sigma), sigma**2)
-    assert f.variance == pytest.approx(sigma**2 / n, rel=1e-9)  # n equal observations
-    assert abs(f.mean - truth) < 4 * sigma / math.sqrt(n)
-
-
-def test_offset_filter_random_walk_and_gate():
-    f = OffsetFilter.with_prior(random_walk=0.01, prior=0.5, sigma=0.1)
-    f.predict(0.0)
-    f.predict(100.0)
-    assert f.variance == pytest.approx(0.1**2 + 0.01**2 * 100.0)
-    assert not f.update(100.0, 0.5 + 10 * math.sqrt(f.variance + 1e-4), 1e-4)  # 10 sigma
-    assert f.rejected == 1
-    assert f.update(100.0, math.pi - 1e-3 + 0.5 - math.pi, 1e-4)  # wraps

@@ -1,8 +1,7 @@
 """Heading alignment against the simulator's truth, for both families: an AHRS whose yaw
 reference is 20 or 90 deg off ENU, and a first fix 20 m off.
 
-The offset is recovered within 1 deg after 30 s of driving (the graph; the EKF within
-1.5 deg), and a first fix 20 m off leaves
+The offset is recovered within 1 deg after 30 s of driving, and a first fix 20 m off leaves
 the online error from 20 s on within 1.5x of the clean run's (scenario 03: chassis odometry,
 an IMU with orientation, GNSS at 5 Hz)."""
 
@@ -67,14 +66,12 @@ def test_yaw_offset_recovered_within_a_degree(offset20, tmp_path, name, offset_d
     print(f"\n{name}: AHRS yaw reference {offset_deg:g} deg off ENU, estimated "
           f"{late[-1, 1]:.2f} +/- {late[-1, 2]:.2f} deg at the end; worst after 30 s "
           f"{error:.2f} deg")
-    # The graph within the issue's degree. The EKF's offset filter, fed by one track every
-    # 5 m (overlapping tracks are not independent), is slower: its sigma is still 1.5 deg
-    # at 55 s, and its estimate within 1.5 of its own sigmas.
+    # Both within the issue's degree, and within 3 of their own sigmas at the end. (The
+    # EKF's offset is a state the fixes correct through the yaw: ekf/yaw_offset.py. As a
+    # scalar filter fed one GNSS track every 5 m it was within 1.5 deg, its sigma 1.5 deg.)
     assert len(late) > 0
-    if name == "isam2":
-        assert error < 1.0
-    else:
-        assert error < 1.5 and abs(late[-1, 1] - offset_deg) < 1.5 * late[-1, 2]
+    assert error < 1.0
+    assert abs(late[-1, 1] - offset_deg) < 3.0 * late[-1, 2]
 
 
 @pytest.mark.parametrize("name", ["isam2", "ekf"])

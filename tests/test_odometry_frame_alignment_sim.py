@@ -110,7 +110,9 @@ def test_odometry_pose_in_its_own_frame_is_aligned_to_enu(simulated, twist_only_
         assert len(entry["position_offset_m"]) == 3
         assert all(0.0 < sig < 5.0 for sig in entry["position_offset_sigma_m"][:2])
     else:
-        # One track every 5 m: the EKF's offset filter is slower and says so.
+        # The EKF's offset (a state the fixes correct through the yaw) within 2 sigmas: its
+        # sigma is wider than the graph's (2.7 deg against 0.1 here: it has no window of
+        # fixes to re-solve).
         assert abs(entry["yaw_offset_deg"] - true_offset) < 2.0 * entry["yaw_offset_sigma_deg"]
 
 

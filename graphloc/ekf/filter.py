@@ -17,9 +17,11 @@ Correction of the fields ``idx`` with measurement z and covariance Rm:
 
 with covariance entries below NEGLIGIBLE flushed to zero now and then (slow subnormals).
 
-GNSS receivers whose errors are not white add three bias states each after the 15
-(gnss_bias.py): F holds their Gauss-Markov phi, Q their noise, and a fix's H their columns.
-Without such a receiver the filter is the 15 states alone, as robot_localization's.
+Augmented states after the 15: three GNSS bias states per receiver whose errors are not
+white (gnss_bias.py; F holds their Gauss-Markov phi, a fix's H their columns), then one yaw
+offset per source aligned to ENU (yaw_offset.py; a random walk, -1 in its yaw's H). Their
+noise is their own, not dt Q. Without either the filter is the 15 states alone, as
+robot_localization's.
 
 The prediction's arithmetic and the small inverse are the fast paths of fastpath.py (Python
 floats for the scalar trigonometry, a handful of small numpy ops); that module lists every
@@ -54,6 +56,7 @@ from graphloc.ekf.state import (
     Z,
     wrap,
 )
+from graphloc.ekf.yaw_offset import OffsetObservation, YawOffsets
 from graphloc.frames import apply_rows, rpy_rotate_many, rpy_rows_and_derivatives
 
 __all__ = [  # (the state layout and the fast paths, as the tests and the UKF read them here)
@@ -145,20 +148,27 @@ class Filter:
 
     def __init__(self, process_noise: np.ndarray, initial_covariance: np.ndarray,
                  initial_state: np.ndarray | None = None, dynamic_process_noise: bool = False,
-                 gnss_biases: GnssBiases | None = None):
+                 gnss_biases: GnssBiases | None = None, yaw_offsets: YawOffsets | None = None):
         self.Q = np.array(process_noise, dtype=float)
         self.biases = gnss_biases if gnss_biases is not None and gnss_biases.extra else None
-        extra = 0 if self.biases is None else self.biases.extra
-        self.n = N + extra  # the 15, then any GNSS bias states
+        self.offsets = yaw_offsets if yaw_offsets is not None and yaw_offsets.extra else None
+        self._n_bias = 0 if self.biases is None else self.biases.extra
+        extra = self._n_bias + (0 if self.offsets is None else self.offsets.extra)
+        assert self.offsets is None or self.offsets.first_col == N + self._n_bias
+        self.n = N + extra  # the 15, then any GNSS bias states, then any yaw offsets
         self.x = np.zeros(self.n)
         if initial_state is not None:
             self.x[:N] = initial_state
-        self.P = np.eye(self.n)  # bias states: unit variance until their receiver's first fix
+        # augmented states: unit variance until they start (a receiver's first fix, an
+        # offset's prior or its start from the yaw)
+        self.P = np.eye(self.n)
         self.P[:N, :N] = initial_covariance
-        self.bias_noise: np.ndarray | None = None  # the last prediction's (the RTS's Q)
-        self._F_full = np.eye(self.n) if extra else None  # F with the biases' phi
+        if self.offsets is not None:
+            self.offsets.with_priors(self.x, self.P)
+        self.augmented_noise: np.ndarray | None = None  # the last prediction's (the RTS's Q)
+        self._F_full = np.eye(self.n) if extra else None  # F with the augmented states' phi
         self._F_full_flat = f_flat(self.n)  # where transition() fills it
-        self._bias_diag = (N + np.arange(extra)) * (self.n + 1)  # flat: the biases' phi
+        self._aug_diag = (N + np.arange(extra)) * (self.n + 1)  # flat: their phi
         self.time = math.nan  # robot_localization's lastMeasurementTime
         self.initialized = False
         self.dynamic_process_noise = dynamic_process_noise
@@ -184,8 +194,8 @@ class Filter:
         """Advance by dt; returns F (valid until the next prediction, which refills it) and
         the pose-block noise scale (for a smoother). (None for F: a core without one, the
         UKF's.)"""
-        if self.biases is not None:
-            return self._predict_with_biases(dt)
+        if self._F_full is not None:
+            return self._predict_augmented(dt)
         self.x, f = transition(self.x, dt, self._F)
         if self.dynamic_process_noise:
             q, scale = self.process_noise()
@@ -196,42 +206,65 @@ class Filter:
         self.P = p
         return f, scale
 
-    def _predict_with_biases(self, dt: float) -> tuple[np.ndarray, float]:
-        """predict() with GNSS bias states: the 15 as there, the biases a Gauss-Markov step
-        (gnss_bias.py)."""
-        assert self.biases is not None and self._F_full is not None
+    def augmented_step(self, dt: float) -> tuple[np.ndarray | float, np.ndarray]:
+        """(phi per augmented state, or one for all, and their block's noise) over dt: the
+        biases a Gauss-Markov step (gnss_bias.py), the offsets a random walk (yaw_offset.py)."""
+        b, o = self.biases, self.offsets
+        if o is None:
+            return b.step(dt)  # type: ignore[union-attr]  # (there are augmented states)
+        walk = o.noise(dt)
+        nb = self._n_bias
+        if b is None:
+            return 1.0, np.diag(walk)
+        phi_b, noise_b = b.step(dt)
+        phi = np.ones(self.n - N)
+        phi[:nb] = phi_b
+        noise = np.zeros((self.n - N, self.n - N))
+        noise[:nb, :nb] = noise_b
+        noise[nb:, nb:] = np.diag(walk)
+        return phi, noise
+
+    def _predict_augmented(self, dt: float) -> tuple[np.ndarray, float]:
+        """predict() with augmented states: the 15 as there, the others their own step."""
+        assert self._F_full is not None
         x15, f = transition(self.x[:N], dt, self._F_full, self._F_full_flat)
         q, scale = self.process_noise()
-        phi, noise = self.biases.step(dt)
-        f.put(self._bias_diag, phi)
+        phi, noise = self.augmented_step(dt)
+        f.put(self._aug_diag, phi)
         self.x = np.concatenate((x15, phi * self.x[N:]))
         p = f.dot(self.P).dot(f.T)
         p[:N, :N] += dt * q
         p[N:, N:] += noise
         self.P = p
-        self.bias_noise = noise
+        self.augmented_noise = noise
         return f, scale
 
     def innovation(self, idx: np.ndarray, z: np.ndarray, angle_pos: tuple[int, ...] | None,
                    lever: tuple[np.ndarray, np.ndarray] | None = None,
-                   bias: BiasObservation | None = None
+                   bias: BiasObservation | None = None,
+                   offset: OffsetObservation | None = None
                    ) -> tuple[np.ndarray, np.ndarray | None]:
         """y = z - h(x) (angle components wrapped), and the dense H when h is not a selection.
 
         ``lever`` = (lever arm in base_link, rows of z that carry it): those rows measure a
         point at p + R(rpy) lever (a GNSS antenna), not base_link itself. ``bias``: rows
-        that also measure a receiver's bias states.
+        that also measure a receiver's bias states. ``offset``: a yaw row that measures
+        yaw - d, a source's yaw reference offset.
         """
         y = z - self.x.take(idx)
+        if offset is not None:
+            y[offset.row] += self.x.item(offset.col)
         if angle_pos is not None:
             for k in angle_pos:
                 v = y.item(k)
                 if not -_PI <= v <= _PI:
                     y[k] = wrap(v)
-        if lever is None and bias is None:
+        if lever is None and bias is None and offset is None:
             return y, None
         h = np.zeros((len(idx), self.n))
         h[np.arange(len(idx)), idx] = 1.0
+        if offset is not None:
+            h[offset.row, offset.col] = -1.0
         if bias is not None:
             y[bias.rows] -= self.x.take(bias.cols)
             h[bias.rows, bias.cols] = 1.0
@@ -251,11 +284,13 @@ class Filter:
     def correct(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray, threshold: float,
                 angle_pos: tuple[int, ...] | None = None,
                 lever: tuple[np.ndarray, np.ndarray] | None = None,
-                nis: bool = False, bias: BiasObservation | None = None) -> bool:
+                nis: bool = False, bias: BiasObservation | None = None,
+                offset: OffsetObservation | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2. Returns whether it was fused. ``nis``: keep that distance in
         ``last_nis`` (the normalized innovation squared), gated or not. ``bias``: the fix's
-        receiver bias (its rows measure it too)."""
+        receiver bias (its rows measure it too). ``offset``: its yaw is a source's, which
+        measures yaw - d."""
         if rm is not self._rm_ok:
             ok = floored(rm)
             if ok is rm:
@@ -263,7 +298,7 @@ class Filter:
             rm = ok
         if bias is not None:
             self.observe_bias(bias)
-        y, h = self.innovation(idx, z, angle_pos, lever, bias)
+        y, h = self.innovation(idx, z, angle_pos, lever, bias, offset)
         p = self.P
         if h is None:  # H selects fields: P H^T and H P are columns and rows of P
             pht = p.take(idx, 1)
@@ -305,12 +340,14 @@ class Filter:
 
     def initialize(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray,
                    lever: tuple[np.ndarray, np.ndarray] | None = None,
-                   bias: BiasObservation | None = None) -> None:
+                   bias: BiasObservation | None = None,
+                   offset: OffsetObservation | None = None) -> None:
         """robot_localization's start: the measured entries of x and P take the measurement's
         values (its covariance as given, no floors); everything else keeps its initial value.
         A biased fix starts its receiver's bias at 0 (covariance B) and gives the position the
         fix's whole covariance (white share plus B), -B to the bias: the position's error is
-        the fix's white noise minus its bias."""
+        the fix's white noise minus its bias. A source's yaw through its offset d (a prior)
+        gives the yaw z + d, with d's variance added and d's covariance to d."""
         if bias is not None:
             self.observe_bias(bias)
             rm = bias.whole(idx, rm)
@@ -322,9 +359,14 @@ class Filter:
             ra = apply_rows(rot, tuple(arm.tolist()))
             for k in rows:
                 x[idx[k]] -= ra[int(idx[k])]
-        self.x = x
         p = self.P.copy()
         p[np.ix_(idx, idx)] = rm
+        if offset is not None:
+            a, c = int(idx[offset.row]), offset.col
+            x[a] = wrap(x[a] + x[c])
+            p[a, c] = p[c, a] = p[c, c]
+            p[a, a] += p[c, c]
+        self.x = x
         if bias is not None:
             axes = idx[bias.rows]
             GnssBiases.tie(p, axes, bias.cols, bias.stationary[np.ix_(axes, axes)])

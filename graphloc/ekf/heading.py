@@ -3,21 +3,22 @@
 robot_localization leaves this to navsat_transform: one yaw offset, fixed at start-up from
 the IMU and a magnetic declination the user looks up, and a filter that starts heading east
 with a 1e-9 variance when nothing says otherwise. Here, per aligned source (an IMU, a pose
-or odometry source: alignment.aligned_sources), the offset of its yaw reference to ENU is a
-random walk (alignment.OffsetFilter) beside the 15 states, observed by the direction of
-travel that the fixes trace (alignment.track_heading) minus the source's yaw at that time,
-once the vehicle has moved ``heading_baseline`` since the last observation (overlapping
-tracks are not independent). The source's yaw is fused offset by the current estimate, its
-variance with the offset's added; until the offset is known its yaw is not fused (roll,
-pitch and rates are). An aligned pose's position goes in as its change (sensor_pose).
+or odometry source: alignment.aligned_sources), the offset of its yaw reference to ENU is
+an augmented state of the filter, a random walk (yaw_offset.py), and the source's yaw
+measures yaw - offset. Until the offset is known its yaw is not fused (roll, pitch and
+rates are). An aligned pose's position goes in as its change (sensor_pose).
 
 Until something tells the heading (an aligned IMU with a prior offset, a pose or odometry
-yaw, or the first track), the filter's yaw is made up: the node publishes nothing and says
-so in the summary. The first track sets the yaw and its variance (correlations cleared).
+yaw), the filter's yaw is made up: the node publishes nothing and says so in the summary.
+The direction of travel that the fixes trace (alignment.track_heading) then tells it: the
+first track sets the yaw, its variance and the horizontal position (correlations cleared).
+Each aligned source's offset without a prior starts at its first yaw after a track, as the
+filter's yaw minus it; the filter estimates it from there (the fixes observe the yaw through
+the motion).
 
-``HeadingAligner`` keeps the offsets and the track; ``HeadingSteps`` is the node's side (a
-part of FilterNode): each message feeds the aligner before it is queued, and, once the
-heading is known, a fix the gate would reject makes no track.
+``HeadingAligner`` keeps the track; ``HeadingSteps`` is the node's side (a part of
+FilterNode): each message feeds the aligner before it is queued, and, once the heading is
+known, a fix the gate would reject makes no track.
 """
 
 from __future__ import annotations
@@ -28,10 +29,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from graphloc.alignment import OffsetFilter, Track, aligned_sources, track_heading, wrap
+from graphloc.alignment import Track, aligned_sources, track_heading, wrap
 from graphloc.config import Config
-from graphloc.ekf.state import VX, YAW
-from graphloc.measurements import Gnss, Imu, Measurement, Odometry, Pose
+from graphloc.ekf.state import VX, VYAW, YAW
+from graphloc.measurements import Gnss, Measurement
 
 if TYPE_CHECKING:
     from graphloc.ekf.filter import Filter
@@ -43,37 +44,24 @@ class HeadingAligner:
         self.baseline = baseline
         gnss = [s for s in config.sensors if s.kind == "gnss"]
         self.active = bool(gnss)
-        self.filters: dict[str, OffsetFilter] = {}
         aligned = {s.name for s in aligned_sources(config)}
         heading_sources = 0
         for s in config.sensors:
             if "yaw" not in s.fused or s.kind not in ("imu", "pose", "odometry") \
                     or s.differential:
                 continue
-            if s.name in aligned:
-                self.filters[s.name] = OffsetFilter.with_prior(
-                    s.yaw_offset_random_walk, s.yaw_offset, s.yaw_offset_sigma)
-                heading_sources += s.yaw_offset is not None
-            else:
-                heading_sources += 1
+            # an aligned source tells the heading once its offset is known
+            heading_sources += s.yaw_offset is not None if s.name in aligned else 1
         # Nothing to wait for without GNSS (the world is the odometry frame), or with a
         # heading source whose reference is known.
         self.heading_known = not self.active or heading_sources > 0
         self.fixes: deque[tuple[float, np.ndarray, float]] = deque(maxlen=60)
         self._last_used: np.ndarray | None = None
         self.tracks = 0
-        self.history: dict[str, list[tuple[float, float, float]]] = {n: [] for n in self.filters}
-
-    def offset(self, name: str, t: float) -> tuple[float, float] | None:
-        f = self.filters[name]
-        f.predict(t)
-        return None if f.mean is None else (f.mean, f.variance)
 
     def on_fix(self, t: float, position: np.ndarray, cov: np.ndarray, reversing: bool,
-               source_yaw: dict[str, tuple[float, float]],
                lever_velocity: np.ndarray | None = None) -> Track | None:
-        """A fix: the track, when the vehicle has moved a baseline since the last one used;
-        each aligned IMU's offset observed with it (IMU yaw within 0.2 s of the track).
+        """A fix: the track, when the vehicle has moved a baseline since the last one used.
         ``lever_velocity``: the antenna's world velocity relative to base_link's (w x arm,
         turned into the world), taken off the track's: in a turn an antenna ahead of the
         rear axle moves sideways too."""
@@ -91,28 +79,8 @@ class HeadingAligner:
             track.velocity[:2] - lever_velocity[:2]
         yaw = math.atan2(v[1], v[0])
         yaw = wrap(yaw + math.pi) if reversing else yaw
-        for name, f in self.filters.items():
-            seen = source_yaw.get(name)
-            if seen is None or abs(seen[0] - t) > 0.2:
-                continue
-            f.update(t, wrap(yaw - seen[1]), track.yaw_sigma**2)
-            # (update() leaves a mean, kept or new: never None here)
-            self.history[name].append((t, math.degrees(f.mean),  # type: ignore[arg-type]
-                                       math.degrees(math.sqrt(f.variance))))
         return Track(track.t, yaw, track.yaw_sigma, track.velocity, track.position,
                      track.inliers, track.outliers)
-
-    def summary(self) -> dict:
-        out = {}
-        for name, f in self.filters.items():
-            entry = {"sensor": name, "estimated": f.mean is not None, "observations": f.updates,
-                     "rejected": f.rejected}
-            if f.mean is not None:
-                entry.update(yaw_offset_deg=math.degrees(f.mean),
-                             yaw_offset_sigma_deg=math.degrees(math.sqrt(f.variance)),
-                             history=[list(h) for h in self.history[name]])
-            out[name] = entry
-        return out
 
 
 class HeadingSteps:
@@ -126,12 +94,10 @@ class HeadingSteps:
     models: SensorModels
 
     def _align(self, m: Measurement) -> None:
-        """Heading alignment (ekf.heading): an aligned IMU's yaw goes in offset by the
-        current estimate; a fix feeds the track, which sets the yaw the first time."""
+        """Heading alignment (module doc), before m's parts are made: a fix feeds the
+        track, which sets the yaw the first time."""
         h = self.heading
-        if type(m) in (Imu, Odometry, Pose) and m.sensor in h.filters:
-            self.models.yaw_offsets[m.sensor] = h.offset(m.sensor, m.t)
-        elif type(m) is Gnss:
+        if type(m) is Gnss:
             f = self.filter
             # The gate will reject it: no track through a jump. (Not while the heading is made
             # up: the position then is dead reckoning on a made-up yaw, and the track's own
@@ -143,8 +109,7 @@ class HeadingSteps:
             w, c, s = f.x[VX + 5], math.cos(f.x[YAW]), math.sin(f.x[YAW])
             lever = (-w * arm[1], w * arm[0])  # w x arm (yaw rate only), base_link
             track = h.on_fix(m.t, m.local_position(), m.covariance, bool(f.x[VX] < 0.0),
-                             self.models.source_yaw, np.array([c * lever[0] - s * lever[1],
-                                                               s * lever[0] + c * lever[1]]))
+                             np.array([c * lever[0] - s * lever[1], s * lever[0] + c * lever[1]]))
             if track is not None and not h.heading_known and f.initialized:
                 # The heading is known at last: yaw, and the horizontal position the filter
                 # reached with a made-up one, start again from the track (its newest fix,
@@ -158,6 +123,22 @@ class HeadingSteps:
                     f.reset_state(i, float(base[i]), float(m.covariance[i, i]))
                 f.restart_biases(m.sensor, m.covariance)
                 h.heading_known = True
+
+    def _start_offset(self, m: Measurement) -> None:
+        """After m's parts are made: an aligned source's first yaw since a track told the
+        heading starts its offset, as the filter's yaw (moved on to m's stamp) minus it
+        (yaw_offset.YawOffsets.start). That yaw itself was not fused: the next one is."""
+        f, h = self.filter, self.heading
+        offsets = f.offsets
+        if offsets is None or m.sensor not in offsets.sources \
+                or offsets.column(m.sensor) is not None:
+            return
+        seen = self.models.source_yaw.get(m.sensor)
+        if not (h.heading_known and h.tracks and f.initialized) or seen is None \
+                or seen[0] != m.t:
+            return
+        ahead = float(f.x[VYAW]) * max(m.t - f.time, 0.0)
+        f.x, f.P = offsets.start(m.sensor, f.x, f.P, seen[1], seen[2], ahead)
 
     def _antenna_arm(self, m: Gnss) -> np.ndarray:
         return self.models.mounts.lever_arm(self.config.sensor(m.sensor), m.frame_id)

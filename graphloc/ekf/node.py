@@ -39,13 +39,14 @@ import numpy as np
 from graphloc.config import Config
 from graphloc.counts import Reason
 from graphloc.ekf.fastpath import StackedParts
-from graphloc.ekf.filter import ROLL, VX, Filter
+from graphloc.ekf.filter import ROLL, VX, Filter, N
 from graphloc.ekf.gnss_bias import GnssBiases
 from graphloc.ekf.heading import HeadingAligner, HeadingSteps
 from graphloc.ekf.processing import MeasurementSteps, SensorStats, Update
 from graphloc.ekf.rts import RtsHistory
 from graphloc.ekf.sensors import SensorModels
 from graphloc.ekf.ukf import UnscentedFilter
+from graphloc.ekf.yaw_offset import YawOffsets
 from graphloc.frames import FrameTree, rpy_to_quat
 from graphloc.measurements import Measurement
 from graphloc.trajectory import State, Trajectory
@@ -66,10 +67,8 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         ekf = config.ekf
         self.filter = core
         self._stack = stack
-        self.models = SensorModels(config, frames, self._skip, core.biases)
+        self.models = SensorModels(config, frames, self._skip, core.biases, core.offsets)
         self.heading = HeadingAligner(config, config.graph.heading_baseline)
-        for name in self.heading.filters:
-            self.models.yaw_offsets[name] = None
         self.withheld_before_heading = 0  # published states held back: heading unknown
         self.period = 1.0 / ekf.frequency
         self.sensor_timeout = ekf.timeout
@@ -82,8 +81,8 @@ class FilterNode(HeadingSteps, MeasurementSteps):
         self._last_published = -math.inf
         self._states: list[State] = []
         self._published = 0
-        # (compact: only F's non-identity entries of the 15; with bias states, F whole)
-        self._history = RtsHistory(ekf.Q, compact=core.biases is None) if rts else None
+        # (compact: only F's non-identity entries of the 15; with augmented states, F whole)
+        self._history = RtsHistory(ekf.Q, compact=core.n == N) if rts else None
         self._nodes: list[int] = []  # RTS node of each published state
         self._finished: Trajectory | None = None
         self.ticks = 0
@@ -125,6 +124,8 @@ class FilterNode(HeadingSteps, MeasurementSteps):
             updates: list[Update] = [(stacked, None)]
         else:
             parts = self.models.parts(m, self.filter.x)
+            if self.heading.active:
+                self._start_offset(m)
             if not parts:
                 return out
             updates = self._updates(parts)
@@ -195,7 +196,7 @@ class FilterNode(HeadingSteps, MeasurementSteps):
             "published": self._published,
             "timeout_predictions": self.timeout_predictions,
             "smoother_nodes": 0 if self._history is None else len(self._history),
-            "alignment": self.heading.summary(),
+            "alignment": self._alignment_summary(),
             "warnings": [w for name, st in self.stats.items() if st.innovations is not None
                          and (w := st.innovations.warning(name))],
             "withheld_before_heading": self.withheld_before_heading,
@@ -203,6 +204,14 @@ class FilterNode(HeadingSteps, MeasurementSteps):
             "gnss_bias": {} if self.filter.biases is None else self.filter.biases.summary(),
             **self.filter.summary(),
         }
+
+    def _alignment_summary(self) -> dict:
+        f = self.filter
+        if f.offsets is None:
+            return {}
+        if f.initialized:
+            f.offsets.record(f.time, f.x, f.P, last=True)
+        return f.offsets.summary()
 
     # -- ekf_node's timer -------------------------------------------------------------------------
     def _tick_time(self) -> float:
@@ -270,7 +279,7 @@ class Ekf(FilterNode):
         ekf = config.ekf
         initial = None if ekf.initial_state is None else np.array(ekf.initial_state)
         core = Filter(ekf.Q, ekf.P0, initial, ekf.dynamic_process_noise_covariance,
-                      GnssBiases(config))
+                      *augmented_states(config))
         super().__init__(config, frames, core, "ekf_rts" if rts else "ekf", rts=rts,
                          keep_history=keep_history)
 
@@ -284,9 +293,10 @@ class Ukf(FilterNode):
     def __init__(self, config: Config, frames: FrameTree, keep_history: bool = True):
         ekf = config.ekf
         initial = None if ekf.initial_state is None else np.array(ekf.initial_state)
+        biases, offsets = augmented_states(config)
         core = UnscentedFilter(ekf.Q, ekf.P0, initial, ekf.dynamic_process_noise_covariance,
                                ekf.alpha, ekf.kappa, ekf.beta, letter=ekf.ukf_letter,
-                               gnss_biases=GnssBiases(config))
+                               gnss_biases=biases, yaw_offsets=offsets)
         super().__init__(config, frames, core, "ukf", keep_history=keep_history,
                          stack=not ekf.ukf_letter)
 
@@ -298,6 +308,13 @@ class Ukf(FilterNode):
         is the EKF's linearized one; the alignment resets yaw and position anyway."""
         self.filter.linearized = not self.heading.heading_known
         super()._predict(dt)
+
+
+def augmented_states(config: Config) -> tuple[GnssBiases, YawOffsets]:
+    """The states a filter core carries beyond the 15 (filter.py): GNSS biases, then yaw
+    offsets."""
+    biases = GnssBiases(config)
+    return biases, YawOffsets(config, N + biases.extra)
 
 
 def _trajectory(states: list[State]) -> Trajectory:

@@ -14,6 +14,7 @@ import numpy as np
 
 from graphloc.ekf.gnss_bias import BiasObservation
 from graphloc.ekf.state import PITCH, ROLL, Z
+from graphloc.ekf.yaw_offset import OffsetObservation
 
 TWO_D_FIELDS = (Z, ROLL, PITCH, 8, 9, 10, 14)  # z roll pitch vz vroll vpitch az
 TWO_D_VARIANCE = 1e-6
@@ -37,6 +38,7 @@ class Part:
     angle_pos: tuple[int, ...] | None  # positions in idx holding angles (wrapped innovations)
     lever: tuple[np.ndarray, np.ndarray] | None = None  # (antenna lever arm, rows using it)
     bias: BiasObservation | None = None  # a fix of a receiver with bias states (gnss_bias)
+    offset: OffsetObservation | None = None  # a yaw through its reference's offset (yaw_offset)
 
     @property
     def z(self) -> np.ndarray:
@@ -46,12 +48,13 @@ class Part:
     def again(self, t: float, values: tuple[float, ...]) -> Part:
         """This update (fields, R, gate) measured anew: for the cached stacks."""
         return Part(t, self.sensor, self.groups, self.idx, values, self.R, self.threshold,
-                    self.angle_pos, self.lever, self.bias)
+                    self.angle_pos, self.lever, self.bias, self.offset)
 
 
 def stack(parts: list[Part]) -> Part:
-    """Ungated, lever-free, bias-free parts of one message as one update: fields and z end to end, R
-    block-diagonal (the parts' noises are independent)."""
+    """Ungated parts of one message, without a lever arm, a bias or an offset, as one
+    update: fields and z end to end, R block-diagonal (the parts' noises are
+    independent)."""
     idx = np.concatenate([p.idx for p in parts])
     r = np.zeros((len(idx), len(idx)))
     values: tuple[float, ...] = ()
@@ -89,5 +92,8 @@ def subset(part: Part, keep: np.ndarray) -> Part | None:
         if kept:
             bias = replace(part.bias, rows=np.array([k for k, _ in kept], dtype=np.intp),
                            cols=np.array([c for _, c in kept], dtype=np.intp))
+    offset = None
+    if part.offset is not None and part.offset.row in remap:
+        offset = replace(part.offset, row=remap[part.offset.row])
     return Part(part.t, part.sensor, part.groups, part.idx[pos], tuple(part.z[pos].tolist()),
-                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever, bias)
+                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever, bias, offset)

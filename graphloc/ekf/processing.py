@@ -80,7 +80,8 @@ class MeasurementSteps:
         out: list[Update] = []
         group: list[Part] = []
         for part in parts:
-            if part.threshold == math.inf and part.lever is None and part.bias is None:
+            if part.threshold == math.inf and part.lever is None and part.bias is None \
+                    and part.offset is None:
                 group.append(part)
                 continue
             if group:
@@ -107,7 +108,9 @@ class MeasurementSteps:
             self.stats[update.sensor].older_than_filter += len(update.groups)
         gnss = update.groups == ("gnss",)  # its innovations are kept (diagnostics)
         fused = f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
-                          update.lever, gnss, update.bias)
+                          update.lever, gnss, update.bias, update.offset)
+        if update.offset is not None and fused:
+            f.offsets.fused(update.offset, t, f.x, f.P)  # type: ignore[union-attr]
         if gnss:
             st = self.stats[update.sensor]
             if st.innovations is None:
@@ -147,7 +150,7 @@ class MeasurementSteps:
             return
         if not f.initialized:
             first = clean.pop(0)
-            f.initialize(first.idx, first.z, first.R, first.lever, first.bias)
+            f.initialize(first.idx, first.z, first.R, first.lever, first.bias, first.offset)
             f.time = first.t
             if self._history is not None:
                 self._history.open()
@@ -168,7 +171,7 @@ class MeasurementSteps:
             h.close(self.filter.x, self.filter.P)
         jac, scale = self.filter.predict(dt)
         if h is not None:
-            h.open(jac, dt, scale, self.filter.x, self.filter.bias_noise)
+            h.open(jac, dt, scale, self.filter.x, self.filter.augmented_noise)
 
     def _count(self, update: Part) -> None:
         """The update was fused: each part stacked in it counts."""
@@ -188,7 +191,7 @@ class MeasurementSteps:
         if update.t - st.rejecting_since < wait:
             return False
         self.filter.correct(update.idx, update.z, update.R, math.inf, update.angle_pos,
-                            update.lever, bias=update.bias)
+                            update.lever, bias=update.bias, offset=update.offset)
         st.let_in_after_gate_rejected_all += 1
         st.rejecting_since = None
         return True

@@ -33,7 +33,8 @@ class RtsHistory:
         self.f: list[np.ndarray | None] = []  # F of the step into node k, its non-identity part
         self.dt: list[float] = []
         self.q_scale: list[float] = []  # pose-block scale of Q (dynamic process noise)
-        self.q_bias: list[np.ndarray | None] = []  # the GNSS bias states' noise (gnss_bias)
+        # the augmented states' noise (GNSS biases, yaw offsets: filter.py)
+        self.q_augmented: list[np.ndarray | None] = []
         self.x_prior: list[np.ndarray | None] = []
 
     def __len__(self) -> int:
@@ -45,13 +46,14 @@ class RtsHistory:
         return len(self.f) - 1
 
     def open(self, f: np.ndarray | None = None, dt: float = 0.0, q_scale: float = 1.0,
-             x_prior: np.ndarray | None = None, q_bias: np.ndarray | None = None) -> None:
+             x_prior: np.ndarray | None = None, q_augmented: np.ndarray | None = None) -> None:
         """Start a node: the first (at initialization) or one reached by a prediction.
-        ``q_bias``: the noise of any GNSS bias states over the step (F is then whole)."""
+        ``q_augmented``: the noise of any augmented states over the step (F is then
+        whole)."""
         self.f.append(None if f is None else f.take(F_FLAT) if self.compact else f.copy())
         self.dt.append(dt)
         self.q_scale.append(q_scale)
-        self.q_bias.append(None if q_bias is None else q_bias.copy())
+        self.q_augmented.append(None if q_augmented is None else q_augmented.copy())
         self.x_prior.append(None if x_prior is None else x_prior.copy())
 
     def close(self, x: np.ndarray, p: np.ndarray) -> None:
@@ -61,17 +63,17 @@ class RtsHistory:
 
     def _q(self, k: int) -> np.ndarray:
         """Q of the step into node k, such that dt Q is its noise."""
-        bias = self.q_bias[k]
-        if self.q_scale[k] == 1.0 and bias is None:
+        extra = self.q_augmented[k]
+        if self.q_scale[k] == 1.0 and extra is None:
             return self.Q
         q = self.Q.copy()
         q[:6, :6] *= self.q_scale[k]
-        if bias is not None:  # the 15's noise is dt Q, the biases' their own
+        if extra is not None:  # the 15's noise is dt Q, the augmented states' their own
             n = len(q)
-            full = np.zeros((n + len(bias), n + len(bias)))
+            full = np.zeros((n + len(extra), n + len(extra)))
             full[:n, :n] = q
-            if self.dt[k] > 0.0:  # (a step of 0 s adds no noise: its bias noise is 0 too)
-                full[n:, n:] = bias / self.dt[k]
+            if self.dt[k] > 0.0:  # (a step of 0 s adds no noise: theirs is 0 too)
+                full[n:, n:] = extra / self.dt[k]
             q = full
         return q
 

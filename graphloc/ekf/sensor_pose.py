@@ -10,10 +10,10 @@ robot_localization's preparation, kept to the letter:
   pose's frame over dt), with the two covariances summed; it wins over ``_relative``, which
   takes each pose relative to the first one.
 
-With heading alignment (ekf.heading) an aligned IMU's yaw goes in offset by the current
-estimate, the offset's variance added to the yaw's; so does an aligned pose's (an odometry
-frame is not ENU: alignment.aligned_sources), whose position goes in as its change since
-the previous pose (differential), which no world-from-source shift or turn changes.
+With heading alignment (ekf.heading) an aligned IMU's yaw goes in as the source's, measuring
+yaw - d through its reference's offset state d (yaw_offset.py); so does an aligned pose's (an
+odometry frame is not ENU: alignment.aligned_sources), whose position goes in as its change
+since the previous pose (differential), which no world-from-source shift or turn changes.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ from graphloc.config import Sensor
 from graphloc.counts import Reason
 from graphloc.ekf.layout import Layout, Mount, rotate_mask
 from graphloc.ekf.parts import Part
-from graphloc.ekf.state import AX, ROLL, VX, N, wrap
+from graphloc.ekf.state import AX, ROLL, VX, YAW, N, wrap
+from graphloc.ekf.yaw_offset import OffsetObservation, YawOffsets
 from graphloc.frames import (
     apply_rows,
     mul_rows,
@@ -50,8 +51,8 @@ class PoseModels:
     # The host's (SensorModels, sensors.py): what this part of it uses
     base: str
     world: str
-    yaw_offsets: dict[str, tuple[float, float] | None]
-    source_yaw: dict[str, tuple[float, float]]
+    yaw_offsets: YawOffsets
+    source_yaw: dict[str, tuple[float, float, float]]
     aligned_poses: set[str]
     _layouts: dict[tuple, Layout]
     _previous: dict[str, tuple]
@@ -66,8 +67,10 @@ class PoseModels:
     def _pose(self, s: Sensor, t: float, frame: str, position: np.ndarray | None,
               orientation: np.ndarray, cov: np.ndarray, mask6: tuple[bool, ...], imu: bool,
               x: np.ndarray, out: list[Part],
-              yaw_offset: tuple[float, float] | None = None,
+              yaw_offset: int | None = None,
               differential: bool | None = None) -> None:
+        """A pose (or an IMU's orientation) as its parts (module doc). ``yaw_offset``: the
+        state column of the source's yaw offset, once started (its yaw measures yaw - d)."""
         differential = s.differential if differential is None else differential
         relative = s.relative and not differential  # differential wins
         # cov: 6x6 over the pose, or (an IMU's) 3x3 over the orientation alone
@@ -99,16 +102,10 @@ class PoseModels:
             ro, po, yo = mount.rpy  # type: ignore[union-attr]  # (an IMU's mount is set)
             a = (wrap(r - ro), wrap(p - po), wrap(y - yo))
             cy, sy = math.cos(yo), math.sin(yo)
-            if s.name in self.yaw_offsets:
-                self.source_yaw[s.name] = (t, a[2])
-            yaw = a[2]
-            if yaw_offset is not None:
-                # ENU yaw = the reference's + the offset; its uncertainty joins the yaw's
-                # (the mount's yaw turn leaves the yaw-yaw entry as it is).
-                yaw = wrap(yaw + yaw_offset[0])
-                cov = cov.copy()
-                cov[2, 2] += yaw_offset[1]
-            rot = rpy_rows(cy * a[0] - sy * a[1], sy * a[0] + cy * a[1], yaw)
+            if s.name in self.yaw_offsets.sources:
+                # (the mount's yaw turn leaves the yaw and its variance as they are)
+                self.source_yaw[s.name] = (t, a[2], float(cov[-1, -1]))
+            rot = rpy_rows(cy * a[0] - sy * a[1], sy * a[0] + cy * a[1], a[2])
             pos: tuple[float, ...] = (0.0, 0.0, 0.0)
         else:
             rot = quat_rows(orientation)
@@ -147,8 +144,9 @@ class PoseModels:
             rot = mul_rows(mount.rows, rot)  # type: ignore[union-attr]
         z15 = [0.0] * N
         z15[:6] = (*pos, *rows_rpy(rot))
-        out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
-                              self._threshold(s, "pose")))
+        part = self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
+                          self._threshold(s, "pose"))
+        out.append(_through_offset(part, yaw_offset))
 
     def _aligned_pose(self, s: Sensor, t: float, position: np.ndarray, orientation: np.ndarray,
                       cov: np.ndarray, mask6: tuple[bool, ...], x: np.ndarray,
@@ -161,9 +159,9 @@ class PoseModels:
             self._pose(s, t, "", position, orientation, cov, position_mask, False, x, out,
                        differential=True)
         r, p, y = quat_rpy(orientation)
-        self.source_yaw[s.name] = (t, y)
+        self.source_yaw[s.name] = (t, y, float(cov[5, 5]))
         rotation_mask = [False, False, False, *mask6[3:]]
-        offset = self.yaw_offsets.get(s.name)
+        offset = self.yaw_offsets.column(s.name)
         if rotation_mask[5] and offset is None:
             rotation_mask[5] = False
             self._skip(s.name, Reason.YAW_BEFORE_ALIGNMENT)
@@ -172,10 +170,17 @@ class PoseModels:
         lay = self.layout((s.name, "aligned pose", tuple(rotation_mask)),
                           (*rotation_mask, *(False,) * 9))
         z15 = [0.0] * N
-        # Rz(offset) R_source: the same roll and pitch, the yaw turned by the offset.
-        z15[ROLL:ROLL + 3] = (r, p, y if offset is None else wrap(y + offset[0]))
+        z15[ROLL:ROLL + 3] = (r, p, y)  # (the yaw measures yaw - d: _through_offset)
         c = np.array(cov[3:, 3:], dtype=float)
-        if offset is not None:
-            c[2, 2] += offset[1]
-        out.append(self._part(s, t, "pose", lay, z15, self._covariance(lay, ROLL, c),
-                              self._threshold(s, "pose")))
+        part = self._part(s, t, "pose", lay, z15, self._covariance(lay, ROLL, c),
+                          self._threshold(s, "pose"))
+        out.append(_through_offset(part, offset))
+
+
+def _through_offset(part: Part, col: int | None) -> Part:
+    """The part, its yaw row (if it has one) measuring yaw - d of offset column ``col``."""
+    if col is not None:
+        rows = np.flatnonzero(part.idx == YAW)
+        if len(rows):
+            part.offset = OffsetObservation(part.sensor, int(rows[0]), col)
+    return part

@@ -42,6 +42,7 @@ from graphloc.ekf.sensor_gnss import GnssModel
 from graphloc.ekf.sensor_pose import PoseModels
 from graphloc.ekf.sensor_twist import TwistModels
 from graphloc.ekf.state import N
+from graphloc.ekf.yaw_offset import YawOffsets
 from graphloc.frames import FrameTree, Mounts, sensor_frame
 from graphloc.measurements import (
     Accel,
@@ -83,12 +84,15 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
 
     def __init__(self, config: Config, frames: FrameTree,
                  skip: Callable[[str, Reason], None] | None = None,
-                 gnss_biases: GnssBiases | None = None):
+                 gnss_biases: GnssBiases | None = None,
+                 yaw_offsets: YawOffsets | None = None):
         self.config = config
-        # the receivers with bias states: the filter's (None: a filter without any, or the
-        # models alone, a test's: every such receiver of the configuration, none of them if
-        # it has none)
+        # the receivers with bias states and the sources with yaw offsets: the filter's
+        # (None: a filter without any, or the models alone, a test's: every such receiver
+        # or source of the configuration, none of them if it has none)
         self.gnss_biases = gnss_biases if gnss_biases is not None else GnssBiases(config)
+        self.yaw_offsets = yaw_offsets if yaw_offsets is not None else YawOffsets(
+            config, N + self.gnss_biases.extra)
         self.frames = frames
         self.mounts = Mounts(frames, config.frames.base_link_frame)
         self.base = config.frames.base_link_frame
@@ -111,11 +115,10 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         self._groups = {s.name: Groups.of(s.fuse) for s in config.sensors}
         # The direct path of the commonest message (fastpath.DirectImu)
         self.stacked_imu = DirectImu(self)
-        # Heading alignment (ekf.heading): the IMUs whose yaw reference is aligned to ENU,
-        # each with its offset (mean, variance; None: unknown, its yaw is not fused yet),
-        # and the base_link yaw each reported, before the offset, for the aligner.
-        self.yaw_offsets: dict[str, tuple[float, float] | None] = {}
-        self.source_yaw: dict[str, tuple[float, float]] = {}
+        # Heading alignment (ekf.heading): the base_link yaw (t, yaw, variance) each source
+        # aligned to ENU reported last, before its offset: for the aligner, and the start of
+        # the offset.
+        self.source_yaw: dict[str, tuple[float, float, float]] = {}
         # The pose and odometry sources among them (an odometry frame is not ENU).
         self.aligned_poses = {a.name for a in aligned_sources(config) if a.kind != "imu"}
 
@@ -273,8 +276,8 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
                 self._skip(s.name, Reason.ORIENTATION_MISSING)
             elif self._newer(s.name, "pose", m.t):
                 mask6, offset = g.imu_orientation, None
-                if s.name in self.yaw_offsets:
-                    offset = self.yaw_offsets[s.name]
+                if s.name in self.yaw_offsets.sources:
+                    offset = self.yaw_offsets.column(s.name)
                     if offset is None:  # the reference is not aligned yet: no yaw
                         mask6 = (*mask6[:5], False)
                         self._skip(s.name, Reason.YAW_BEFORE_ALIGNMENT)

@@ -71,6 +71,7 @@ from graphloc.ekf.filter import (
     wrap,
 )
 from graphloc.ekf.gnss_bias import BiasObservation, GnssBiases
+from graphloc.ekf.yaw_offset import OffsetObservation, YawOffsets
 
 _PI = math.pi
 _TAU = 2.0 * math.pi
@@ -160,6 +161,23 @@ def moments(points: np.ndarray, w: Weights) -> tuple[np.ndarray, np.ndarray]:
     return mean, cov
 
 
+def _through_offset(mean: np.ndarray, cov: np.ndarray, cols: np.ndarray,
+                    offset: OffsetObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The moments with one more column, yaw - d (a source's yaw through its offset d:
+    yaw_offset.py), and ``cols`` pointing the offset's row at it. It is linear in the
+    state: its transform is exact from the moments, no points needed."""
+    a, c = int(cols[offset.row]), offset.col
+    m = len(mean)
+    d = cov[:, a] - cov[:, c]
+    ext = np.empty((m + 1, m + 1))
+    ext[:m, :m] = cov
+    ext[m, :m] = ext[:m, m] = d
+    ext[m, m] = d[a] - d[c]
+    cols = cols.copy()
+    cols[offset.row] = m
+    return np.append(mean, mean[a] - mean[c]), ext, cols
+
+
 class UnscentedFilter(Filter):
     """The EKF's Filter (state, covariance, time, start-up and resets) with ukf.cpp's
     predict and correct. ``letter``: robot_localization's two choices (module docstring)."""
@@ -168,9 +186,9 @@ class UnscentedFilter(Filter):
                  initial_state: np.ndarray | None = None, dynamic_process_noise: bool = False,
                  alpha: float = 0.001, kappa: float = 0.0, beta: float = 2.0,
                  letter: bool = True, model=transition_points,
-                 gnss_biases: GnssBiases | None = None):
+                 gnss_biases: GnssBiases | None = None, yaw_offsets: YawOffsets | None = None):
         super().__init__(process_noise, initial_covariance, initial_state,
-                         dynamic_process_noise, gnss_biases)
+                         dynamic_process_noise, gnss_biases, yaw_offsets)
         self.weights = Weights(self.n, alpha, kappa, beta)
         self.letter = letter
         self.model = model  # (points, dt) -> points: the tests pass a linear one
@@ -215,11 +233,11 @@ class UnscentedFilter(Filter):
             return None, scale
         moved = self.model(self.points(), dt)
         q, scale = self.process_noise()
-        if self.biases is None:
+        if self.n == N:
             self.x, spread = moments(moved, self.weights)
             p = spread + dt * q
-        else:  # (the model leaves the bias columns as they are)
-            phi, noise = self.biases.step(dt)
+        else:  # (the model leaves the augmented columns as they are)
+            phi, noise = self.augmented_step(dt)
             moved[:, N:] *= phi
             self.x, spread = moments(moved, self.weights)
             p = spread.copy()
@@ -246,7 +264,8 @@ class UnscentedFilter(Filter):
     def correct(self, idx: np.ndarray, z: np.ndarray, rm: np.ndarray, threshold: float,
                 angle_pos: tuple[int, ...] | None = None,
                 lever: tuple[np.ndarray, np.ndarray] | None = None,
-                nis: bool = False, bias: BiasObservation | None = None) -> bool:
+                nis: bool = False, bias: BiasObservation | None = None,
+                offset: OffsetObservation | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2 (Filter.correct's contract). Returns whether it was fused."""
         rm = floored(rm)
@@ -273,8 +292,11 @@ class UnscentedFilter(Filter):
             cols[rows] = n + np.arange(len(rows))
             mean, cov = moments(np.concatenate((pts, tip), axis=1),  # type: ignore[arg-type]
                                 self.weights)
+        if offset is not None:
+            mean, cov, cols = _through_offset(mean, cov, cols, offset)
         pxz = cov[:n].take(cols, 1)  # P_xz
-        pzz = pxz.take(cols, 0) if lever is None else cov.take(cols, 0).take(cols, 1)  # P_zz
+        pzz = pxz.take(cols, 0) if lever is None and offset is None else \
+            cov.take(cols, 0).take(cols, 1)  # P_zz
         s = pzz + rm
         y = z - mean.take(cols)
         if angle_pos is not None:
