@@ -42,16 +42,16 @@ for name in ('ekf', 'fixed_lag'):
 #
 # config/husky.yaml is the same file plus /fix (SBAS, 2.5 Hz). The IMU's yaw is not
 # referenced to ENU: the fixes' direction of travel minus it is 90-130 deg and wanders. Both
-# families estimate that offset (the graph: a variable per keyframe, a random walk; the
-# EKF: a filter beside its 15 states fed by the fixes' track). Before the alignment, with
-# GNSS withheld over 60-90, 200-230 and 300-330 s: ekf 29.3 m online, isam2 51.1 m online
-# and 36.5 m smoothed against the withheld fixes. With the alignment but the odometry's
-# messages (0.03 m/s) taken as white, the smoother still lost to the EKF (isam2 4.21 m
-# online, ekf 4.51; 2.50 m smoothed from the fixes it fused, ekf 0.74); since it weighs
-# the odometry as robot_localization's process noise says (graph.odometry_random_walk,
-# which a robot_localization file sets), it wins (3.5 m online across the gaps, 0.67 m
-# smoothed from the fused fixes). benchmarks/bench_husky_gnss.py has today's figures for
-# every estimator.
+# families estimate that offset, a random walk (the graph: a variable per keyframe; the EKF:
+# a state after its 15, which each IMU yaw measures as yaw - offset). Before the alignment,
+# with GNSS withheld over 60-90, 200-230 and 300-330 s: ekf 29.3 m online, isam2 51.1 m
+# online and 36.5 m smoothed against the withheld fixes. With the alignment but the
+# odometry's messages (0.03 m/s) taken as white, the smoother still lost to the EKF (isam2
+# 4.21 m online, ekf 4.51; 2.50 m smoothed from the fixes it fused, ekf 0.74); since it
+# weighs the odometry as robot_localization's process noise says
+# (graph.odometry_random_walk, which a robot_localization file sets), it wins (3.5 m online
+# across the gaps, 0.67 m smoothed from the fused fixes). benchmarks/bench_husky_gnss.py has
+# today's figures for every estimator.
 
 # %%
 gaps = ['gps:60-90', 'gps:200-230', 'gps:300-330']

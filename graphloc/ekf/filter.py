@@ -62,7 +62,7 @@ from graphloc.frames import apply_rows, rpy_rotate_many, rpy_rows_and_derivative
 __all__ = [  # (the state layout and the fast paths, as the tests and the UKF read them here)
     "ANGLES", "AX", "AY", "AZ", "FLOOR", "PITCH", "ROLL", "VPITCH", "VROLL", "VX", "VY", "VYAW",
     "VZ", "YAW", "N", "X", "Y", "Z", "Filter", "corrected", "floored", "gated", "inverse",
-    "rotated", "transition", "transition_points", "wrap",
+    "robust_inflation", "rotated", "transition", "transition_points", "wrap",
 ]
 _PI = math.pi
 FLOOR = 1e-9  # robot_localization's floor for measurement variances
@@ -122,6 +122,21 @@ def gated(y: np.ndarray, s_inv: np.ndarray, threshold: float, owner, nis: bool) 
     if nis:
         owner.last_nis = d2
     return threshold == math.inf or not d2 >= threshold * threshold  # (NaN passes, as in rl)
+
+
+def robust_inflation(kernel: str, width: float, y: np.ndarray, s_inv: np.ndarray) -> float:
+    """1 / w, the factor by which an M-estimator (a sensor's ``robust_kernel``, as the
+    graph's factors have it: gtsam's Huber and Cauchy) inflates R for innovation y at
+    Mahalanobis distance d = sqrt(y^T S^-1 y): Huber w = k / d beyond k, Cauchy
+    w = 1 / (1 + (d / k)^2). One reweighting at the predicted state: the filter's form of
+    the smoother's robust fix factor (a multipath jump pulls with a bounded influence
+    instead of in full)."""
+    d = math.sqrt(max(float(y.dot(s_inv.dot(y))), 0.0))
+    if kernel == "huber":
+        return d / width if d > width else 1.0
+    if kernel == "cauchy":
+        return 1.0 + (d / width) ** 2
+    return 1.0
 
 
 def corrected(x: np.ndarray, gain: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -285,12 +300,13 @@ class Filter:
                 angle_pos: tuple[int, ...] | None = None,
                 lever: tuple[np.ndarray, np.ndarray] | None = None,
                 nis: bool = False, bias: BiasObservation | None = None,
-                offset: OffsetObservation | None = None) -> bool:
+                offset: OffsetObservation | None = None,
+                robust: tuple[str, float] | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2. Returns whether it was fused. ``nis``: keep that distance in
         ``last_nis`` (the normalized innovation squared), gated or not. ``bias``: the fix's
         receiver bias (its rows measure it too). ``offset``: its yaw is a source's, which
-        measures yaw - d."""
+        measures yaw - d. ``robust``: (kernel, width), R inflated by robust_inflation()."""
         if rm is not self._rm_ok:
             ok = floored(rm)
             if ok is rm:
@@ -309,6 +325,12 @@ class Filter:
         s_inv = inverse(s)
         if not gated(y, s_inv, threshold, self, nis):
             return False
+        if robust is not None:
+            inflation = robust_inflation(*robust, y, s_inv)
+            if inflation > 1.0:
+                s = s + (inflation - 1.0) * rm
+                rm = inflation * rm
+                s_inv = inverse(s)
         k = pht.dot(s_inv)
         self.x = corrected(self.x, k, y)
         # Joseph form (I - KH) P (I - KH)^T + K R K^T multiplied out (exact for any gain K,

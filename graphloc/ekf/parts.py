@@ -39,6 +39,7 @@ class Part:
     lever: tuple[np.ndarray, np.ndarray] | None = None  # (antenna lever arm, rows using it)
     bias: BiasObservation | None = None  # a fix of a receiver with bias states (gnss_bias)
     offset: OffsetObservation | None = None  # a yaw through its reference's offset (yaw_offset)
+    robust: tuple[str, float] | None = None  # (kernel, width): the sensor's robust_kernel
 
     @property
     def z(self) -> np.ndarray:
@@ -48,13 +49,13 @@ class Part:
     def again(self, t: float, values: tuple[float, ...]) -> Part:
         """This update (fields, R, gate) measured anew: for the cached stacks."""
         return Part(t, self.sensor, self.groups, self.idx, values, self.R, self.threshold,
-                    self.angle_pos, self.lever, self.bias, self.offset)
+                    self.angle_pos, self.lever, self.bias, self.offset, self.robust)
 
 
 def stack(parts: list[Part]) -> Part:
-    """Ungated parts of one message, without a lever arm, a bias or an offset, as one
-    update: fields and z end to end, R block-diagonal (the parts' noises are
-    independent)."""
+    """Ungated parts of one message, without a lever arm, a bias, an offset or a robust
+    kernel, as one update: fields and z end to end, R block-diagonal (the parts' noises
+    are independent)."""
     idx = np.concatenate([p.idx for p in parts])
     r = np.zeros((len(idx), len(idx)))
     values: tuple[float, ...] = ()
@@ -96,4 +97,5 @@ def subset(part: Part, keep: np.ndarray) -> Part | None:
     if part.offset is not None and part.offset.row in remap:
         offset = replace(part.offset, row=remap[part.offset.row])
     return Part(part.t, part.sensor, part.groups, part.idx[pos], tuple(part.z[pos].tolist()),
-                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever, bias, offset)
+                part.R[np.ix_(pos, pos)], part.threshold, angle_pos, lever, bias, offset,
+                part.robust)

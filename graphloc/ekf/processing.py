@@ -81,7 +81,7 @@ class MeasurementSteps:
         group: list[Part] = []
         for part in parts:
             if part.threshold == math.inf and part.lever is None and part.bias is None \
-                    and part.offset is None:
+                    and part.offset is None and part.robust is None:
                 group.append(part)
                 continue
             if group:
@@ -108,7 +108,7 @@ class MeasurementSteps:
             self.stats[update.sensor].older_than_filter += len(update.groups)
         gnss = update.groups == ("gnss",)  # its innovations are kept (diagnostics)
         fused = f.correct(update.idx, update.z, update.R, update.threshold, update.angle_pos,
-                          update.lever, gnss, update.bias, update.offset)
+                          update.lever, gnss, update.bias, update.offset, update.robust)
         if update.offset is not None and fused:
             f.offsets.fused(update.offset, t, f.x, f.P)  # type: ignore[union-attr]
         if gnss:
@@ -191,7 +191,8 @@ class MeasurementSteps:
         if update.t - st.rejecting_since < wait:
             return False
         self.filter.correct(update.idx, update.z, update.R, math.inf, update.angle_pos,
-                            update.lever, bias=update.bias, offset=update.offset)
+                            update.lever, bias=update.bias, offset=update.offset,
+                            robust=update.robust)
         st.let_in_after_gate_rejected_all += 1
         st.rejecting_since = None
         return True

@@ -1,6 +1,7 @@
 """GNSS parts: a fix measures the antenna, at p + R(rpy) t_lever (the lever arm of the
 receiver's frame in base_link), plus the receiver's bias where it has one (gnss_bias.py:
-then R is the fix's white share); robot_localization takes GNSS through navsat_transform's
+then R is the fix's white share), with the sensor's robust kernel if it has one (Huber or
+Cauchy: filter.robust_inflation); robot_localization takes GNSS through navsat_transform's
 odometry instead. Fixes come prepared by the stream (status, covariance override, ENU).
 """
 
@@ -61,4 +62,6 @@ class GnssModel:
                                          rows, lay.idx, m.covariance)
         part = self._part(s, m.t, "gnss", lay, z15, r, self._threshold(s, "pose"), lever)
         part.bias = bias
+        if s.robust_kernel != "none":  # (the graph's fix factors take the same kernel)
+            part.robust = (s.robust_kernel, s.robust_kernel_width)
         out.append(part)

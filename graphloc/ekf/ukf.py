@@ -66,6 +66,7 @@ from graphloc.ekf.filter import (
     floored,
     gated,
     inverse,
+    robust_inflation,
     rotated,
     transition_points,
     wrap,
@@ -265,7 +266,8 @@ class UnscentedFilter(Filter):
                 angle_pos: tuple[int, ...] | None = None,
                 lever: tuple[np.ndarray, np.ndarray] | None = None,
                 nis: bool = False, bias: BiasObservation | None = None,
-                offset: OffsetObservation | None = None) -> bool:
+                offset: OffsetObservation | None = None,
+                robust: tuple[str, float] | None = None) -> bool:
         """Fuse z (fields ``idx``) unless its squared Mahalanobis distance reaches
         threshold^2 (Filter.correct's contract). Returns whether it was fused."""
         rm = floored(rm)
@@ -307,6 +309,11 @@ class UnscentedFilter(Filter):
         s_inv = inverse(s)
         if not gated(y, s_inv, threshold, self, nis):
             return False
+        if robust is not None:
+            inflation = robust_inflation(*robust, y, s_inv)
+            if inflation > 1.0:
+                s = s + (inflation - 1.0) * rm
+                s_inv = inverse(s)
         k = pxz.dot(s_inv)
         self.x = corrected(self.x, k, y)
         # P - K S K^T = P - K P_xz^T (K S = P_xz); ukf.cpp's letter: P - K P_zz K^T.

@@ -26,6 +26,7 @@ from graphloc.ekf.filter import (
 )
 from graphloc.ekf.parts import stack
 from graphloc.ekf.sensors import SensorModels
+from graphloc.ekf.ukf import UnscentedFilter
 from graphloc.frames import FrameTree
 from graphloc.measurements import Imu
 
@@ -352,3 +353,30 @@ def test_ekf_with_stacked_imu_equals_the_general_path(monkeypatch):
     np.testing.assert_array_equal(fast.filter.x, ref.filter.x)
     np.testing.assert_array_equal(fast.filter.P, ref.filter.P)
     assert fast.summary() == ref.summary()
+
+
+@pytest.mark.parametrize("unscented", [False, True])
+@pytest.mark.parametrize("kernel", ["huber", "cauchy"])
+def test_a_robust_kernel_inflates_r_by_its_weight_by_hand(kernel, unscented):
+    # P_x = 3, R = 1: S = 4; z = 10 is at Mahalanobis distance d = 10 / 2 = 5. Huber (k =
+    # 1.345): w = k / d, R / w = 5 / 1.345 = 3.7175; Cauchy (k = 2.3849): w = 1 / (1 +
+    # (d / k)^2), R / w = 1 + 4.3955 = 5.3955. Then the Kalman update with that R.
+    width = {"huber": 1.345, "cauchy": 2.3849}[kernel]
+    inflated = {"huber": 5.0 / 1.345, "cauchy": 1.0 + (5.0 / 2.3849) ** 2}[kernel]
+    p = np.eye(15)
+    p[X, X] = 3.0
+    if unscented:  # the textbook UKF: on a selection, the Kalman filter
+        f = UnscentedFilter(TINY_Q, p, None, letter=False)
+        f.initialized, f.time = True, 0.0
+    else:
+        f = _filter(np.zeros(15), p)
+    assert f.correct(np.array([X]), np.array([10.0]), np.array([[1.0]]), math.inf,
+                     robust=(kernel, width))
+    k = 3.0 / (3.0 + inflated)
+    assert f.x[X] == pytest.approx(10.0 * k, rel=1e-12)
+    assert f.P[X, X] == pytest.approx((1 - k) ** 2 * 3.0 + k * k * inflated, rel=1e-12)
+    # Within the Huber width (d = 1 / 2 = 0.5) the update is the plain one
+    plain = _filter(np.zeros(15), p)
+    assert plain.correct(np.array([X]), np.array([1.0]), np.array([[1.0]]), math.inf,
+                         robust=("huber", 1.345))
+    assert plain.x[X] == pytest.approx(0.75, rel=1e-12)
