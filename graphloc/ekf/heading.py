@@ -31,6 +31,7 @@ import numpy as np
 
 from graphloc.alignment import Track, aligned_sources, track_heading, wrap
 from graphloc.config import Config
+from graphloc.ekf.filter import FLOOR
 from graphloc.ekf.state import VX, VYAW, YAW
 from graphloc.measurements import Gnss, Measurement
 
@@ -138,7 +139,8 @@ class HeadingSteps:
                 or seen[0] != m.t:
             return
         ahead = float(f.x[VYAW]) * max(m.t - f.time, 0.0)
-        f.x, f.P = offsets.start(m.sensor, f.x, f.P, seen[1], seen[2], ahead)
+        variance = max(abs(seen[2]), FLOOR)  # robot_localization's floors, as correct()'s
+        f.x, f.P = offsets.start(m.sensor, f.x, f.P, seen[1], variance, ahead)
 
     def _antenna_arm(self, m: Gnss) -> np.ndarray:
         return self.models.mounts.lever_arm(self.config.sensor(m.sensor), m.frame_id)

@@ -102,9 +102,6 @@ class PoseModels:
             ro, po, yo = mount.rpy  # type: ignore[union-attr]  # (an IMU's mount is set)
             a = (wrap(r - ro), wrap(p - po), wrap(y - yo))
             cy, sy = math.cos(yo), math.sin(yo)
-            if s.name in self.yaw_offsets.sources:
-                # (the mount's yaw turn leaves the yaw and its variance as they are)
-                self.source_yaw[s.name] = (t, a[2], float(cov[-1, -1]))
             rot = rpy_rows(cy * a[0] - sy * a[1], sy * a[0] + cy * a[1], a[2])
             pos: tuple[float, ...] = (0.0, 0.0, 0.0)
         else:
@@ -144,6 +141,10 @@ class PoseModels:
             rot = mul_rows(mount.rows, rot)  # type: ignore[union-attr]
         z15 = [0.0] * N
         z15[:6] = (*pos, *rows_rpy(rot))
+        if imu and s.name in self.yaw_offsets.sources:
+            # the yaw it measures (after _relative's turn, if any), for its offset's start
+            # (the mount's yaw turn leaves the yaw and its variance as they are)
+            self.source_yaw[s.name] = (t, z15[5], float(cov[-1, -1]))
         part = self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
                           self._threshold(s, "pose"))
         out.append(_through_offset(part, yaw_offset))
@@ -153,7 +154,7 @@ class PoseModels:
                       out: list[Part]) -> None:
         """A pose or odometry source aligned to ENU (ekf.heading): its position as the change
         since its previous pose (differential), its roll and pitch as they are, its yaw
-        offset by the aligner's estimate (not fused until that is known)."""
+        through its offset state (yaw_offset.py; not fused until that has started)."""
         position_mask = (*mask6[:3], False, False, False)
         if any(position_mask):
             self._pose(s, t, "", position, orientation, cov, position_mask, False, x, out,

@@ -122,7 +122,7 @@ class YawOffsets:
             since = t - o.history[-1][0] if o.history else math.inf
             if not o.started or since <= 0.0 or (since < self.record_period and not last):
                 continue
-            o.history.append((t, math.degrees(x[o.col]),
+            o.history.append((t, math.degrees(wrap(x[o.col])),  # (d is wrapped nowhere else)
                               math.degrees(math.sqrt(max(p[o.col, o.col], 0.0)))))
 
     def summary(self) -> dict[str, Any]:

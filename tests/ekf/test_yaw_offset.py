@@ -11,9 +11,11 @@ import pytest
 from graphloc.config import Config, EkfConfig, Sensor
 from graphloc.ekf import Ekf
 from graphloc.ekf.filter import YAW, Filter, N
+from graphloc.ekf.sensors import SensorModels
 from graphloc.ekf.ukf import UnscentedFilter
 from graphloc.ekf.yaw_offset import OffsetObservation, YawOffsets
-from graphloc.frames import FrameTree
+from graphloc.frames import FrameTree, rpy_to_quat
+from graphloc.measurements import Imu
 
 _IMU_YAW = (False,) * 5 + (True,) + (False,) * 9  # robot_localization's mask: yaw alone
 
@@ -110,3 +112,21 @@ def test_a_constant_offset_error_is_not_averaged_away():
     assert core.P[YAW, YAW] == pytest.approx(100.0 - 100.0**2 / (100.0 + 0.01 + r / n),
                                              rel=1e-6)
     assert core.P[YAW, YAW] > 0.0099  # (white: (0.01 + 1e-4) / 1000 = 1e-5)
+
+
+def test_a_relative_imu_starts_its_offset_from_the_yaw_it_measures():
+    """_relative turns each orientation by the first one's inverse: the yaw its offset
+    starts from is that turned yaw (0.8 - 0.5 = 0.3 rad), as its parts fuse it."""
+    models = SensorModels(_config(relative=True), FrameTree(()))
+    for k, yaw in enumerate((0.5, 0.8)):
+        models.parts(Imu(float(k), "imu", "", rpy_to_quat(0.0, 0.0, yaw), np.eye(3) * 1e-3,
+                         None, None, None, None), np.zeros(N + 1))
+    assert models.source_yaw["imu"][1] == pytest.approx(0.3, abs=1e-12)
+
+
+def test_the_offsets_history_is_wrapped_as_the_graphs():
+    core, offsets = _core(yaw_offset=math.radians(179.0), yaw_offset_sigma=0.1)
+    x = core.x.copy()
+    x[offsets.column("imu")] = math.radians(182.0)  # d is a plain number in the state
+    offsets.record(0.0, x, core.P)
+    assert offsets.summary()["imu"]["yaw_offset_deg"] == pytest.approx(-178.0)
