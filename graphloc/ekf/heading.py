@@ -98,7 +98,9 @@ class HeadingSteps:
         """Heading alignment (module doc), before m's parts are made: a fix feeds the
         track, which sets the yaw the first time."""
         h = self.heading
-        if type(m) is Gnss:
+        if type(m) is Gnss and not (h.heading_known and h.tracks):
+            # (once a track has told the heading, and started what offsets wait for one,
+            # later tracks would feed nothing)
             f = self.filter
             # The gate will reject it: no track through a jump. (Not while the heading is made
             # up: the position then is dead reckoning on a made-up yaw, and the track's own
