@@ -7,7 +7,8 @@ withheld. Speed: the real-time factor (log seconds per estimator second) and the
 keyframe update, beside the time to read the stream (the reference timed in the same run).
 Where isam2's and fixed_lag's time goes (solver update, reading the newest state,
 marginals, the gate's joint marginal, finish(), the rest) is printed after the tables.
-The IMU's estimated heading offset (smoothed, per 50 s) is printed for isam2. A reference
+The IMU's estimated heading offset per 50 s, every estimator's (smoothed where it has it),
+is printed beside the fixes' direction of travel minus the IMU's yaw. A reference
 that needs no estimator is printed first: the gyro and odometry's dead reckoning through
 each gap, pinned to the fixes at both ends (pinned_dead_reckoning).
 
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from evo.core.geometry import umeyama_alignment
 
+from graphloc.alignment import gnss_minus_imu_yaw
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
 from graphloc.frames import Mounts
@@ -218,14 +220,31 @@ def main() -> None:
                   f"{log_seconds:.0f} s of log): " + ", ".join(
                       f"{k} {v:.2f} ({100 * v / split['total']:.0f} %)"
                       for k, v in split.items() if k != "total"))
-    iso = results["gaps"].get("isam2", {}).get("alignment", {}).get("imu0", {})
-    if iso.get("smoothed"):
-        sm = np.array(iso["smoothed"])
-        t0 = gap_ms[0].t
-        rel = sm[:, 0] - t0
-        medians = [np.median(sm[(rel >= a) & (rel < a + 50), 1]) for a in range(0, 400, 50)]
-        print("\nisam2: the IMU's yaw offset to ENU, smoothed, median per 50 s (deg): "
-              + ", ".join(f"{50 * k}-{50 * k + 50}: {v:.1f}" for k, v in enumerate(medians)))
+    # The IMU's yaw offset against what the data say it is (the fixes' direction of travel
+    # minus the IMU's yaw), median per 50 s, every other fix fused (the gaps hide the drift).
+    t0 = every[0].t
+    imu_frame = next(m.frame_id for m in every if isinstance(m, Imu))
+    track = gnss_minus_imu_yaw(every, stream.frames.lookup(
+        config.frames.base_link_frame, imu_frame).rotation, t0)
+    results["yaw_offset_per_50s"] = {"gnss_track_minus_imu": track}
+    print("\nthe IMU's yaw offset to ENU, median per 50 s (deg), every other fix fused:\n"
+          f"{'':22}" + "".join(f"{a:>7.0f}" for a in track) + "  worst |diff|")
+    print(f"{'GNSS track - IMU yaw':22}" + "".join(f"{v:7.1f}" for v in track.values()))
+    for name, row in results["every_other_fix"].items():
+        entry = row.get("alignment", {}).get("imu0", {})
+        smoothed = entry.get("smoothed")
+        if smoothed and smoothed[0][0] - t0 > 50.0:  # (fixed_lag's: its last window only)
+            smoothed = None
+        hist = smoothed or entry.get("history")
+        if not hist:
+            continue
+        h = np.array(hist)
+        rel = h[:, 0] - t0
+        med = {a: float(np.median(h[(rel >= a) & (rel < a + 50), 1])) for a in track}
+        worst = max(abs(med[a] - track[a]) for a in track)
+        results["yaw_offset_per_50s"][name] = med
+        label = f"{name} ({'smoothed' if smoothed else 'online'})"
+        print(f"{label:22}" + "".join(f"{v:7.1f}" for v in med.values()) + f"  {worst:6.1f}")
     out = args.out
     if out is None:
         part = "" if args.estimators == ALL else "." + args.estimators.replace(",", "_")

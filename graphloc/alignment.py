@@ -38,6 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from graphloc.config import Config, Sensor
+from graphloc.frames import quat_to_matrix
+from graphloc.measurements import Gnss, Imu, Measurement
 
 
 def aligned_sources(config: Config) -> list[Sensor]:
@@ -134,3 +136,37 @@ def track_heading(fixes: Sequence[tuple[float, np.ndarray, float]], baseline: fl
     return Track(float(t_new), math.atan2(v[1], v[0]), yaw_sigma,
                  np.array([v[0], v[1], 0.0]), np.array([*coef[0], fixes[-1][1][2]]),
                  int(keep.sum()), int((~keep).sum()))
+
+
+
+def gnss_minus_imu_yaw(ms: Sequence[Measurement], base_from_imu: np.ndarray, t0: float,
+                       span: float = 2.0, moved: float = 1.0, stretch: float = 50.0
+                       ) -> dict[float, float]:
+    """What an IMU's estimated yaw offset should follow, from the data alone: per
+    ``stretch`` s (keys: its start, s after ``t0``), the median of the fixes' direction of
+    travel over ``span`` s (where the vehicle moves at least ``moved`` m) minus the IMU's
+    yaw of base_link (its orientation through the mount ``base_from_imu``, a rotation
+    matrix) at the middle of that span, in degrees. A reference for a log without ground
+    truth (husky_bag1: benchmarks/bench_husky_gnss.py, tests/graph/test_graph_husky.py)."""
+    imus = [(m.t, m.orientation) for m in ms if isinstance(m, Imu) and m.orientation is not None]
+    yaw_t = np.array([t for t, _ in imus])
+    yaw = np.unwrap([math.atan2(r[1, 0], r[0, 0]) for r in (
+        quat_to_matrix(q) @ base_from_imu.T for _, q in imus)])
+    fixes = [m for m in ms if isinstance(m, Gnss)]
+    fix_t = np.array([m.t for m in fixes])
+    fix_xy = np.array([m.local_position()[:2] for m in fixes])
+    rows = []
+    for k in range(len(fix_t)):
+        j = int(np.searchsorted(fix_t, fix_t[k] + span))
+        if j < len(fix_t) and np.linalg.norm(fix_xy[j] - fix_xy[k]) > moved:
+            d = fix_xy[j] - fix_xy[k]
+            tm = 0.5 * (fix_t[k] + fix_t[j])
+            diff = math.atan2(d[1], d[0]) - float(np.interp(tm, yaw_t, yaw))
+            rows.append((tm - t0, math.degrees(wrap(diff))))
+    out: dict[float, float] = {}
+    r = np.array(rows).reshape(-1, 2)
+    for a in np.arange(0.0, r[-1, 0] if len(r) else 0.0, stretch):
+        inside = (r[:, 0] >= a) & (r[:, 0] < a + stretch)
+        if inside.any():
+            out[float(a)] = float(np.median(r[inside, 1]))
+    return out

@@ -15,6 +15,7 @@ import pytest
 import yaml
 from graph_helpers import RL, rmse_against, run, with_graph
 
+from graphloc.alignment import gnss_minus_imu_yaw
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
 from graphloc.frames import quat_to_rpy
@@ -74,29 +75,10 @@ def test_final_position_matches_robot_localization(runs, backend):
 GAPS = ((60.0, 90.0), (200.0, 230.0), (300.0, 330.0))  # s after the first message
 
 
-def _gnss_minus_imu_yaw(stream, ms, t0):
-    """Independent of the smoother: per 50 s stretch, the median of the fixes' direction of
-    travel (over 2 s, where the robot moves >= 1 m) minus the IMU's yaw of base_link (through
-    the mount), in degrees."""
-    from graphloc.frames import quat_to_matrix
-    from graphloc.measurements import Gnss, Imu
-
-    r_bi = stream.frames.lookup("base_link", "imu_link").rotation
-    imu_t = np.array([m.t for m in ms if isinstance(m, Imu)])
-    yaw = np.unwrap([np.arctan2(*(lambda r: (r[1, 0], r[0, 0]))(
-        quat_to_matrix(m.orientation) @ r_bi.T)) for m in ms if isinstance(m, Imu)])
-    fixes = np.array([(m.t, *m.position[:2]) for m in ms if isinstance(m, Gnss)])
-    rows = []
-    for k in range(len(fixes)):
-        j = np.searchsorted(fixes[:, 0], fixes[k, 0] + 2.0)
-        if j < len(fixes) and np.linalg.norm(fixes[j, 1:] - fixes[k, 1:]) > 1.0:
-            d = fixes[j, 1:] - fixes[k, 1:]
-            tm = 0.5 * (fixes[k, 0] + fixes[j, 0])
-            diff = np.arctan2(d[1], d[0]) - np.interp(tm, imu_t, yaw)
-            rows.append((tm - t0, np.degrees((diff + np.pi) % (2 * np.pi) - np.pi)))
-    rows = np.array(rows)
-    return {a: float(np.median(rows[(rows[:, 0] >= a) & (rows[:, 0] < a + 50), 1]))
-            for a in range(0, 350, 50)}
+def _per_stretch(history: np.ndarray, t0: float, stretches: dict) -> dict:
+    """An offset history (t, deg, ...) as its median per stretch of ``stretches``."""
+    rel = history[:, 0] - t0
+    return {a: float(np.median(history[(rel >= a) & (rel < a + 50), 1])) for a in stretches}
 
 
 def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
@@ -125,14 +107,16 @@ def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
     summary = r.smoother.summary()
     offset = summary["alignment"]["imu0"]
     smoothed = np.array(offset["smoothed"])
-    track = _gnss_minus_imu_yaw(stream, ms, t0)
-    est = {a: float(np.median(smoothed[(smoothed[:, 0] - t0 >= a)
-                                       & (smoothed[:, 0] - t0 < a + 50), 1])) for a in track}
+    track = gnss_minus_imu_yaw(ms, stream.frames.lookup("base_link", "imu_link").rotation, t0)
+    est = _per_stretch(smoothed, t0, track)
+    ekf_offset = _per_stretch(np.array(ekf.smoother.summary()["alignment"]["imu0"]["history"]),
+                              t0, track)
     print(f"\nhusky + /fix, GNSS withheld {GAPS}: against {m} withheld fixes isam2 online "
           f"{gap_online:.2f} m, smoothed {gap:.2f} m, ekf {ekf_gap:.2f} m; against {n} fused "
           f"isam2 online {fused_online:.2f} m, smoothed {fused:.2f} m, ekf {ekf_fused:.2f} m")
-    print("IMU yaw offset per 50 s (smoothed | GNSS track - IMU yaw), deg: " + ", ".join(
-        f"{a}: {est[a]:.1f} | {track[a]:.1f}" for a in track))
+    print("IMU yaw offset per 50 s (isam2 smoothed | ekf online | GNSS track - IMU yaw), "
+          "deg: " + ", ".join(f"{a:.0f}: {est[a]:.1f} | {ekf_offset[a]:.1f} | {track[a]:.1f}"
+                              for a in track))
     assert n > 700 and m > 200
     # The smoother at least as good as the EKF online and better smoothed across the gaps;
     # <= 1 m from the fixes it fused. Before odometry's random walk (its messages' 0.03 m/s
@@ -150,3 +134,4 @@ def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
     assert np.median([est[a] for a in (0, 50, 100, 150)]) > 115.0
     assert np.median([est[a] for a in (200, 250, 300)]) < 105.0
     assert np.median([abs(est[a] - track[a]) for a in track]) < 5.0
+    assert np.median([abs(ekf_offset[a] - track[a]) for a in track]) < 5.0  # (its state)
