@@ -62,7 +62,7 @@ from graphloc.frames import apply_rows, rpy_rotate_many, rpy_rows_and_derivative
 __all__ = [  # (the state layout and the fast paths, as the tests and the UKF read them here)
     "ANGLES", "AX", "AY", "AZ", "FLOOR", "PITCH", "ROLL", "VPITCH", "VROLL", "VX", "VY", "VYAW",
     "VZ", "YAW", "N", "X", "Y", "Z", "Filter", "corrected", "floored", "gated", "inverse",
-    "robust_inflation", "rotated", "transition", "transition_points", "wrap",
+    "reweighted", "robust_inflation", "rotated", "transition", "transition_points", "wrap",
 ]
 _PI = math.pi
 FLOOR = 1e-9  # robot_localization's floor for measurement variances
@@ -137,6 +137,17 @@ def robust_inflation(kernel: str, width: float, y: np.ndarray, s_inv: np.ndarray
     if kernel == "cauchy":
         return 1.0 + (d / width) ** 2
     return 1.0
+
+
+def reweighted(robust: tuple[str, float], y: np.ndarray, s: np.ndarray, s_inv: np.ndarray,
+               rm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S, S^-1, R) with R inflated by robust_inflation() for ``robust`` = (kernel, width):
+    the correction's, both filters' (as they are within the kernel's width)."""
+    inflation = robust_inflation(*robust, y, s_inv)
+    if inflation <= 1.0:
+        return s, s_inv, rm
+    s = s + (inflation - 1.0) * rm
+    return s, inverse(s), inflation * rm
 
 
 def corrected(x: np.ndarray, gain: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -326,11 +337,7 @@ class Filter:
         if not gated(y, s_inv, threshold, self, nis):
             return False
         if robust is not None:
-            inflation = robust_inflation(*robust, y, s_inv)
-            if inflation > 1.0:
-                s = s + (inflation - 1.0) * rm
-                rm = inflation * rm
-                s_inv = inverse(s)
+            s, s_inv, rm = reweighted(robust, y, s, s_inv, rm)
         k = pht.dot(s_inv)
         self.x = corrected(self.x, k, y)
         # Joseph form (I - KH) P (I - KH)^T + K R K^T multiplied out (exact for any gain K,

@@ -44,9 +44,11 @@ fuses the other parts of the first message with all-zero points (a no-op update)
 graphloc's heading alignment (heading.py, not ukf_node's) makes the yaw up until GNSS aligns
 it; meanwhile the node predicts linearized, as the EKF (Ukf._predict in node.py says why).
 
-GNSS bias states (gnss_bias.py), where a receiver has them, widen the state beyond 15 (n,
-and 2n + 1 points): the model scales them by phi, and a biased fix's rows are transformed
-as the antenna's are, p + R(rpy) arm + b.
+Augmented states (filter.py) widen the state beyond 15 (n, and 2n + 1 points): GNSS bias
+states (gnss_bias.py), which the model scales by phi, a biased fix's rows transformed as
+the antenna's are, p + R(rpy) arm + b; and yaw offsets (yaw_offset.py), a random walk, a
+yaw through one being yaw - d, linear, appended to the moments (_through_offset). A
+sensor's robust kernel inflates R as in the EKF (filter.reweighted).
 """
 
 from __future__ import annotations
@@ -66,7 +68,7 @@ from graphloc.ekf.filter import (
     floored,
     gated,
     inverse,
-    robust_inflation,
+    reweighted,
     rotated,
     transition_points,
     wrap,
@@ -310,10 +312,7 @@ class UnscentedFilter(Filter):
         if not gated(y, s_inv, threshold, self, nis):
             return False
         if robust is not None:
-            inflation = robust_inflation(*robust, y, s_inv)
-            if inflation > 1.0:
-                s = s + (inflation - 1.0) * rm
-                s_inv = inverse(s)
+            s, s_inv, _ = reweighted(robust, y, s, s_inv, rm)
         k = pxz.dot(s_inv)
         self.x = corrected(self.x, k, y)
         # P - K S K^T = P - K P_xz^T (K S = P_xz); ukf.cpp's letter: P - K P_zz K^T.

@@ -50,7 +50,7 @@ class OffsetObservation:
 class Offset:
     col: int
     random_walk: float  # rad/sqrt(s)
-    started: bool = False
+    started: bool = False  # (YawOffsets._started: its walk's noise runs from then)
     fused: int = 0  # yaws fused through it (the summary's observations)
     # (t, offset deg, sigma deg) at most every record_period, for the summary
     history: list[tuple[float, float, float]] = field(default_factory=list)
@@ -73,14 +73,15 @@ class YawOffsets:
         self.first_col = first_col
         self.extra = col - first_col
         self.record_period = config.graph.alignment_record_period
-        self._rw2 = np.array([o.random_walk**2 for o in self.sources.values()])
+        # per offset, its random walk's variance rate once started (0 before): noise()
+        self._walk = np.zeros(self.extra)
 
     def with_priors(self, x: np.ndarray, p: np.ndarray) -> None:
         """In place, at construction: the offsets with a prior start there."""
         for name, (mean, var) in self.priors.items():
             o = self.sources[name]
             x[o.col], p[o.col, o.col] = mean, var
-            o.started = True
+            self._started(o)
 
     def column(self, name: str) -> int | None:
         """The source's offset column once started (its yaw may then be fused), else None."""
@@ -89,11 +90,7 @@ class YawOffsets:
 
     def noise(self, dt: float) -> np.ndarray:
         """The random walks' variance over dt, per offset (0 for one not started)."""
-        q = self._rw2 * max(dt, 0.0)
-        for k, o in enumerate(self.sources.values()):
-            if not o.started:
-                q[k] = 0.0
-        return q
+        return self._walk * max(dt, 0.0)
 
     def start(self, name: str, x: np.ndarray, p: np.ndarray, source_yaw: float,
               variance: float, yaw_ahead: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -107,8 +104,12 @@ class YawOffsets:
         p[c, :] = p[YAW, :]
         p[:, c] = p[:, YAW]
         p[c, c] = p[YAW, YAW] + variance
-        o.started = True
+        self._started(o)
         return x, p
+
+    def _started(self, o: Offset) -> None:
+        o.started = True
+        self._walk[o.col - self.first_col] = o.random_walk**2
 
     def fused(self, obs: OffsetObservation, t: float, x: np.ndarray, p: np.ndarray) -> None:
         """A yaw was fused through its offset: counted, and the offsets recorded."""
