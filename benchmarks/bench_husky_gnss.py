@@ -3,8 +3,10 @@
 Accuracy: horizontal RMSE (and p95) of the online and smoothed estimates, interpolated at
 the fixes' stamps, against the fixes the estimator did not see and against those it fused,
 in two experiments: GNSS withheld over 60-90, 200-230 and 300-330 s, and every other fix
-withheld. Speed: the real-time factor (log seconds per estimator second) and the p99
-keyframe update, beside the time to read the stream (the reference timed in the same run).
+withheld. The gate: every fix offered, the share each estimator's
+``pose_rejection_threshold`` rejects at three thresholds. Speed: the real-time factor (log
+seconds per estimator second) and the p99 keyframe update, beside the time to read the
+stream (the reference timed in the same run).
 Where isam2's and fixed_lag's time goes (solver update, reading the newest state,
 marginals, the gate's joint marginal, finish(), the rest) is printed after the tables.
 The IMU's estimated heading offset per 50 s, every estimator's (smoothed where it has it),
@@ -42,6 +44,9 @@ ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT.parent / "shared" / "data" / "robot_localization" / "husky_bag1.bag"
 GAPS = ((60.0, 90.0), (200.0, 230.0), (300.0, 330.0))
 ALL = "ekf,isam2,fixed_lag,batch"
+# The GNSS gate's Mahalanobis distances: chi-square with 3 degrees of freedom at 95 % and
+# 99 % (sqrt of 7.815 and 11.345), and the README's example.
+GATES = {"chi2 95 %": 2.7955, "chi2 99 %": 3.3682, "5.0": 5.0}
 
 
 def rmse(t: np.ndarray, xy: np.ndarray, fixes: list[Gnss]) -> tuple[float, float]:
@@ -162,6 +167,39 @@ def pinned_dead_reckoning(config, ms, frames, withheld, fixes, margin: float = 8
     return out
 
 
+def gate_experiment(config, frames, ms, fixes, names) -> dict:
+    """Every fix offered, the IMU's yaw fused (robot_localization's file), the GNSS gated
+    by ``pose_rejection_threshold`` at the chi-square points of 3 degrees of freedom where a
+    consistent estimator rejects 5 % and 1 % of the fixes, and at the README's 5.0: the
+    share each estimator rejects, and its online RMSE against every fix."""
+    out: dict = {}
+    print("\nhusky_bag1 + /fix, every fix offered to the gate (pose_rejection_threshold): "
+          "fixes rejected, online RMSE against all fixes")
+    print(f"{'estimator':10}" + "".join(f"{f'gate {k}':>24}" for k in GATES))
+    for name in names:
+        row = {}
+        for label, threshold in GATES.items():
+            gated = config.model_copy(update={"sensors": tuple(
+                s.model_copy(update={"pose_rejection_threshold": threshold})
+                if s.kind == "gnss" else s for s in config.sensors)})
+            est = make_estimator(name, gated, frames)
+            online = [s for s in map(est.process, ms) if s is not None]
+            est.finish()
+            fix = est.summary()["sensors"]["gps"]
+            on = np.array([(s.t, *s.position[:2]) for s in online])
+            row[label] = {"threshold": threshold, "offered": fix["messages"],
+                          "rejected": fix["rejected_by_gate"],
+                          "rejected_share": fix["rejected_by_gate"] / fix["messages"],
+                          "let_in_after_gate_rejected_all":
+                              fix["let_in_after_gate_rejected_all"],
+                          "online_all_fixes": rmse(on[:, 0], on[:, 1:], fixes)}
+        out[name] = row
+        print(f"{name:10}" + "".join(
+            f"{r['rejected']:>7d} ({100 * r['rejected_share']:4.1f} %) "
+            f"{r['online_all_fixes'][0]:5.2f} m" for r in row.values()), flush=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--estimators", default=ALL)
@@ -211,6 +249,8 @@ def main() -> None:
                   f"{f('smoothed_withheld'):>18} {f('smoothed_fused'):>15} "
                   f"{row['real_time_factor']:12.1f} {row['wall_s'] / read_s:7.1f} "
                   f"{float('nan') if p99 is None else p99:7.1f}", flush=True)
+    results["gate"] = gate_experiment(config, stream.frames, every, fixes,
+                                      args.estimators.split(","))
     log_seconds = gap_ms[-1].t - gap_ms[0].t
     for name in ("isam2", "fixed_lag"):
         if name in args.estimators.split(","):

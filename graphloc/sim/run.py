@@ -344,9 +344,12 @@ def config_dict(sc: Scenario) -> dict[str, Any]:
         })
     if sc.gnss is not None:
         # The covariance comes with each NavSatFix.
-        sensors.append({"name": sc.gnss.name, "kind": "gnss", "topic": sc.gnss.topic,
-                        "fuse": _fuse("x", "y", "z"), "min_fix_status": 0,
-                        "robust_kernel": sc.gnss.robust_kernel})
+        gnss = {"name": sc.gnss.name, "kind": "gnss", "topic": sc.gnss.topic,
+                "fuse": _fuse("x", "y", "z"), "min_fix_status": 0,
+                "robust_kernel": sc.gnss.robust_kernel}
+        if sc.gnss.pose_rejection_threshold is not None:
+            gnss["pose_rejection_threshold"] = sc.gnss.pose_rejection_threshold
+        sensors.append(gnss)
     return {
         "sensors": sensors,
         "frames": {"base_link_frame": sc.base_link_frame},

@@ -80,7 +80,11 @@ class GnssSpec(SensorSpec):
     multipath: Multipath | None = None
     # In dropout windows the receiver publishes nothing, or NO_FIX messages without position.
     dropout_reports: Literal["nothing", "no_fix"] = "nothing"
-    robust_kernel: Literal["none", "huber", "cauchy"] = "none"  # asked of the estimators
+    # Asked of the estimators, as a user facing this receiver would configure them: the
+    # graph's robust kernel on its fix factors (and the filters' reweighting), and
+    # robot_localization's Mahalanobis gate on each fix (None: no gate, its default).
+    robust_kernel: Literal["none", "huber", "cauchy"] = "none"
+    pose_rejection_threshold: float | None = Field(None, gt=0)
 
     @property
     def variance(self) -> np.ndarray:

@@ -1,6 +1,7 @@
 """THE husky tests: robot_localization's own EKF and UKF bag tests, with their parameter
 files and bag."""
 
+import math
 from functools import cache
 from pathlib import Path
 
@@ -63,3 +64,35 @@ def test_husky_bag_ukf_ends_where_robot_localizations_ukf_ends():
     print(f"husky ukf final position {np.linalg.norm(final - rl_ekf):.4f} m from "
           f"robot_localization's EKF answer, {np.linalg.norm(final - ours):.4f} m from "
           "graphloc's EKF")
+
+
+# The 99 % point of the chi-square distribution with 3 degrees of freedom, as a Mahalanobis
+# distance: a filter whose covariance matches its errors rejects 1 % of the fixes there.
+GATE_99 = math.sqrt(11.3449)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("filter_type", ["ekf", "ukf"])
+def test_with_gnss_and_the_imu_yaw_the_gate_passes_the_fixes(filter_type):
+    """config/husky.yaml (robot_localization's file, the IMU's yaw fused, plus /fix) with
+    the fixes gated at the 99 % chi-square point: the IMU's yaw reference is ~110 deg from
+    ENU, and before its offset was estimated the gate rejected every fix. Now the filter
+    rejects under 5 % of them (issue 15), a few times what a consistent filter would. The
+    EKF's 38: 27 in 55-65 s, where the fixes step 2-3 m back along the track while the
+    wheels keep their 0.95 m/s, the rest in the log's last 10 s."""
+    config = load_config(Path(__file__).resolve().parents[2] / "config" / "husky.yaml")
+    config = config.model_copy(update={"sensors": tuple(
+        s.model_copy(update={"pose_rejection_threshold": GATE_99}) if s.kind == "gnss" else s
+        for s in config.sensors)})
+    stream = open_stream(DATA / "husky_bag1.bag", config)
+    est = {"ekf": Ekf, "ukf": Ukf}[filter_type](config, stream.frames)
+    for m in stream:
+        est.process(m)
+    fix = est.summary()["sensors"]["gps"]
+    rejected = fix["rejected_by_gate"] / fix["messages"]
+    print(f"\nhusky + /fix, {filter_type}, gate {GATE_99:.3f}: {fix['rejected_by_gate']} of "
+          f"{fix['messages']} fixes rejected ({100 * rejected:.1f} %), "
+          f"{fix['fused_by_part'].get('gnss', 0)} fused")
+    assert fix["messages"] == 989
+    assert rejected <= 0.05
+    assert fix["fused_by_part"]["gnss"] + fix["rejected_by_gate"] == fix["messages"]
