@@ -27,6 +27,10 @@ from graphloc.graph.factors import G, L, P, X
 from graphloc.graph.inputs import GnssFix
 from graphloc.graph.records import Keyframe, Kind, NewFactor, Update
 
+# A fixed-lag window carries a receiver's bias on to a keyframe without a fix once the last
+# is this share of the window old (_held_bias lets it go at 0.8).
+CARRY_FRACTION = 0.5
+
 
 class GnssReceivers:
     def __init__(self, config: Config, backend: Callable[[], Backend],
@@ -127,6 +131,19 @@ class GnssReceivers:
         update.new_values.insert(key, point3=-value)
         update.new_timestamps[key] = kf.t
         return key
+
+    def carry(self, kf: Keyframe, update: Update) -> None:
+        """In a fixed-lag window, each receiver's bias chain goes on at keyframe ``kf`` when
+        no fix has extended it for half the window (an outage, or a gate rejecting a
+        multipath jump): a bias made there, a Gauss-Markov step from the last. Left to
+        break, the chain would start again from the stationary prior, independent of the
+        position that the earlier fixes, biased alike, put where it is: every break would
+        count the bias as news (multipath, seed 2: NEES 7.4 against isam2's 2.3)."""
+        if not self._backend().marginalizes:
+            return
+        for j, last in self.last_bias.items():
+            if j in self.bias_cov and kf.t - last.t >= CARRY_FRACTION * self.cfg.lag:
+                self._bias_key(j, kf, update)
 
     def _held_bias(self, j: int, t: float) -> Keyframe | None:
         """The keyframe with receiver j's last bias, if the solver still holds it at ``t``:

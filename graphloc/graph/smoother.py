@@ -446,6 +446,7 @@ class GraphSmoother:
         kf.insert_into(update.new_values, update.new_timestamps, self.solver.with_imu)
         self.motion.add_factors(prev, kf, update)
         self.alignments.extend(prev, kf, update)
+        self.gnss.carry(kf, update)
         self.alignments.add_orientations(kf, update, self.motion.orientations,
                                          self.sensor_counts)
         if self.config.two_d_mode:

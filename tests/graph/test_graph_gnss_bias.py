@@ -1,4 +1,5 @@
-"""The GNSS bias: its two linear factors against closed forms, and the error model's split.
+"""The GNSS bias: its two linear factors against closed forms, the error model's split, and
+the fixed-lag window's bias chain against the full smoother's.
 
 A Gauss-Markov chain b_k = phi b_(k-1) + w observed through fixes z_k = p + b_k + v_k of one
 fixed point p: with a prior on p alone, the smoother's estimate of p and its variance are
@@ -13,9 +14,13 @@ import gtsam
 import numpy as np
 import pytest
 
+from graphloc.config import load_config
+from graphloc.estimator import make_estimator
 from graphloc.gnss_error import CLASSES, error_model
 from graphloc.graph import factors as F
 from graphloc.graph.factors import G, L, P, X
+from graphloc.sim import simulate
+from graphloc.sources import open_stream
 
 
 def test_antenna_and_fix_factors_are_the_model():
@@ -91,3 +96,31 @@ def test_error_model_split_and_classes():
     assert error_model("white", status=0) is None
     custom = error_model("code", 0, bias_fraction=0.5, time_constant=10.0)
     assert (custom.bias_fraction, custom.time_constant) == (0.5, 10.0)
+
+
+def test_fixed_lag_carries_the_bias_through_an_outage_longer_than_its_window(tmp_path):
+    """A fixed-lag window's newest state has the marginal of the full smoother on the same
+    factors: marginalizing is exact for the linear Gauss-Markov chain. Through two 10 s
+    GNSS outages, twice the 5 s window, the receiver's bias chain must therefore go on (a
+    bias at keyframes without fixes) rather than start again from its stationary prior,
+    which takes the next fixes' bias as independent of the position the earlier ones set:
+    that made the fixed-lag position sigma 15 % smaller than isam2's after each outage."""
+    sim = simulate("04_gnss_odometry_long", tmp_path / "s", seed=1, duration=60.0)
+    config = load_config(sim.config)
+    assert config.graph.lag == 5.0
+    stream = open_stream(sim.log, config, drops=["gnss:15-25", "gnss:35-45"])
+    measurements = list(stream)
+    t0 = measurements[0].t
+    sigma = {}
+    for name in ("isam2", "fixed_lag"):
+        est = make_estimator(name, config, stream.frames)
+        states = [s for m in measurements if (s := est.process(m)) is not None]
+        sigma[name] = {round(s.t - t0, 2): math.sqrt(s.pose_covariance[0, 0]
+                                                    + s.pose_covariance[1, 1]) for s in states}
+        assert est.summary()["recoveries"] == 0
+    after = [t for t in sigma["isam2"] if t >= 25.0 and t in sigma["fixed_lag"]]
+    ratio = np.array([sigma["fixed_lag"][t] / sigma["isam2"][t] for t in after])
+    print(f"\nfixed_lag / isam2 horizontal position sigma after the first outage: "
+          f"{ratio.min():.4f}-{ratio.max():.4f} over {len(after)} stamps")
+    assert len(after) > 300
+    assert np.all(np.abs(ratio - 1.0) < 0.02)
