@@ -29,12 +29,10 @@ def _simulated(tmp_path, offset_deg: float):
             for imu in sc.imus]
     sc = sc.model_copy(update={"imus": imus})
     sim = simulate(sc, tmp_path / f"offset{offset_deg:g}", seed=4, duration=DURATION)
+    # The simulated AHRS's reference does not wander: the configuration the simulator writes
+    # says so (a nearly constant offset, as a user with such a sensor sets it).
     config = load_config(sim.config)
-    # The simulated AHRS's reference does not wander (the default random walk is for a
-    # magnetometer's): a nearly constant offset, as a user with such a sensor sets it.
-    config = config.model_copy(update={"sensors": tuple(
-        s.model_copy(update={"yaw_offset_random_walk": 1e-3}) if s.kind == "imu" else s
-        for s in config.sensors)})
+    assert all(s.yaw_offset_random_walk == 1e-3 for s in config.sensors if s.kind == "imu")
     stream = open_stream(sim.log, config)
     return sim, config, stream, list(stream)
 

@@ -310,6 +310,12 @@ def _fuse(*names: str) -> list[str]:
     return [f for f in STATE_FIELDS if f in names]
 
 
+# rad/sqrt(s): the random walk a configuration gives the simulated AHRS's heading offset, a
+# twentieth of the magnetometer default (config.models.Sensor.yaw_offset_random_walk): over
+# a minute 0.4 deg, room for what a real AHRS's reference does without steel nearby.
+AHRS_YAW_OFFSET_RANDOM_WALK = 1e-3
+
+
 def config_dict(sc: Scenario) -> dict[str, Any]:
     """A graphloc configuration (graphloc.config.Config) for the simulated log."""
     sensors: list[dict[str, Any]] = []
@@ -332,7 +338,7 @@ def config_dict(sc: Scenario) -> dict[str, Any]:
         fused = ["vroll", "vpitch", "vyaw", "ax", "ay", "az"]
         if imu.orientation:
             fused += ["roll", "pitch", "yaw"]
-        sensors.append({
+        entry = {
             "name": imu.name, "kind": "imu", "topic": imu.topic, "fuse": _fuse(*fused),
             "remove_gravitational_acceleration": True, "gravity": imu.gravity,
             "imu_noise": {
@@ -341,7 +347,13 @@ def config_dict(sc: Scenario) -> dict[str, Any]:
                 "accel_bias_random_walk": imu.accel_bias_random_walk,
                 "gyro_bias_random_walk": imu.gyro_bias_random_walk,
             },
-        })
+        }
+        if imu.orientation:
+            # What its datasheet tells the user: the simulated AHRS's heading reference
+            # holds (orientation_yaw_offset_deg is constant); the default random walk of
+            # the offset is a magnetometer's, which wanders by tens of degrees.
+            entry["yaw_offset_random_walk"] = AHRS_YAW_OFFSET_RANDOM_WALK
+        sensors.append(entry)
     if sc.gnss is not None:
         # The covariance comes with each NavSatFix.
         gnss = {"name": sc.gnss.name, "kind": "gnss", "topic": sc.gnss.topic,
