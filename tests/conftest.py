@@ -151,3 +151,9 @@ class FaultKind(Enum):
 def faulty_at_fixes():
     """``faulty_at_fixes(smoother, {15, 28})``: the smoother, faulted at those fixes."""
     return FaultyAtFixes
+
+
+@pytest.fixture(scope="session")
+def solver_fault():
+    """``inject = solver_fault(smoother)``: each ``inject()`` faults the next update."""
+    return fault_hook

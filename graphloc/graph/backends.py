@@ -97,6 +97,11 @@ class Backend:
     def point(self, key: int) -> np.ndarray:
         return np.asarray(self.solver.calculateEstimatePoint3(key))
 
+    def holds(self, key: int) -> bool:
+        """Whether the solver holds ``key`` now (a fixed-lag window, or a solver rebuilt
+        from the smoother's window, holds only so much of the past)."""
+        return bool(self.solver.valueExists(key))
+
     def covariance(self, key: int) -> np.ndarray | None:
         return None
 
@@ -310,6 +315,9 @@ class BatchFixedLag(_FixedLag):
         super().update(graph, values, stamps)
         self._marginals = None
 
+    def holds(self, key):
+        return bool(self.solver.getLinearizationPoint().exists(key))
+
     def covariance(self, key):
         # gtsam.Marginals factors the window by Cholesky, which fails where QR does not:
         # the marginal from the window's dense Jacobian instead (a few hundred columns).
@@ -375,6 +383,9 @@ class Batch(Backend):
 
     def pose(self, key):
         return self.online.pose(key) if self.result is None else self.result.atPose3(key)
+
+    def holds(self, key):
+        return self.online.holds(key)
 
     def covariance(self, key):
         """The online iSAM2's marginal (for the gate: batch keeps no running covariance)."""

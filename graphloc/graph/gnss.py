@@ -1,7 +1,8 @@
 """GNSS receivers in the graph: the gate, a fix's factor, and each receiver's states.
 
 Time-correlated GNSS error (graphloc.gnss_error): receiver j's bias G(j, i) lives at the
-keyframes with its fixes, chained by Gauss-Markov steps. Its model is resolved at the
+keyframes with its fixes (and, in a fixed-lag window, at a keyframe between them when none
+came for half the window: carry), chained by Gauss-Markov steps. Its model is resolved at the
 receiver's first fix (the class "auto" reads the fix status). A biased fix measures the
 antenna P(j, i), tied to X(i) by the receiver's lever arm L(j, i) (one per fix, each held
 to the configured arm: factors.L).
@@ -27,8 +28,11 @@ from graphloc.graph.factors import G, L, P, X
 from graphloc.graph.inputs import GnssFix
 from graphloc.graph.records import Keyframe, Kind, NewFactor, Update
 
-# A fixed-lag window carries a receiver's bias on to a keyframe without a fix once the last
-# is this share of the window old (_held_bias lets it go at 0.8).
+# A receiver's last bias counts as held by a fixed-lag window until it is this share of the
+# window old (a margin against the window's own horizon); the window carries the bias on to
+# a keyframe without a fix once the last is CARRY_FRACTION old, or would be HOLD_FRACTION
+# old at the next keyframe.
+HOLD_FRACTION = 0.8
 CARRY_FRACTION = 0.5
 
 
@@ -141,17 +145,22 @@ class GnssReceivers:
         count the bias as news (multipath, seed 2: NEES 7.4 against isam2's 2.3)."""
         if not self._backend().marginalizes:
             return
+        lag, period = self.cfg.lag, self.cfg.keyframe_period
         for j, last in self.last_bias.items():
-            if j in self.bias_cov and kf.t - last.t >= CARRY_FRACTION * self.cfg.lag:
+            age = kf.t - last.t
+            if j in self.bias_cov and (age >= CARRY_FRACTION * lag
+                                       or age + period >= HOLD_FRACTION * lag):
                 self._bias_key(j, kf, update)
 
     def _held_bias(self, j: int, t: float) -> Keyframe | None:
         """The keyframe with receiver j's last bias, if the solver still holds it at ``t``:
-        a fixed-lag window loses it after ``lag`` s (a margin against its own horizon)."""
+        a fixed-lag window loses it after ``lag`` s (a margin against its own horizon), and
+        a solver rebuilt from the smoother's window (recovery) holds none before it."""
         last = self.last_bias.get(j)
-        if last is None or (self._backend().marginalizes and t - last.t >= 0.8 * self.cfg.lag):
+        backend = self._backend()
+        if last is None or (backend.marginalizes and t - last.t >= HOLD_FRACTION * self.cfg.lag):
             return None
-        return last
+        return last if backend.holds(G(j, last.index)) else None
 
     # ------------------------------------------------------------------ the gate
 

@@ -92,7 +92,7 @@ class Keyframe:
             values.insert(A(j, self.index), pose3=a)
             stamps[A(j, self.index)] = self.t
         for j, b in self.gnss_bias.items():
-            values.insert(G(j, self.index), point3=b)
+            values.insert(G(j, self.index), point3=-b)  # the solver holds G = -b
             stamps[G(j, self.index)] = self.t
 
 

@@ -16,6 +16,7 @@ import pytest
 
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
+from graphloc.evaluation import reference_from_topic
 from graphloc.gnss_error import CLASSES, error_model
 from graphloc.graph import factors as F
 from graphloc.graph.factors import G, L, P, X
@@ -98,7 +99,9 @@ def test_error_model_split_and_classes():
     assert (custom.bias_fraction, custom.time_constant) == (0.5, 10.0)
 
 
-def test_fixed_lag_carries_the_bias_through_an_outage_longer_than_its_window(tmp_path):
+@pytest.mark.parametrize("backend", ["fixed_lag", "batch_fixed_lag"])
+def test_fixed_lag_carries_the_bias_through_an_outage_longer_than_its_window(tmp_path,
+                                                                            backend):
     """A fixed-lag window's newest state has the marginal of the full smoother on the same
     factors: marginalizing is exact for the linear Gauss-Markov chain. Through two 10 s
     GNSS outages, twice the 5 s window, the receiver's bias chain must therefore go on (a
@@ -112,15 +115,49 @@ def test_fixed_lag_carries_the_bias_through_an_outage_longer_than_its_window(tmp
     measurements = list(stream)
     t0 = measurements[0].t
     sigma = {}
-    for name in ("isam2", "fixed_lag"):
+    for name in ("isam2", backend):
         est = make_estimator(name, config, stream.frames)
         states = [s for m in measurements if (s := est.process(m)) is not None]
         sigma[name] = {round(s.t - t0, 2): math.sqrt(s.pose_covariance[0, 0]
                                                     + s.pose_covariance[1, 1]) for s in states}
         assert est.summary()["recoveries"] == 0
-    after = [t for t in sigma["isam2"] if t >= 25.0 and t in sigma["fixed_lag"]]
-    ratio = np.array([sigma["fixed_lag"][t] / sigma["isam2"][t] for t in after])
-    print(f"\nfixed_lag / isam2 horizontal position sigma after the first outage: "
+    after = [t for t in sigma["isam2"] if t >= 25.0 and t in sigma[backend]]
+    ratio = np.array([sigma[backend][t] / sigma["isam2"][t] for t in after])
+    print(f"\n{backend} / isam2 horizontal position sigma after the first outage: "
           f"{ratio.min():.4f}-{ratio.max():.4f} over {len(after)} stamps")
     assert len(after) > 300
-    assert np.all(np.abs(ratio - 1.0) < 0.02)
+    assert np.all(np.abs(ratio - 1.0) < 2e-3)
+
+
+@pytest.mark.parametrize("backend", ["isam2", "fixed_lag", "batch", "batch_fixed_lag"])
+def test_a_solver_rebuilt_in_an_outage_does_not_reach_for_a_bias_it_lost(tmp_path, backend,
+                                                                         solver_fault):
+    """A solver rebuilt (recovery) during a GNSS outage longer than the window holds the
+    window only, not the receiver's last bias from before the outage. The next fix's gate
+    and bias must not reach for it: isam2 raised IndexError from jointMarginalCovariance,
+    uncaught. The bias starts again from its stationary prior, and the run goes on along
+    the truth."""
+    sim = simulate("04_gnss_odometry_long", tmp_path / "s", seed=1, duration=40.0)
+    config = load_config(sim.config)
+    stream = open_stream(sim.log, config, drops=["gnss:15-25"])
+    measurements = list(stream)
+    t0 = measurements[0].t
+    smoother = make_estimator(backend, config, stream.frames)
+    inject, injected, states = solver_fault(smoother), False, []
+    for m in measurements:
+        if not injected and m.t - t0 > 22.0:  # mid-outage, 7 s after the last fix
+            inject()
+            injected = True
+        if (s := smoother.process(m)) is not None and s.t - t0 > 30.0:
+            states.append(s)
+    summary = smoother.summary()
+    assert summary["recoveries"] == 1, summary["recovery_log"]
+    truth = reference_from_topic(sim.log, "/ground_truth")
+    t = np.array([s.t for s in states])
+    est = np.array([s.position[:2] for s in states])
+    ref = np.stack([np.interp(t, truth.t, truth.position[:, k]) for k in range(2)], 1)
+    rmse = float(np.sqrt(np.mean(np.sum((est - ref) ** 2, axis=1))))
+    print(f"\n{backend}: rebuilt at 22 s in a 15-25 s outage; online after 30 s "
+          f"{rmse:.2f} m from the truth over {len(t)} states")
+    # The receiver's stationary horizontal error is sqrt(2 (0.3^2 + 0.5^2)) = 0.82 m.
+    assert len(t) > 400 and rmse < 0.82

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from graphloc.config import Config, load_config
+from graphloc.config import load_config
 from graphloc.errors import ConfigError, LogError
 from graphloc.frames import quat_to_matrix
 from graphloc.measurements import Ackermann, Gnss, Imu, Odometry
 from graphloc.sim import list_scenarios, load_scenario, simulate
-from graphloc.sim.run import config_dict
+from graphloc.sim.run import config_yaml
 from graphloc.sim.scenarios import find_scenario
 from graphloc.sim.sensors import keep_mask
 from graphloc.sources import open_stream
@@ -65,13 +65,14 @@ def test_the_named_scenarios_exist_and_validate():
     assert find_scenario("basic_motion") == find_scenario("01_basic_motion")
 
 
-def test_what_a_scenario_asks_of_the_gnss_reaches_its_configuration():
+def test_what_a_scenario_asks_of_the_gnss_reaches_its_configuration(tmp_path):
     """The multipath scenario's street-canyon user asks for a Huber kernel and
     robot_localization's Mahalanobis gate on the fixes; a scenario that asks for neither
     leaves the sensor's defaults (no kernel, no gate)."""
     def gnss(name):
-        config = Config.model_validate(config_dict(load_scenario(name)))
-        return next(s for s in config.sensors if s.kind == "gnss")
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(config_yaml(load_scenario(name)), encoding="utf-8")
+        return next(s for s in load_config(path).sensors if s.kind == "gnss")
 
     canyon = gnss("multipath")
     assert (canyon.robust_kernel, canyon.pose_rejection_threshold) == ("huber", 5.0)
