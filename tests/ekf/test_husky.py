@@ -71,6 +71,17 @@ def test_husky_bag_ukf_ends_where_robot_localizations_ukf_ends():
 GATE_99 = math.sqrt(11.3449)
 
 
+@cache
+def husky_gnss_gated():
+    """config/husky.yaml with /fix gated at GATE_99, its frames and measurements (read once)."""
+    config = load_config(Path(__file__).resolve().parents[2] / "config" / "husky.yaml")
+    config = config.model_copy(update={"sensors": tuple(
+        s.model_copy(update={"pose_rejection_threshold": GATE_99}) if s.kind == "gnss" else s
+        for s in config.sensors)})
+    stream = open_stream(DATA / "husky_bag1.bag", config)
+    return config, stream.frames, list(stream)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("filter_type", ["ekf", "ukf"])
 def test_with_gnss_and_the_imu_yaw_the_gate_passes_the_fixes(filter_type):
@@ -80,13 +91,9 @@ def test_with_gnss_and_the_imu_yaw_the_gate_passes_the_fixes(filter_type):
     rejects under 5 % of them (issue 15), a few times what a consistent filter would. The
     EKF's 38: 27 in 55-65 s, where the fixes step 2-3 m back along the track while the
     wheels keep their 0.95 m/s, the rest in the log's last 10 s."""
-    config = load_config(Path(__file__).resolve().parents[2] / "config" / "husky.yaml")
-    config = config.model_copy(update={"sensors": tuple(
-        s.model_copy(update={"pose_rejection_threshold": GATE_99}) if s.kind == "gnss" else s
-        for s in config.sensors)})
-    stream = open_stream(DATA / "husky_bag1.bag", config)
-    est = {"ekf": Ekf, "ukf": Ukf}[filter_type](config, stream.frames)
-    for m in stream:
+    config, frames, measurements = husky_gnss_gated()
+    est = {"ekf": Ekf, "ukf": Ukf}[filter_type](config, frames)
+    for m in measurements:
         est.process(m)
     fix = est.summary()["sensors"]["gps"]
     rejected = fix["rejected_by_gate"] / fix["messages"]

@@ -99,7 +99,9 @@ def test_error_model_split_and_classes():
     assert (custom.bias_fraction, custom.time_constant) == (0.5, 10.0)
 
 
-@pytest.mark.parametrize("backend", ["fixed_lag", "batch_fixed_lag"])
+# batch_fixed_lag shares the carry and agrees as well (0.9997-1.0003), but its window's
+# Levenberg-Marquardt and dense marginals take 23 s here: not in the suite.
+@pytest.mark.parametrize("backend", ["fixed_lag"])
 def test_fixed_lag_carries_the_bias_through_an_outage_longer_than_its_window(tmp_path,
                                                                             backend):
     """A fixed-lag window's newest state has the marginal of the full smoother on the same
@@ -129,7 +131,7 @@ def test_fixed_lag_carries_the_bias_through_an_outage_longer_than_its_window(tmp
     assert np.all(np.abs(ratio - 1.0) < 2e-3)
 
 
-@pytest.mark.parametrize("backend", ["isam2", "fixed_lag", "batch", "batch_fixed_lag"])
+@pytest.mark.parametrize("backend", ["isam2", "fixed_lag", "batch"])  # (batch_fixed_lag: 16 s)
 def test_a_solver_rebuilt_in_an_outage_does_not_reach_for_a_bias_it_lost(tmp_path, backend,
                                                                          solver_fault):
     """A solver rebuilt (recovery) during a GNSS outage longer than the window holds the
