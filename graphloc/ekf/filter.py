@@ -34,6 +34,7 @@ import math
 
 import numpy as np
 
+from graphloc.config import Config
 from graphloc.ekf.fastpath import EYE, f_flat, inverse, transition
 from graphloc.ekf.gnss_bias import BiasObservation, GnssBiases
 from graphloc.ekf.state import (
@@ -61,8 +62,9 @@ from graphloc.frames import apply_rows, rpy_rotate_many, rpy_rows_and_derivative
 
 __all__ = [  # (the state layout and the fast paths, as the tests and the UKF read them here)
     "ANGLES", "AX", "AY", "AZ", "FLOOR", "PITCH", "ROLL", "VPITCH", "VROLL", "VX", "VY", "VYAW",
-    "VZ", "YAW", "N", "X", "Y", "Z", "Filter", "corrected", "floored", "gated", "inverse",
-    "reweighted", "robust_inflation", "rotated", "transition", "transition_points", "wrap",
+    "VZ", "YAW", "N", "X", "Y", "Z", "Filter", "augmented_states", "corrected", "floored",
+    "gated", "inverse", "reweighted", "robust_inflation", "rotated", "transition",
+    "transition_points", "wrap",
 ]
 _PI = math.pi
 FLOOR = 1e-9  # robot_localization's floor for measurement variances
@@ -167,6 +169,13 @@ def floored(rm: np.ndarray) -> np.ndarray:
     rm = rm.copy()
     np.fill_diagonal(rm, np.maximum(np.abs(rm.diagonal()), FLOOR))
     return rm
+
+
+def augmented_states(config: Config) -> tuple[GnssBiases, YawOffsets]:
+    """The states a filter core carries beyond the 15, in the order they follow them: GNSS
+    biases, then yaw offsets."""
+    biases = GnssBiases(config)
+    return biases, YawOffsets(config, N + biases.extra)
 
 
 class Filter:

@@ -39,14 +39,12 @@ import numpy as np
 from graphloc.config import Config
 from graphloc.counts import Reason
 from graphloc.ekf.fastpath import StackedParts
-from graphloc.ekf.filter import ROLL, VX, Filter, N
-from graphloc.ekf.gnss_bias import GnssBiases
+from graphloc.ekf.filter import ROLL, VX, Filter, N, augmented_states
 from graphloc.ekf.heading import HeadingAligner, HeadingSteps
 from graphloc.ekf.processing import MeasurementSteps, SensorStats, Update
 from graphloc.ekf.rts import RtsHistory
 from graphloc.ekf.sensors import SensorModels
 from graphloc.ekf.ukf import UnscentedFilter
-from graphloc.ekf.yaw_offset import YawOffsets
 from graphloc.frames import FrameTree, rpy_to_quat
 from graphloc.measurements import Measurement
 from graphloc.trajectory import State, Trajectory
@@ -308,13 +306,6 @@ class Ukf(FilterNode):
         is the EKF's linearized one; the alignment resets yaw and position anyway."""
         self.filter.linearized = not self.heading.heading_known
         super()._predict(dt)
-
-
-def augmented_states(config: Config) -> tuple[GnssBiases, YawOffsets]:
-    """The states a filter core carries beyond the 15 (filter.py): GNSS biases, then yaw
-    offsets."""
-    biases = GnssBiases(config)
-    return biases, YawOffsets(config, N + biases.extra)
 
 
 def _trajectory(states: list[State]) -> Trajectory:

@@ -34,6 +34,7 @@ from graphloc.alignment import aligned_sources
 from graphloc.config import Config, Sensor
 from graphloc.counts import Reason, SensorFusion
 from graphloc.ekf.fastpath import DirectImu, Memo
+from graphloc.ekf.filter import augmented_states
 from graphloc.ekf.gnss_bias import GnssBiases
 from graphloc.ekf.layout import Groups, Layout, Mount
 from graphloc.ekf.parts import TWO_D_FIELDS, TWO_D_VARIANCE, Part
@@ -90,9 +91,11 @@ class SensorModels(PoseModels, TwistModels, AccelModels, GnssModel):
         # the receivers with bias states and the sources with yaw offsets: the filter's
         # (None: a filter without any, or the models alone, a test's: every such receiver
         # or source of the configuration, none of them if it has none)
-        self.gnss_biases = gnss_biases if gnss_biases is not None else GnssBiases(config)
-        self.yaw_offsets = yaw_offsets if yaw_offsets is not None else YawOffsets(
-            config, N + self.gnss_biases.extra)
+        if gnss_biases is None or yaw_offsets is None:
+            biases, offsets = augmented_states(config)
+            gnss_biases = biases if gnss_biases is None else gnss_biases
+            yaw_offsets = offsets if yaw_offsets is None else yaw_offsets
+        self.gnss_biases, self.yaw_offsets = gnss_biases, yaw_offsets
         self.frames = frames
         self.mounts = Mounts(frames, config.frames.base_link_frame)
         self.base = config.frames.base_link_frame

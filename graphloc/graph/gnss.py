@@ -148,8 +148,7 @@ class GnssReceivers:
         lag, period = self.cfg.lag, self.cfg.keyframe_period
         for j, last in self.last_bias.items():
             age = kf.t - last.t
-            if j in self.bias_cov and (age >= CARRY_FRACTION * lag
-                                       or age + period >= HOLD_FRACTION * lag):
+            if age >= CARRY_FRACTION * lag or age + period >= HOLD_FRACTION * lag:
                 self._bias_key(j, kf, update)
 
     def _held_bias(self, j: int, t: float) -> Keyframe | None:
