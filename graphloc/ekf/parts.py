@@ -42,6 +42,14 @@ class Part:
     robust: tuple[str, float] | None = None  # (kernel, width): the sensor's robust_kernel
 
     @property
+    def stackable(self) -> bool:
+        """Fusable in one update with the message's other stackable parts (stack()): no gate
+        to reject it alone, and a measurement linear in the state without an offset, a
+        bias or a kernel that reweighs it by its own innovation."""
+        return self.threshold == math.inf and self.lever is None and self.bias is None \
+            and self.offset is None and self.robust is None
+
+    @property
     def z(self) -> np.ndarray:
         """The measurement as an array (a new one at every call)."""
         return np.array(self.values)
@@ -53,9 +61,8 @@ class Part:
 
 
 def stack(parts: list[Part]) -> Part:
-    """Ungated parts of one message, without a lever arm, a bias, an offset or a robust
-    kernel, as one update: fields and z end to end, R block-diagonal (the parts' noises
-    are independent)."""
+    """Stackable parts of one message (Part.stackable) as one update: fields and z end to
+    end, R block-diagonal (the parts' noises are independent)."""
     idx = np.concatenate([p.idx for p in parts])
     r = np.zeros((len(idx), len(idx)))
     values: tuple[float, ...] = ()

@@ -80,8 +80,7 @@ class MeasurementSteps:
         out: list[Update] = []
         group: list[Part] = []
         for part in parts:
-            if part.threshold == math.inf and part.lever is None and part.bias is None \
-                    and part.offset is None and part.robust is None:
+            if part.stackable:
                 group.append(part)
                 continue
             if group:
