@@ -11,7 +11,10 @@ it, as the nodes report it; no sleeping, so the log runs as fast as the estimato
 
 What a latency is made of: the wait for stamp order (the smoothers need it; the EKF fuses a
 late message as ekf_node does) and the tick's compute. Both are printed, beside the EKF
-replayed the same way (the reference).
+replayed the same way (the reference). Each smoother also runs without waiting for the IMU
+(``graphloc node --no-wait-for imu0``): its samples that land after a later-stamped
+message was fused are dropped. That run prints how many, and how far its published
+positions lie from the stamp-ordered run's at the same stamps (RMS and p99).
 
     .venv/bin/python benchmarks/bench_live.py [--estimators ekf,fixed_lag,isam2]
 
@@ -89,7 +92,7 @@ def replay(live: LiveFilter, clock: VirtualClock, messages, period: float,
     if on_arrival:
         events = events + times
     heapq.heapify(events)
-    busy, i, compute = -np.inf, 0, []
+    busy, i, compute, positions = -np.inf, 0, [], []
     while events:
         start = max(heapq.heappop(events), busy)
         while i < len(messages) and messages[i][0] <= start:
@@ -104,6 +107,7 @@ def replay(live: LiveFilter, clock: VirtualClock, messages, period: float,
         if state is not None:
             compute.append(spent)
             live.mark_published(state, wall=busy)
+            positions.append((state.t, *state.position[:2]))
         due = live.next_due() if on_arrival else None
         if due is not None and due > start:
             heapq.heappush(events, due)  # the node's one-shot timer
@@ -113,7 +117,17 @@ def replay(live: LiveFilter, clock: VirtualClock, messages, period: float,
                if counts["dropped"]}
     per_sensor = {n: Latency.of(v).to_dict() for n, v in live.sensor_latencies.items()}
     return {"latency": lat, "per_sensor": per_sensor, "publishing_tick": c, "dropped": dropped,
-            "published": lat["count"], "messages": len(messages)}
+            "published": lat["count"], "messages": len(messages),
+            "positions": np.array(positions)}
+
+
+def apart(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """How far published positions ``b`` (t, x, y rows) lie from ``a`` at a's stamps."""
+    inside = (a[:, 0] >= b[0, 0]) & (a[:, 0] <= b[-1, 0])
+    xy = np.stack([np.interp(a[inside, 0], b[:, 0], b[:, k]) for k in (1, 2)], 1)
+    d = np.linalg.norm(xy - a[inside, 1:], axis=1)
+    return {"rms_m": float(np.sqrt(np.mean(d**2))), "p99_m": float(np.percentile(d, 99)),
+            "max_m": float(d.max())}
 
 
 def main() -> None:
@@ -137,25 +151,44 @@ def main() -> None:
           f"{config.ekf.frequency:g} Hz; arrival minus stamp: " + ", ".join(
               f"{n} {d['p50_ms']:.1f} ms (max {d['max_ms']:.1f})" for n, d in delays.items()))
     names = [s.name for s in config.sensors]
-    print(f"{'estimator':<22}{'ticks':<17}{'p50 ms':>8}{'p99 ms':>8}{'tick p99 ms':>13}"
+    print(f"{'estimator':<28}{'ticks':<17}{'p50 ms':>8}{'p99 ms':>8}{'tick p99 ms':>13}"
           f"{'dropped':>10}   p99 ms per sensor ({', '.join(names)})")
-    runs = [(name, name) for name in args.estimators.split(",")]
+    names_run = args.estimators.split(",")
+    runs = [(name, name) for name in names_run]
+    imus = tuple(s.name for s in config.sensors if s.kind == "imu")
+    runs += [(f"{name}, no wait for IMU", name) for name in names_run if name != "ekf"]
     if "fixed_lag" in args.estimators:
         runs.append(("fixed_lag, as before", "fixed_lag"))
+    stamp_ordered: dict[str, np.ndarray] = {}  # each smoother's published (t, x, y)
     for label, name in runs:
         clock = VirtualClock()
-        live = live_filter_for(config, name) if label == name else FixedWindow(config, name)
+        if label.endswith("as before"):
+            live = FixedWindow(config, name)
+        else:
+            live = live_filter_for(config, name,
+                                   no_wait_for=imus if "no wait" in label else ())
         live.clock = clock
         on_arrival = live.tick_on_arrival
         row = replay(live, clock, messages, period, on_arrival)
         row["ticks"] = "timer + arrival" if on_arrival else "timer"
         row["first_estimate_s"] = live.first_estimate_s
+        positions = row.pop("positions")
+        if label == name:
+            stamp_ordered[name] = positions
+        elif name in stamp_ordered:
+            row["published_apart_from_stamp_order"] = apart(stamp_ordered[name], positions)
         results["runs"][label] = row
         lat, c = row["latency"], row["publishing_tick"]
-        print(f"{label:<22}{row['ticks']:<17}{lat['p50_ms']:8.1f}{lat['p99_ms']:8.1f}"
+        print(f"{label:<28}{row['ticks']:<17}{lat['p50_ms']:8.1f}{lat['p99_ms']:8.1f}"
               f"{c['p99_ms']:13.2f}{sum(sum(d.values()) for d in row['dropped'].values()):10d}"
               "   " + ", ".join(f"{row['per_sensor'].get(n, {}).get('p99_ms', math.nan):.1f}"
                             for n in names))
+        moved = row.get("published_apart_from_stamp_order")
+        if moved:
+            lost = {n: sum(d.values()) for n, d in row["dropped"].items()}
+            print(f"{'':<28}dropped per sensor {lost}; published positions "
+                  f"{moved['rms_m']:.3f} m RMS (p99 {moved['p99_m']:.3f}, max "
+                  f"{moved['max_m']:.3f}) from the stamp-ordered run's")
     ref = results["runs"].get("ekf")
     if ref:
         for row in results["runs"].values():

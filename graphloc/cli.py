@@ -301,6 +301,9 @@ def node(
     ] = None,
     publish_tf: Annotated[bool, typer.Option("--publish-tf/--no-publish-tf")] = True,
     reorder_window: Annotated[float | None, typer.Option(help="s to hold messages")] = None,
+    no_wait_for: Annotated[str, typer.Option(
+        "--no-wait-for", help="smoothers: comma-separated sensors stamp order does not wait "
+        "for (their late messages are dropped, counted): exactness traded for latency")] = "",
     ros2: Annotated[bool, typer.Option("--ros2", help="speak ROS 2 (DDS, Cyclone DDS; "
                                        "pip install graphloc[ros2]) instead of ROS 1")] = False,
     params_file: Annotated[
@@ -312,6 +315,8 @@ def node(
 ) -> None:
     """Run as a ROS 1 or ROS 2 node in place of robot_localization's ekf_node (ROS 1
     name:=value remappings and ROS 2 --ros-args -r/-p pass through)."""
+    from graphloc.ros.live import sensor_names  # (no ROS import: the node's core)
+
     if ros2:
         import importlib.util
 
@@ -322,12 +327,13 @@ def node(
 
         run_node2(config, estimator, static_transforms, node_name, params_file,
                   publish_tf=publish_tf, reorder_window=reorder_window, ros_args=ctx.args,
-                  localhost=localhost or None)
+                  localhost=localhost or None, no_wait_for=sensor_names(no_wait_for))
         return
     from graphloc.ros.node import run_node  # raises GraphlocError when ROS is missing
 
     run_node(config, estimator, static_transforms, node_name, publish_tf=publish_tf,
-             reorder_window=reorder_window, argv=[sys.argv[0], *ctx.args])
+             reorder_window=reorder_window, argv=[sys.argv[0], *ctx.args],
+             no_wait_for=sensor_names(no_wait_for))
 
 
 @app.command()

@@ -19,6 +19,12 @@ before the newest (the longest a message is held for a sensor slower than its re
 Those nodes also tick at each arrival (``tick_on_arrival``), not only on the timer: an IMU
 sample is fused as it lands, and the odometry waits only for the IMU samples stamped
 before it. That wait is the floor of the smoothers' latency: the slowest sensor's delay.
+``no_wait_for`` names sensors the order does not wait for (``graphloc node --no-wait-for
+imu0``): the others are fused as soon as they are in order among themselves, and a message
+of such a sensor that lands after a later-stamped one was fused is dropped as ``late``,
+counted in the node's diagnostics. Exact stamp order traded for latency: on husky_bag1 the
+smoothers' p99 goes from 40 ms to 9 ms, a quarter of the IMU's samples are dropped, and the
+published positions move 0.09 m RMS (benchmarks/bench_live.py measures all three).
 
 Validation is the offline Stream's own (graphloc.sources.checks.validate and the sensor's
 covariance override), with the Stream's drop reasons; GNSS fixes get their ENU position about
@@ -45,7 +51,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 from graphloc.config import Config
@@ -121,8 +127,15 @@ class LiveFilter:
         late: str = "drop",
         tf_wait: float = 1.0,
         clock: Callable[[], float] = time.perf_counter,
+        no_wait_for: Iterable[str] = (),
     ):
         self.config = config
+        names = {s.name for s in config.sensors}
+        self.no_wait_for = frozenset(no_wait_for)
+        unknown = sorted(self.no_wait_for - names)
+        if unknown:
+            raise ConfigError(f"no sensor named {', '.join(unknown)} (the configuration has "
+                              f"{', '.join(sorted(names))})", key="--no-wait-for")
         self.factory = factory
         self.lookup = lookup
         self.window = float(reorder_window)
@@ -247,7 +260,7 @@ class LiveFilter:
             head, margin = self._queue[0].t, self._margin()
             due = -math.inf
             for name, newest in self._newest_by_sensor.items():
-                if newest >= head:
+                if newest >= head or name in self.no_wait_for:
                     continue
                 candidates = [self.last_arrival_ros.get(name, math.nan) + self._timeouts.get(
                     name, DEFAULT_SENSOR_TIMEOUT)]  # (nan: no arrival with a ROS time)
@@ -281,6 +294,8 @@ class LiveFilter:
         longest recent delay (and a margin). Call with the queue's lock held."""
         mark, margin = math.inf, self._margin()
         for name, newest in self._newest_by_sensor.items():
+            if name in self.no_wait_for:
+                continue  # (its late messages are dropped instead)
             last = self.last_arrival_ros.get(name, math.nan)
             if now_ros - last > self._timeouts.get(name, DEFAULT_SENSOR_TIMEOUT):
                 continue  # silent: nothing to wait for (math.nan compares False: waited)
@@ -407,10 +422,17 @@ class LiveFilter:
         }
 
 
+def sensor_names(option: str) -> tuple[str, ...]:
+    """A comma-separated option's sensor names (``--no-wait-for imu0,imu1``)."""
+    return tuple(n.strip() for n in option.split(",") if n.strip())
+
+
 def live_filter_for(config: Config, estimator: str, reorder_window: float | None = None,
-                    tf_wait: float = 1.0, factory: EstimatorFactory | None = None) -> LiveFilter:
+                    tf_wait: float = 1.0, factory: EstimatorFactory | None = None,
+                    no_wait_for: Iterable[str] = ()) -> LiveFilter:
     """The LiveFilter a node runs for ``estimator``: late measurements fused (EKF) or held
-    ``SMOOTHER_REORDER_WINDOW`` and dropped when still late (smoothers)."""
+    ``SMOOTHER_REORDER_WINDOW`` and dropped when still late (smoothers); ``no_wait_for``:
+    sensors the smoothers' stamp order does not wait for (the module docstring)."""
     if estimator not in NODE_ESTIMATORS and factory is None:
         raise ValueError(f"unknown live estimator '{estimator}'; choose from "
                          f"{', '.join(NODE_ESTIMATORS)}")
@@ -421,7 +443,7 @@ def live_filter_for(config: Config, estimator: str, reorder_window: float | None
     if reorder_window is None:
         reorder_window = 0.0 if late == "fuse" else SMOOTHER_REORDER_WINDOW
     return LiveFilter(config, factory, reorder_window=reorder_window, late=late,
-                      tf_wait=tf_wait)
+                      tf_wait=tf_wait, no_wait_for=no_wait_for)
 
 
 def print_node_summary(estimator: str, summary: dict[str, Any]) -> dict[str, Any]:

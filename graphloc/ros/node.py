@@ -54,6 +54,7 @@ from graphloc.ros.live import (
     LiveFilter,
     live_filter_for,
     print_node_summary,
+    sensor_names,
 )
 from graphloc.ros.params import config_from_parameters
 
@@ -235,6 +236,7 @@ def run_node(
     tf_wait: float = 1.0,
     argv: list[str] | None = None,
     factory: EstimatorFactory | None = None,
+    no_wait_for: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Run until ROS shuts down (Ctrl-C, rosnode kill); returns the summary it printed.
 
@@ -244,7 +246,9 @@ def run_node(
     ``reorder_window`` (s of stamps) is the longest a measurement is held for stamp order
     (default: 0 for the EKF, which fuses a late one as ekf_node does; 0.3 for the smoothers,
     which hold each only until every sensor is past its stamp: graphloc.ros.live).
-    ``factory`` replaces ``make_estimator(estimator, ...)`` (tests).
+    ``no_wait_for``: sensors that stamp order does not wait for (their late messages are
+    dropped instead: graphloc.ros.live). ``factory`` replaces
+    ``make_estimator(estimator, ...)`` (tests).
     """
     if estimator not in NODE_ESTIMATORS and factory is None:
         raise ValueError(f"unknown live estimator '{estimator}'; choose from "
@@ -258,7 +262,7 @@ def run_node(
     if params.get("use_sim_time") and not rospy.get_param("/use_sim_time", False):
         rospy.logwarn(f"{rospy.get_name()}/use_sim_time is set, but ROS 1 reads the global "
                       "/use_sim_time: this node runs on the wall clock")
-    live = live_filter_for(config, estimator, reorder_window, tf_wait, factory)
+    live = live_filter_for(config, estimator, reorder_window, tf_wait, factory, no_wait_for)
     node = GraphlocNode(live, estimator, publish_tf=publish_tf)
     rospy.loginfo(f"graphloc {estimator}: {len(config.sensors)} sensors "
                   f"({', '.join(s.topic for s in config.sensors)}), world frame "
@@ -283,11 +287,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reorder-window", type=float, default=None,
                     help="longest hold for stamp order, s (default: 0 ekf, 0.3 smoothers)")
     ap.add_argument("--tf-wait", type=float, default=1.0)
+    ap.add_argument("--no-wait-for", default="",
+                    help="comma-separated sensors the smoothers' stamp order does not wait "
+                         "for (their late messages are dropped)")
     args = ap.parse_args(ours)
     try:
         run_node(args.config, args.estimator, args.static_transforms, args.node_name,
                  publish_tf=not args.no_publish_tf, reorder_window=args.reorder_window,
-                 tf_wait=args.tf_wait, argv=full)
+                 tf_wait=args.tf_wait, argv=full,
+                 no_wait_for=sensor_names(args.no_wait_for))
     except GraphlocError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

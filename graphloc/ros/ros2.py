@@ -37,7 +37,13 @@ from graphloc.ros.convert import (
     world_transform,
 )
 from graphloc.ros.dds_types import dds_type, dds_type_name, deserialize, ros_type_name
-from graphloc.ros.live import NODE_ESTIMATORS, LiveFilter, live_filter_for, print_node_summary
+from graphloc.ros.live import (
+    NODE_ESTIMATORS,
+    LiveFilter,
+    live_filter_for,
+    print_node_summary,
+    sensor_names,
+)
 from graphloc.ros.params import config_from_parameters
 from graphloc.ros.ros2_args import RosArgs, node_parameters, parse_ros_args
 from graphloc.ros.ros2_clock import RosClock, TfBuffer
@@ -313,6 +319,7 @@ def run_node2(
     tf_wait: float = 1.0,
     ros_args: list[str] | None = None,
     localhost: bool | None = None,
+    no_wait_for: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Run until SIGINT/SIGTERM; returns the summary it printed (as the ROS 1 node)."""
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(created).3f] "
@@ -328,7 +335,8 @@ def run_node2(
     sim_time = bool(params.get("use_sim_time", False))
     if params.get("publish_tf") is False:
         publish_tf = False
-    live = live_filter_for(config, estimator, reorder_window, tf_wait)
+    live = live_filter_for(config, estimator, reorder_window, tf_wait,
+                           no_wait_for=no_wait_for)
     localhost = dds.localhost_requested() if localhost is None else localhost
     node = Ros2Node(live, estimator, args, sim_time, publish_tf=publish_tf,
                     localhost=localhost)
@@ -365,12 +373,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-publish-tf", action="store_true")
     ap.add_argument("--reorder-window", type=float, default=None)
     ap.add_argument("--localhost", action="store_true", default=None)
+    ap.add_argument("--no-wait-for", default="")
     args = ap.parse_args(argv[:cut])
     try:
         run_node2(args.config, args.estimator, args.static_transforms, args.node_name,
                   args.params_file, publish_tf=not args.no_publish_tf,
                   reorder_window=args.reorder_window, ros_args=argv[cut:],
-                  localhost=args.localhost)
+                  localhost=args.localhost, no_wait_for=sensor_names(args.no_wait_for))
     except GraphlocError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

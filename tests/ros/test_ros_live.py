@@ -151,6 +151,36 @@ def test_a_sensors_delay_says_when_nothing_older_can_come():
     assert made[0].seen[-1].t == 11.5
 
 
+def test_a_sensor_the_order_does_not_wait_for_is_dropped_when_late_instead():
+    # As above, but the IMU is not waited for: the odometry is fused as it lands, and the
+    # IMU sample stamped before it, landing 25 ms later, is dropped and counted.
+    live, made = _live(reorder_window=0.3, clock=lambda: 0.0, no_wait_for=("imu0",))
+    for k in range(5):
+        live.push(_imu(10.0 + 0.033 * k), arrival_ros=10.025 + 0.033 * k)
+        live.push(_odom(10.0 + 0.033 * k + 0.001), arrival_ros=10.0012 + 0.033 * k)
+    live.tick(now_ros=10.2)
+    live.push(_odom(10.2), arrival_ros=10.2004)
+    live.tick(now_ros=10.2004)
+    assert made[0].seen[-1].t == 10.2  # not held for the IMU's 25 ms
+    assert live.next_due() is None
+    dropped_before = live.report["imu0"].dropped.get("late", 0)
+    live.push(_imu(10.198), arrival_ros=10.223)
+    live.tick(now_ros=10.223)
+    assert made[0].seen[-1].t == 10.2
+    assert live.report["imu0"].dropped["late"] == dropped_before + 1
+    # An IMU sample stamped after everything fused is fused as it lands: the odometry,
+    # still waited for, is past it by its own delay.
+    live.push(_imu(10.231), arrival_ros=10.256)
+    live.tick(now_ros=10.256)
+    assert made[0].seen[-1].t == 10.231
+
+
+def test_no_wait_for_names_a_configured_sensor():
+    with pytest.raises(ConfigError, match="no sensor named gps") as err:
+        _live(no_wait_for=("gps",))
+    assert err.value.key == "--no-wait-for"
+
+
 def test_duplicates_and_nan_stamps_are_dropped_as_the_stream_drops_them():
     live, made = _live()
     live.push(_imu(1.0))

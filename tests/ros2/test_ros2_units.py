@@ -178,3 +178,19 @@ def test_cli_node_ros2_bad_params_file_is_one_line_exit_2(husky_rl_yaml):
     assert text.startswith("error: ") and text.count("error:") == 1, r.output
     assert "no parameters for node '/not_in_the_file'" in text
     assert "Traceback" not in r.output
+
+
+def test_cli_node_no_wait_for_reaches_the_live_filter():
+    """``--no-wait-for`` goes through the CLI and the ROS 2 node to the LiveFilter, which
+    checks its names against the configuration before any DDS is opened."""
+    from typer.testing import CliRunner
+
+    from graphloc.cli import app
+
+    config = Path(__file__).resolve().parents[2] / "config" / "husky.yaml"
+    r = CliRunner().invoke(app, ["node", "--ros2", "-c", str(config), "-e", "isam2",
+                                 "--no-wait-for", "imu9"])
+    text = " ".join(r.output.split())
+    assert r.exit_code == 2, r.output
+    assert text.startswith("error: ") and "no sensor named imu9" in text, r.output
+    assert "--no-wait-for" in text and "Traceback" not in r.output
