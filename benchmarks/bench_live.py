@@ -38,7 +38,7 @@ from rosbags.highlevel import AnyReader
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
 from graphloc.measurements import Measurement
-from graphloc.ros.live import LiveFilter, live_filter_for
+from graphloc.ros.live import FUSES_LATE, LiveFilter, live_filter_for
 from graphloc.sources.decode import CONVERTERS
 from graphloc.timing import Latency
 
@@ -123,6 +123,8 @@ def replay(live: LiveFilter, clock: VirtualClock, messages, period: float,
 
 def apart(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     """How far published positions ``b`` (t, x, y rows) lie from ``a`` at a's stamps."""
+    if len(a) == 0 or len(b) == 0:
+        return {"rms_m": math.nan, "p99_m": math.nan, "max_m": math.nan}
     inside = (a[:, 0] >= b[0, 0]) & (a[:, 0] <= b[-1, 0])
     xy = np.stack([np.interp(a[inside, 0], b[:, 0], b[:, k]) for k in (1, 2)], 1)
     d = np.linalg.norm(xy - a[inside, 1:], axis=1)
@@ -156,7 +158,9 @@ def main() -> None:
     names_run = args.estimators.split(",")
     runs = [(name, name) for name in names_run]
     imus = tuple(s.name for s in config.sensors if s.kind == "imu")
-    runs += [(f"{name}, no wait for IMU", name) for name in names_run if name != "ekf"]
+    if imus:
+        runs += [(f"{name}, no wait for IMU", name) for name in names_run
+                 if name not in FUSES_LATE]
     if "fixed_lag" in args.estimators:
         runs.append(("fixed_lag, as before", "fixed_lag"))
     stamp_ordered: dict[str, np.ndarray] = {}  # each smoother's published (t, x, y)
@@ -175,7 +179,7 @@ def main() -> None:
         positions = row.pop("positions")
         if label == name:
             stamp_ordered[name] = positions
-        elif name in stamp_ordered:
+        elif "no wait" in label and name in stamp_ordered:
             row["published_apart_from_stamp_order"] = apart(stamp_ordered[name], positions)
         results["runs"][label] = row
         lat, c = row["latency"], row["publishing_tick"]

@@ -23,7 +23,7 @@ before it. That wait is the floor of the smoothers' latency: the slowest sensor'
 imu0``): the others are fused as soon as they are in order among themselves, and a message
 of such a sensor that lands after a later-stamped one was fused is dropped as ``late``,
 counted in the node's diagnostics. Exact stamp order traded for latency: on husky_bag1 the
-smoothers' p99 goes from 40 ms to 9 ms, a quarter of the IMU's samples are dropped, and the
+smoothers' p99 goes from 40 ms to 8-9 ms, a quarter of the IMU's samples are dropped, and the
 published positions move 0.09 m RMS (benchmarks/bench_live.py measures all three).
 
 Validation is the offline Stream's own (graphloc.sources.checks.validate and the sensor's
@@ -440,6 +440,9 @@ def live_filter_for(config: Config, estimator: str, reorder_window: float | None
         def factory(cfg: Config, frames: FrameTree) -> Estimator:
             return make_estimator(estimator, cfg, frames)
     late = "fuse" if estimator in FUSES_LATE else "drop"
+    if no_wait_for and late == "fuse":
+        raise ConfigError(f"{estimator} fuses a late message as ekf_node does and waits for no "
+                          "sensor: the option is for the smoothers", key="--no-wait-for")
     if reorder_window is None:
         reorder_window = 0.0 if late == "fuse" else SMOOTHER_REORDER_WINDOW
     return LiveFilter(config, factory, reorder_window=reorder_window, late=late,

@@ -3,6 +3,7 @@ a ROS master: ordering, late messages, waiting for transforms, validation, laten
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ from graphloc.errors import ConfigError
 from graphloc.frames import FrameTree, Transform, rpy_to_matrix
 from graphloc.measurements import Imu, Measurement, Odometry
 from graphloc.ros.convert import measurement_from_bytes, ros1_type, sensor_frames
-from graphloc.ros.live import LiveFilter
+from graphloc.ros.live import LiveFilter, live_filter_for, sensor_names
 from graphloc.ros.params import config_from_parameters
 from graphloc.sources.checks import validate
 from graphloc.sources.msgtypes import typestore
@@ -175,10 +176,50 @@ def test_a_sensor_the_order_does_not_wait_for_is_dropped_when_late_instead():
     assert made[0].seen[-1].t == 10.231
 
 
-def test_no_wait_for_names_a_configured_sensor():
+def test_a_sensor_not_waited_for_still_waits_for_the_others():
+    # imu0 is not waited for; odom1 lands 20 ms after its stamps and is. An odometry
+    # message of odom0 is held for odom1 alone: due at its stamp + odom1's delay + margin,
+    # not at the later time the IMU's 25 ms would give; and an IMU sample ahead of odom1
+    # is held too (only its own lateness is not waited for).
+    sensors = (Sensor(name="imu0", kind="imu", topic="/imu"),
+               Sensor(name="odom0", kind="odometry", topic="/odom"),
+               Sensor(name="odom1", kind="odometry", topic="/odom1"))
+    st = (StaticTransform(parent="base_link", child="imu_link"),)
+    live, made = _live(config=Config(sensors=sensors, static_transforms=st),
+                       reorder_window=0.3, clock=lambda: 0.0, no_wait_for=("imu0",))
+    odom1 = _odom(0.0)
+    for k in range(3):
+        t = 10.0 + 0.1 * k
+        live.push(_imu(t), arrival_ros=t + 0.025)
+        live.push(_odom(t + 0.001), arrival_ros=t + 0.0012)
+        live.push(dataclasses.replace(odom1, t=t + 0.002, sensor="odom1"), arrival_ros=t + 0.022)
+    live.tick(now_ros=10.3)
+    live.push(_odom(10.4), arrival_ros=10.4002)
+    live.tick(now_ros=10.4002)
+    assert made[0].seen[-1].t < 10.4
+    assert live.next_due() == pytest.approx(10.4 + 0.02 + 0.002, abs=1e-4)
+    live.push(_imu(10.41), arrival_ros=10.411)  # ahead of odom1's record: held
+    live.tick(now_ros=10.411)
+    assert [m.t for m in made[0].seen if m.t >= 10.4] == []
+    live.tick(now_ros=10.425)  # odom1 is past 10.4 by its delay, not yet past 10.41
+    assert [m.t for m in made[0].seen if m.t >= 10.4] == [10.4]
+    live.tick(now_ros=10.435)
+    assert [m.t for m in made[0].seen if m.t >= 10.4] == [10.4, 10.41]
+
+
+def test_sensor_names_reads_a_comma_separated_option():
+    assert sensor_names("imu0, imu1,") == ("imu0", "imu1")
+    assert sensor_names("") == ()
+
+
+def test_no_wait_for_names_a_configured_sensor_of_a_smoother():
     with pytest.raises(ConfigError, match="no sensor named gps") as err:
         _live(no_wait_for=("gps",))
     assert err.value.key == "--no-wait-for"
+    with pytest.raises(ConfigError, match="for the smoothers") as err:
+        live_filter_for(_config(), "ekf", no_wait_for=("imu0",))  # it waits for nothing
+    assert err.value.key == "--no-wait-for"
+    assert live_filter_for(_config(), "isam2", no_wait_for=("imu0",)).no_wait_for == {"imu0"}
 
 
 def test_duplicates_and_nan_stamps_are_dropped_as_the_stream_drops_them():

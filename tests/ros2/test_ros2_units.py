@@ -180,12 +180,19 @@ def test_cli_node_ros2_bad_params_file_is_one_line_exit_2(husky_rl_yaml):
     assert "Traceback" not in r.output
 
 
-def test_cli_node_no_wait_for_reaches_the_live_filter():
+def test_cli_node_no_wait_for_reaches_the_live_filter(monkeypatch):
     """``--no-wait-for`` goes through the CLI and the ROS 2 node to the LiveFilter, which
-    checks its names against the configuration before any DDS is opened."""
+    checks its names against the configuration before any DDS is opened (should the option
+    not get there, the node must fail here rather than spin: Ros2Node is replaced)."""
     from typer.testing import CliRunner
 
     from graphloc.cli import app
+    from graphloc.ros import ros2
+
+    def no_dds(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise RuntimeError("the LiveFilter accepted the option: DDS would be opened")
+
+    monkeypatch.setattr(ros2, "Ros2Node", no_dds)
 
     config = Path(__file__).resolve().parents[2] / "config" / "husky.yaml"
     r = CliRunner().invoke(app, ["node", "--ros2", "-c", str(config), "-e", "isam2",
