@@ -33,8 +33,9 @@ from pathlib import Path
 import numpy as np
 from evo.core.geometry import umeyama_alignment
 
-from graphloc.alignment import gnss_minus_imu_yaw
+from graphloc.alignment import gnss_minus_imu_yaw, stretch_medians
 from graphloc.config import load_config
+from graphloc.distributed.grid import apply_overrides
 from graphloc.estimator import make_estimator
 from graphloc.frames import Mounts
 from graphloc.measurements import Gnss, Imu, Odometry
@@ -179,9 +180,7 @@ def gate_experiment(config, frames, ms, fixes, names) -> dict:
     for name in names:
         row = {}
         for label, threshold in GATES.items():
-            gated = config.model_copy(update={"sensors": tuple(
-                s.model_copy(update={"pose_rejection_threshold": threshold})
-                if s.kind == "gnss" else s for s in config.sensors)})
+            gated = apply_overrides(config, {"sensors.gps.pose_rejection_threshold": threshold})
             est = make_estimator(name, gated, frames)
             online = [s for s in map(est.process, ms) if s is not None]
             est.finish()
@@ -279,8 +278,7 @@ def main() -> None:
         if not hist:
             continue
         h = np.array(hist)
-        rel = h[:, 0] - t0
-        med = {a: float(np.median(h[(rel >= a) & (rel < a + 50), 1])) for a in track}
+        med = stretch_medians(h[:, 0] - t0, h[:, 1], track)
         worst = max(abs(med[a] - track[a]) for a in track)
         results["yaw_offset_per_50s"][name] = med
         label = f"{name} ({'smoothed' if smoothed else 'online'})"

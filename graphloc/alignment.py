@@ -32,7 +32,7 @@ Without GNSS the world is the odometry frame, and nothing is aligned.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,7 +138,6 @@ def track_heading(fixes: Sequence[tuple[float, np.ndarray, float]], baseline: fl
                  int(keep.sum()), int((~keep).sum()))
 
 
-
 def gnss_minus_imu_yaw(ms: Sequence[Measurement], base_from_imu: np.ndarray, t0: float,
                        span: float = 2.0, moved: float = 1.0, stretch: float = 50.0
                        ) -> dict[float, float]:
@@ -163,10 +162,19 @@ def gnss_minus_imu_yaw(ms: Sequence[Measurement], base_from_imu: np.ndarray, t0:
             tm = 0.5 * (fix_t[k] + fix_t[j])
             diff = math.atan2(d[1], d[0]) - float(np.interp(tm, yaw_t, yaw))
             rows.append((tm - t0, math.degrees(wrap(diff))))
-    out: dict[float, float] = {}
     r = np.array(rows).reshape(-1, 2)
-    for a in np.arange(0.0, r[-1, 0] if len(r) else 0.0, stretch):
-        inside = (r[:, 0] >= a) & (r[:, 0] < a + stretch)
+    return stretch_medians(r[:, 0], r[:, 1],
+                           np.arange(0.0, r[-1, 0] if len(r) else 0.0, stretch), stretch)
+
+
+def stretch_medians(t: np.ndarray, values: np.ndarray, starts: Iterable[float],
+                    stretch: float = 50.0) -> dict[float, float]:
+    """The median of ``values`` over each [start, start + stretch) of ``t`` (s), keyed by
+    its start, for every start with samples in it: an offset's history against
+    gnss_minus_imu_yaw(), stretch by stretch."""
+    out: dict[float, float] = {}
+    for a in starts:
+        inside = (t >= a) & (t < a + stretch)
         if inside.any():
-            out[float(a)] = float(np.median(r[inside, 1]))
+            out[float(a)] = float(np.median(values[inside]))
     return out

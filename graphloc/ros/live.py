@@ -51,7 +51,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from graphloc.config import Config
@@ -259,8 +259,8 @@ class LiveFilter:
                 return None
             head, margin = self._queue[0].t, self._margin()
             due = -math.inf
-            for name, newest in self._newest_by_sensor.items():
-                if newest >= head or name in self.no_wait_for:
+            for name, newest in self._waited_for():
+                if newest >= head:
                     continue
                 candidates = [self.last_arrival_ros.get(name, math.nan) + self._timeouts.get(
                     name, DEFAULT_SENSOR_TIMEOUT)]  # (nan: no arrival with a ROS time)
@@ -273,6 +273,12 @@ class LiveFilter:
                 due = max(due, min(finite))
             # (1 us late: at exactly that time rounding could keep it held one spin more)
             return due + 1e-6 if math.isfinite(due) else None
+
+    def _waited_for(self) -> Iterator[tuple[str, float]]:
+        """(sensor, its newest stamp) of each sensor heard that stamp order waits for: not
+        those of ``no_wait_for``, whose late messages are dropped instead."""
+        return ((name, newest) for name, newest in self._newest_by_sensor.items()
+                if name not in self.no_wait_for)
 
     def _margin(self) -> float:
         """s of ROS time added to each sensor's longest delay: jitter, and the longest of
@@ -293,9 +299,7 @@ class LiveFilter:
         heard and not timed out, its newest stamp or, if later, ``now_ros`` minus its
         longest recent delay (and a margin). Call with the queue's lock held."""
         mark, margin = math.inf, self._margin()
-        for name, newest in self._newest_by_sensor.items():
-            if name in self.no_wait_for:
-                continue  # (its late messages are dropped instead)
+        for name, newest in self._waited_for():
             last = self.last_arrival_ros.get(name, math.nan)
             if now_ros - last > self._timeouts.get(name, DEFAULT_SENSOR_TIMEOUT):
                 continue  # silent: nothing to wait for (math.nan compares False: waited)

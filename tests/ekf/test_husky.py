@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from graphloc.config import load_config
+from graphloc.distributed.grid import apply_overrides
 from graphloc.ekf import Ekf, Ukf
 from graphloc.frames import quat_to_rpy
 from graphloc.sources import open_stream
@@ -75,9 +76,7 @@ GATE_99 = math.sqrt(11.3449)
 def husky_gnss_gated():
     """config/husky.yaml with /fix gated at GATE_99, its frames and measurements (read once)."""
     config = load_config(Path(__file__).resolve().parents[2] / "config" / "husky.yaml")
-    config = config.model_copy(update={"sensors": tuple(
-        s.model_copy(update={"pose_rejection_threshold": GATE_99}) if s.kind == "gnss" else s
-        for s in config.sensors)})
+    config = apply_overrides(config, {"sensors.gps.pose_rejection_threshold": GATE_99})
     stream = open_stream(DATA / "husky_bag1.bag", config)
     return config, stream.frames, list(stream)
 

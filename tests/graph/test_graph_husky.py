@@ -15,7 +15,7 @@ import pytest
 import yaml
 from graph_helpers import RL, rmse_against, run, with_graph
 
-from graphloc.alignment import gnss_minus_imu_yaw
+from graphloc.alignment import gnss_minus_imu_yaw, stretch_medians
 from graphloc.config import load_config
 from graphloc.estimator import make_estimator
 from graphloc.frames import quat_to_rpy
@@ -77,8 +77,7 @@ GAPS = ((60.0, 90.0), (200.0, 230.0), (300.0, 330.0))  # s after the first messa
 
 def _per_stretch(history: np.ndarray, t0: float, stretches: dict) -> dict:
     """An offset history (t, deg, ...) as its median per stretch of ``stretches``."""
-    rel = history[:, 0] - t0
-    return {a: float(np.median(history[(rel >= a) & (rel < a + 50), 1])) for a in stretches}
+    return stretch_medians(history[:, 0] - t0, history[:, 1], stretches)
 
 
 def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
