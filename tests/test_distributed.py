@@ -156,3 +156,34 @@ def test_unreachable_scheduler_is_a_config_error(logs: list[Path], tmp_path: Pat
     with pytest.raises(ConfigError) as info:
         run_batch(logs[:1], None, ["ekf"], out_dir=tmp_path, scheduler="localhost:1")
     assert info.value.key == "--scheduler"
+
+
+def test_an_override_leaves_what_was_not_set_unset(husky_config, husky_stream) -> None:
+    """husky.yaml's IMU sets no imu_noise, so the smoother reads it from the messages. An
+    override of something else must not set it to the defaults on the way round (it did:
+    every grid run and the gate sweep had the default noise, the gate's isam2 rejecting
+    169 fixes of 989 at the chi-square 95 % point instead of 62)."""
+    from graphloc.graph import GraphSmoother
+
+    stream, measurements = husky_stream
+    start = measurements[0].t
+
+    def noise(config) -> dict:
+        smoother = GraphSmoother(config, stream.frames)
+        for m in measurements:
+            smoother.process(m)
+            if smoother.kf is not None:  # started: the preintegration's noise is chosen
+                break
+        assert m.t - start < 30.0
+        return smoother.summary()["imu_noise"]
+
+    changed = apply_overrides(husky_config, {"graph.lag": 2.5})
+    assert changed.graph.lag == 2.5
+    assert changed.sensor("imu0") == husky_config.sensor("imu0")
+    read = noise(husky_config)
+    assert read is not None  # read from the messages: none is configured
+    assert noise(changed) == read
+    # An override inside a section the file leaves at its defaults makes the section.
+    deep = apply_overrides(husky_config, {"sensors.imu0.imu_noise.accel_noise_density": 0.1})
+    assert deep.sensor("imu0").imu_noise.accel_noise_density == 0.1
+    assert noise(deep) is None  # configured now: nothing is read from the messages

@@ -7,6 +7,7 @@ parameter sets (``expand_grid``); a key is a dotted path into the configuration 
 
 from __future__ import annotations
 
+import copy
 import itertools
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -35,16 +36,20 @@ def apply_overrides(config: Config, overrides: Overrides) -> Config:
     """
     if not overrides:
         return config
-    data = config.model_dump()
+    # Only what was set goes round: a field left at its default stays unset, and what it
+    # means is kept (a sensor with no imu_noise has its noise read from its messages; a
+    # dump of every field would set it to the defaults and change the estimate).
+    full, data = config.model_dump(), config.model_dump(exclude_unset=True)
     for key, value in overrides.items():
-        parent, last = _locate(data, key, config.source)
+        _locate(full, key, config.source)  # the key names something, or a ConfigError
+        parent, last = _settable(data, full, key)
         parent[last] = value
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err["loc"])
-        key = _key_for(loc, data, overrides)
+        key = _key_for(loc, full, overrides)
         raise ConfigError(f"{err['msg']} (override {key}={overrides.get(key)!r})",
                           config.source, key) from None
 
@@ -77,6 +82,27 @@ def _locate(data: dict[str, Any], key: str, source: Path | None) -> tuple[Any, A
             node[index] = child
         node = child
     raise ConfigError("empty key", source, key)  # pragma: no cover - split never gives []
+
+
+def _settable(data: dict[str, Any], full: dict[str, Any], key: str) -> tuple[Any, Any]:
+    """As _locate (in ``full``, every field), but in ``data`` (the fields set), where the
+    parents of ``key`` left at their defaults are made: a section from nothing, a list as
+    ``full`` has it."""
+    parts = key.split(".")
+    node, ref = data, full
+    for depth, part in enumerate(parts):
+        index = _list_index(ref, part, "", None, key) if isinstance(ref, list | tuple) \
+            else part
+        if depth == len(parts) - 1:
+            return node, index
+        if isinstance(node, dict) and index not in node:
+            node[index] = {} if isinstance(ref[index], dict) else copy.deepcopy(ref[index])
+        child = node[index]
+        if isinstance(child, tuple):
+            child = list(child)
+            node[index] = child
+        node, ref = child, ref[index]
+    raise ConfigError("empty key", None, key)  # pragma: no cover - split never gives []
 
 
 def _list_index(node: Sequence[Any], part: str, here: str, source: Path | None,

@@ -58,7 +58,7 @@ def config_from_parameters(
                 st.model_dump() for st in load_static_transforms(static_transforms)
             ]
     else:
-        data = base.model_dump(exclude={"source"})
+        data = base.model_dump(exclude={"source"}, exclude_unset=True)  # (apply_overrides)
     for key in _SERVER_KEYS:
         if key not in raw:
             continue
