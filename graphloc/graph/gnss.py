@@ -175,11 +175,20 @@ class GnssReceivers:
             return np.zeros(3), cov, np.zeros((3, 3))
         assert model is not None  # bias_cov[j] is set only for a receiver with a bias model
         phi = model.phi(t - last.t)
-        joint = self._backend().joint_covariance([X(kf.index), G(j, last.index)])
-        if joint is None:
-            return phi * last.gnss_bias[j], cov, np.zeros((3, 3))
-        p_b, c = joint[6:9, 6:9], joint[3:6, 6:9]  # GTSAM order: pose (rot, trans), bias
-        r = kf.pose.rotation().matrix()
+        joint = last.covariances.get(f"xg{j}")
+        if joint is not None:
+            # Read with the bias (read_back): carried to the newest keyframe through the
+            # motion since, which says nothing of the bias. Positions t = t_l + R_l d, and
+            # X_l perturbed by (w, v) (GTSAM's tangent) moves t by R_l (v - [d]x w).
+            r = last.pose.rotation().matrix()
+            d = r.T @ (np.asarray(kf.pose.translation()) - np.asarray(last.pose.translation()))
+            c = joint[3:6, 6:9] - gtsam.Rot3.Hat(d) @ joint[0:3, 6:9]
+        else:  # (batch: no covariances online) the solver's joint with the newest keyframe
+            joint = self._backend().joint_covariance([X(kf.index), G(j, last.index)])
+            if joint is None:
+                return phi * last.gnss_bias[j], cov, np.zeros((3, 3))
+            r, c = kf.pose.rotation().matrix(), joint[3:6, 6:9]
+        p_b = joint[6:9, 6:9]  # GTSAM order: pose (rot, trans), bias
         # G = -b: cov(position, b) = -cov(position, G)
         return (phi * last.gnss_bias[j], phi * phi * p_b + (1.0 - phi * phi) * cov,
                 -phi * (r @ c))
@@ -241,9 +250,16 @@ class GnssReceivers:
         i = kf.index
         for j in kf.gnss_bias:
             kf.gnss_bias[j] = -backend.point(G(j, i))
+            joint = None
+            if self.cfg.covariances and backend.has_marginals:
+                # The bias with its keyframe's pose, for the next fix's gate: both sit at the
+                # root of the tree now (0.2 ms; asked at the gate, the bias is deeper: 1.5 ms).
+                joint = backend.joint_covariance([X(i), G(j, i)])
+                kf.covariances[f"xg{j}"] = joint
             hist = self.bias_history[j]
             if not hist or kf.t - hist[-1][0] >= self.cfg.alignment_record_period:
-                cov = backend.covariance(G(j, i)) if self.cfg.covariances else None
+                cov = None if not self.cfg.covariances else (
+                    joint[6:9, 6:9] if joint is not None else backend.covariance(G(j, i)))
                 kf.covariances[f"g{j}"] = cov
                 sigma = [math.nan] * 3 if cov is None else np.sqrt(np.diag(cov)).tolist()
                 hist.append((kf.t, kf.gnss_bias[j].tolist(), sigma))
@@ -254,6 +270,9 @@ class GnssReceivers:
 
     def accept(self, kf: Keyframe) -> None:
         for j in kf.gnss_bias:
+            last = self.last_bias.get(j)
+            if last is not None and last is not kf:
+                last.covariances.pop(f"xg{j}", None)  # only the newest bias's gates a fix
             self.last_bias[j] = kf
 
     def bias_prior(self, kf: Keyframe, j: int, scale: float = 1.0) -> gtsam.NonlinearFactor:

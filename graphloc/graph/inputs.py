@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from graphloc.config import Config, Sensor
+from graphloc.config import STATE_FIELDS, Config, Sensor
 from graphloc.counts import Reason
 from graphloc.frames import FrameTree, Mounts, quat_to_matrix
 from graphloc.graph import factors as F
@@ -75,8 +75,12 @@ def _rot3(orientation) -> gtsam.Rot3:
     return gtsam.Rot3(quat_to_matrix(np.asarray(orientation, float)))
 
 
+_FIELD_INDEX = {f: k for k, f in enumerate(STATE_FIELDS)}
+
+
 def fuses_any(sensor: Sensor, fields: tuple[str, ...]) -> bool:
-    return any(f in sensor.fused for f in fields)
+    # (Asked at every message: the mask itself, not Sensor.fused's names built anew.)
+    return any(sensor.fuse[_FIELD_INDEX[f]] for f in fields)
 
 
 class Inputs:
