@@ -13,8 +13,10 @@ What a latency is made of: the wait for stamp order (the smoothers need it; the 
 late message as ekf_node does) and the tick's compute. Both are printed, beside the EKF
 replayed the same way (the reference). Each smoother also runs without waiting for the IMU
 (``graphloc node --no-wait-for imu0``): its samples that land after a later-stamped
-message was fused are dropped. That run prints how many, and how far its published
-positions lie from the stamp-ordered run's at the same stamps (RMS and p99).
+message was fused complete the IMU factors of the keyframes made before them
+(GraphSmoother.complete_late). That run prints how many samples were completed late and
+how many dropped, and how far its published positions, and its smoothed trajectory
+(finish()), lie from the stamp-ordered run's at the same stamps (RMS, p99, max).
 
     .venv/bin/python benchmarks/bench_live.py [--estimators ekf,fixed_lag,isam2]
 
@@ -113,12 +115,17 @@ def replay(live: LiveFilter, clock: VirtualClock, messages, period: float,
             heapq.heappush(events, due)  # the node's one-shot timer
     lat = live.latency().to_dict()
     c = Latency.of(compute).to_dict()
-    dropped = {name: counts["dropped"] for name, counts in live.report.to_dict().items()
-               if counts["dropped"]}
+    report = live.report.to_dict()
+    dropped = {name: counts["dropped"] for name, counts in report.items() if counts["dropped"]}
+    completed = {name: counts["issues"]["late_completed"] for name, counts in report.items()
+                 if "late_completed" in counts["issues"]}
     per_sensor = {n: Latency.of(v).to_dict() for n, v in live.sensor_latencies.items()}
+    smoothed = live.estimator.finish() if live.estimator is not None else None
     return {"latency": lat, "per_sensor": per_sensor, "publishing_tick": c, "dropped": dropped,
-            "published": lat["count"], "messages": len(messages),
-            "positions": np.array(positions)}
+            "completed_late": completed, "published": lat["count"], "messages": len(messages),
+            "positions": np.array(positions),
+            "smoothed": None if smoothed is None or not len(smoothed) else np.column_stack(
+                [smoothed.t, smoothed.position[:, :2]])}
 
 
 def apart(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
@@ -163,7 +170,7 @@ def main() -> None:
                  if name not in FUSES_LATE]
     if "fixed_lag" in args.estimators:
         runs.append(("fixed_lag, as before", "fixed_lag"))
-    stamp_ordered: dict[str, np.ndarray] = {}  # each smoother's published (t, x, y)
+    stamp_ordered: dict[str, tuple] = {}  # each smoother's published and smoothed (t, x, y)
     for label, name in runs:
         clock = VirtualClock()
         if label.endswith("as before"):
@@ -176,11 +183,14 @@ def main() -> None:
         row = replay(live, clock, messages, period, on_arrival)
         row["ticks"] = "timer + arrival" if on_arrival else "timer"
         row["first_estimate_s"] = live.first_estimate_s
-        positions = row.pop("positions")
+        positions, smoothed = row.pop("positions"), row.pop("smoothed")
         if label == name:
-            stamp_ordered[name] = positions
+            stamp_ordered[name] = (positions, smoothed)
         elif "no wait" in label and name in stamp_ordered:
-            row["published_apart_from_stamp_order"] = apart(stamp_ordered[name], positions)
+            ref_positions, ref_smoothed = stamp_ordered[name]
+            row["published_apart_from_stamp_order"] = apart(ref_positions, positions)
+            if smoothed is not None and ref_smoothed is not None:
+                row["smoothed_apart_from_stamp_order"] = apart(ref_smoothed, smoothed)
         results["runs"][label] = row
         lat, c = row["latency"], row["publishing_tick"]
         print(f"{label:<28}{row['ticks']:<17}{lat['p50_ms']:8.1f}{lat['p99_ms']:8.1f}"
@@ -190,9 +200,13 @@ def main() -> None:
         moved = row.get("published_apart_from_stamp_order")
         if moved:
             lost = {n: sum(d.values()) for n, d in row["dropped"].items()}
-            print(f"{'':<28}dropped per sensor {lost}; published positions "
+            print(f"{'':<28}completed late {row['completed_late']}, dropped per sensor "
+                  f"{lost}; from the stamp-ordered run's at its stamps: published positions "
                   f"{moved['rms_m']:.3f} m RMS (p99 {moved['p99_m']:.3f}, max "
-                  f"{moved['max_m']:.3f}) from the stamp-ordered run's")
+                  f"{moved['max_m']:.3f})", end="")
+            sm = row.get("smoothed_apart_from_stamp_order")
+            print("" if sm is None else f", smoothed {sm['rms_m']:.4f} m RMS (p99 "
+                  f"{sm['p99_m']:.4f}, max {sm['max_m']:.4f})")
     ref = results["runs"].get("ekf")
     if ref:
         for row in results["runs"].values():

@@ -303,7 +303,8 @@ def node(
     reorder_window: Annotated[float | None, typer.Option(help="s to hold messages")] = None,
     no_wait_for: Annotated[str, typer.Option(
         "--no-wait-for", help="smoothers: comma-separated sensors stamp order does not wait "
-        "for (their late messages are dropped, counted): exactness traded for latency")] = "",
+        "for (the IMU's late samples complete the keyframes made before them; any other "
+        "late message is dropped, counted)")] = "",
     ros2: Annotated[bool, typer.Option("--ros2", help="speak ROS 2 (DDS, Cyclone DDS; "
                                        "pip install graphloc[ros2]) instead of ROS 1")] = False,
     params_file: Annotated[

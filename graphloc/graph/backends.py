@@ -67,6 +67,7 @@ def isam2_params(cfg: GraphConfig, wildfire: float | None = None) -> gtsam.ISAM2
 class Backend:
     name = "base"
     has_marginals = True
+    swaps = False  # can remove a factor it holds (update's ``remove``)
     marginalizes = False  # fixed-lag: states leave the solver, each final as it leaves
     # The GTSAM solver each subclass makes (ISAM2 or a fixed-lag smoother; Batch has none of
     # its own). Declared only, for the shared readers below.
@@ -80,7 +81,9 @@ class Backend:
         return type(self)(self.cfg)
 
     def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-               stamps: dict[int, float]) -> None:
+               stamps: dict[int, float], remove: list[int] | tuple = ()) -> list[int]:
+        """The new factors in, those of the solver's indices ``remove`` out (a backend
+        that ``swaps`` only); the new factors' indices, in order."""
         raise NotImplementedError
 
     # The incremental solvers (ISAM2 and both fixed-lag smoothers) answer these for one
@@ -127,6 +130,7 @@ class Isam2(Backend):
     """
 
     name = "isam2"
+    swaps = True
 
     def __init__(self, cfg: GraphConfig):
         super().__init__(cfg)
@@ -146,8 +150,8 @@ class Isam2(Backend):
             new.earlier = gtsam.Values(self.earlier)
         return new
 
-    def update(self, graph, values, stamps):
-        self.solver.update(graph, values)
+    def update(self, graph, values, stamps, remove=()):
+        return list(self.solver.update(graph, values, list(remove)).getNewFactorsIndices())
 
     def covariance(self, key):
         return self.solver.marginalCovariance(key)
@@ -190,7 +194,8 @@ class _FixedLag(Backend):
         self.lag = cfg.lag
         self._stamps: dict[int, float] = {}
 
-    def update(self, graph, values, stamps):
+    def update(self, graph, values, stamps, remove=()):
+        assert not remove  # (swaps is False)
         ts = gtsam.FixedLagSmootherKeyTimestampMap()
         for k, t in stamps.items():
             ts.insert((k, t))
@@ -200,6 +205,7 @@ class _FixedLag(Backend):
             # The smoother marginalizes keys older than (newest stamp - lag) inside update.
             horizon = max(stamps.values()) - self.lag
             self._stamps = {k: t for k, t in self._stamps.items() if t >= horizon}
+        return []  # (no index is asked of a backend that does not swap)
 
     def leaving(self, t_new):
         horizon = t_new - self.lag
@@ -230,6 +236,7 @@ class FixedLag(_FixedLag):
     """
 
     name = "fixed_lag"
+    swaps = True
 
     def __init__(self, cfg: GraphConfig):
         super().__init__(cfg)
@@ -264,7 +271,7 @@ class FixedLag(_FixedLag):
             groups.insert2(k, rank[t])
         return groups
 
-    def update(self, graph, values, stamps):
+    def update(self, graph, values, stamps, remove=()):
         new = values.keys()
         self._unstamped.update(k for k in new if k not in stamps)
         # In place: after a failure the smoother drops this backend and builds a new one.
@@ -277,15 +284,19 @@ class FixedLag(_FixedLag):
         leaving = [k for k, t in window.items() if t < horizon]
         params = gtsam.ISAM2UpdateParams()
         params.constrainedKeys = self._groups(graph, values, new)
+        if remove:
+            params.removeFactorIndices = list(remove)
         # A RuntimeError from any of these calls leaves the solver unusable: the smoother
         # drops it and rebuilds from its own copy of the window.
-        self.solver.update(graph, values, params)
+        indices = list(self.solver.update(graph, values, params).getNewFactorsIndices())
         if leaving:
             keys = gtsam.KeyList()
             for k in leaving:
                 keys.push_back(k)
                 del window[k]
+            # (The factors it removes free their slots: the others keep their indices.)
             self.solver.marginalizeLeaves(keys)
+        return indices
 
     def covariance(self, key):
         return self.solver.marginalCovariance(key)
@@ -311,9 +322,9 @@ class BatchFixedLag(_FixedLag):
         self.solver = gtsam.BatchFixedLagSmoother(cfg.lag, p)
         self._marginals: dict[int, np.ndarray] | None = None
 
-    def update(self, graph, values, stamps):
-        super().update(graph, values, stamps)
+    def update(self, graph, values, stamps, remove=()):
         self._marginals = None
+        return super().update(graph, values, stamps, remove)
 
     def holds(self, key):
         return bool(self.solver.getLinearizationPoint().exists(key))
@@ -363,12 +374,13 @@ class Batch(Backend):
         self.result: gtsam.Values | None = None
         self._collect = True
 
-    def update(self, graph, values, stamps):
+    def update(self, graph, values, stamps, remove=()):
+        assert not remove  # (swaps is False: its graph keeps every factor it was given)
         if self._collect:
             self.graph.push_back(graph)
             self.values.insert(values)
         self._collect = True
-        self.online.update(graph, values, stamps)
+        return self.online.update(graph, values, stamps)
 
     def restart(self):
         """A fresh iSAM2 (which keeps the failed one's estimate of the keys it loses: LM

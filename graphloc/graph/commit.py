@@ -40,13 +40,16 @@ class Solver:
     """The backend and what goes in and comes out of it."""
 
     def __init__(self, config: Config, backend: Backend, history: History, gnss: GnssReceivers,
-                 alignments: Alignments, accept: Callable[[Update, Keyframe], None]):
+                 alignments: Alignments, accept: Callable[[Update, Keyframe], None],
+                 rebuilt: Callable[[], None] = lambda: None):
         self.cfg = config.graph
         self.backend = backend
         self.history = history
         self.gnss = gnss
         self.alignments = alignments
         self._accept = accept  # the smoother's: the keyframe read back is the newest
+        self._rebuilt = rebuilt  # the smoother's: the solver's factor indices are new
+        self._index: dict[int, int] = {}  # id(NewFactor) -> solver index, for Update.watch
         self.with_imu = False  # keyframes carry V and B (set at start-up)
         self.recoveries = 0
         self.recovery_log: list[str] = []
@@ -57,8 +60,13 @@ class Solver:
         self.history.record_leaving(self.backend, update.t, self.with_imu)
         start = time.perf_counter()
         try:
-            self.backend.update(_graph(update.new_factors), update.new_values,
-                                update.new_timestamps)
+            factors = update.new_factors + [new for _, new in update.replacing]
+            remove = [self._index.pop(id(old)) for old, _ in update.replacing]
+            indices = self.backend.update(_graph(factors), update.new_values,
+                                          update.new_timestamps, remove)
+            if update.watch:
+                at = {id(f): k for k, f in enumerate(factors)}
+                self._index.update((id(f), indices[at[id(f)]]) for f in update.watch)
             self._read(update)
         except (RuntimeError, IndexError) as exc:
             self._recover(update, f"{type(exc).__name__}: {exc}")
@@ -89,8 +97,11 @@ class Solver:
     # ------------------------------------------------------------------ recovery
 
     def _recover(self, update: Update, message: str) -> None:
-        """Rebuild the solver from our copy of the window; retry with less and less."""
+        """Rebuild the solver from our copy of the window; retry with less and less. (The
+        update's replacements stay out: the window keeps the factors they would replace.)"""
         self.failed(f"t={update.t:.2f}: {message}")
+        self._index.clear()
+        self._rebuilt()
         # Values only extra factors (no keyframe's: a test's fault) use go in the first try.
         extra = {k for f in update.new_factors if f.keyframe is None for k in f.factor.keys()}
         for step in Retry:

@@ -23,6 +23,8 @@ factors.nonholonomic_factor).
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import gtsam
 import numpy as np
 
@@ -32,7 +34,7 @@ from graphloc.graph import factors as F
 from graphloc.graph.factors import B, V, X
 from graphloc.graph.inputs import AckermannSample, BodyTwist, Orientation
 from graphloc.graph.preintegration import AckermannIntegrator, ImuPreintegrator, TwistIntegrator
-from graphloc.graph.records import Keyframe, Kind, Update
+from graphloc.graph.records import Keyframe, Kind, NewFactor, Update
 
 
 class KeyframePolicy:
@@ -54,9 +56,35 @@ class KeyframePolicy:
         return silent is not None and silent - last.t >= self.cfg.min_keyframe_gap
 
 
+@dataclass
+class OpenInterval:
+    """From ``prev`` to ``kf``, made before the IMU samples stamped up to ``kf`` had all
+    landed (Motion.late_imu): its IMU factors are provisional, the last sample held to kf.
+    ``imu`` holds the interval's samples as they came, ``late`` those that landed after."""
+
+    prev: Keyframe
+    kf: Keyframe
+    imu: ImuPreintegrator
+    provisional: list[NewFactor]
+    late: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
+
+
 class Motion:
     """The inputs held since the last keyframe (IMU, twists, Ackermann, orientations),
-    what they predict, and the factors they make at the next keyframe."""
+    what they predict, and the factors they make at the next keyframe.
+
+    Late IMU samples (``late_imu``: a live node that fuses the other sensors without waiting
+    for the IMU, whose samples land tens of milliseconds after their stamps). A keyframe made
+    by another sensor, stamped after the newest IMU sample, gets a provisional IMU factor,
+    the last sample held to its stamp, and stays ``open`` until a sample stamped after it
+    lands. The interval is then replayed with every sample in stamp order, the interval
+    after it restarted from the sample it should have started holding, and the complete
+    factor replaces the provisional one in the next update (``flush``): the graph stamp
+    order would have given, without waiting for it. (Deferring the factor instead leaves
+    the keyframe's rotation to the other sensors until then: husky_bag1's odometry fuses no
+    rate, and its online estimate strayed metres.) A sample that lands after its interval
+    was closed, or after a rebuild (``abandon``), is too late.
+    """
 
     def __init__(self, config: Config, sensors: dict[str, Sensor]):
         self.config = config
@@ -66,6 +94,10 @@ class Motion:
         self.twists: dict[str, TwistIntegrator] = {}
         self.ackermanns: dict[str, AckermannIntegrator] = {}
         self.orientations: dict[str, Orientation] = {}  # the newest, per sensor
+        self.late_imu = False
+        self.open: list[OpenInterval] = []  # oldest first
+        self._closed: list[tuple[OpenInterval, ImuPreintegrator]] = []  # to flush
+        self.completed = 0  # intervals whose provisional factors were replaced
         # Every IMU-rate prediction until the next keyframe starts from the last one's
         # navigation state and gyro bias: made once, when it is accepted.
         self._nav: gtsam.NavState | None = None
@@ -168,23 +200,19 @@ class Motion:
     def add_factors(self, prev: Keyframe, kf: Keyframe, update: Update) -> None:
         """The factors from ``prev`` to the new keyframe ``kf``: IMU, odometry, Ackermann,
         or, with none of them, a loose link."""
-        i, t, pose = kf.index, kf.t, kf.pose
+        i, t = kf.index, kf.t
         motion = False
-        if self.imu is not None and self.imu.dt > 0:
-            pim = self.imu.current  # measured, or the last sample held through an outage
-            update.add(Kind.IMU if pim is self.imu.pim else Kind.IMU_OUTAGE,
-                       gtsam.CombinedImuFactor(X(prev.index), V(prev.index), X(i), V(i),
-                                               B(prev.index), B(i), pim), i)
+        imu = self.imu
+        if imu is not None and imu.dt > 0:
             motion = True
-            if self.cfg.nonholonomic_sigma is not None and pim is self.imu.pim:
-                # The gyro's rotation over the interval, bias-corrected at its start. Not
-                # through an outage: the chord lies at half the rotation only while the turn
-                # rate holds, and a held interval is as long as the silence (no keyframe
-                # inside without messages) and its rotation a guess.
-                moved = prev.pose.transformTo(pose.translation())
-                update.add(Kind.NONHOLONOMIC, F.nonholonomic_factor(
-                    X(prev.index), X(i), pim.deltaRij(), float(moved[0]), t - prev.t,
-                    self.cfg.nonholonomic_sigma, self.cfg.nonholonomic_vertical_sigma), i)
+            first = len(update.new_factors)
+            self._imu_factors(prev, kf, imu, update)
+            assert imu.t_sample is not None  # dt > 0: a sample was held
+            if self.late_imu and imu.t_sample < t:
+                # Samples stamped up to kf may still land: these factors are provisional.
+                self.open.append(OpenInterval(prev, kf, imu, update.new_factors[first:]))
+                update.watch.extend(update.new_factors[first:])
+                self.imu = imu.split()
         for integ in self.twists.values():
             if integ.duration > 0:
                 cov = integ.cov + self._odometry_walk * integ.duration + np.eye(6) * 1e-9
@@ -205,3 +233,71 @@ class Motion:
             sig = np.array([0.5] * 3 + [5.0] * 3) * max(t - prev.t, 0.01)
             update.add(Kind.LINK, gtsam.BetweenFactorPose3(
                 X(prev.index), X(i), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)), i)
+
+    def _imu_factors(self, prev: Keyframe, kf: Keyframe, imu: ImuPreintegrator,
+                     update: Update) -> None:
+        """The IMU factor from ``prev`` to ``kf`` (and the nonholonomic one)."""
+        i = kf.index
+        pim = imu.current  # measured, or the last sample held through an outage
+        update.add(Kind.IMU if pim is imu.pim else Kind.IMU_OUTAGE,
+                   gtsam.CombinedImuFactor(X(prev.index), V(prev.index), X(i), V(i),
+                                           B(prev.index), B(i), pim), i)
+        if self.cfg.nonholonomic_sigma is not None and pim is imu.pim:
+            # The gyro's rotation over the interval, bias-corrected at its start. Not
+            # through an outage: the chord lies at half the rotation only while the turn
+            # rate holds, and a held interval is as long as the silence (no keyframe
+            # inside without messages) and its rotation a guess.
+            moved = prev.pose.transformTo(kf.pose.translation())
+            update.add(Kind.NONHOLONOMIC, F.nonholonomic_factor(
+                X(prev.index), X(i), pim.deltaRij(), float(moved[0]), kf.t - prev.t,
+                self.cfg.nonholonomic_sigma, self.cfg.nonholonomic_vertical_sigma), i)
+
+    # ------------------------------------------------------------------ late IMU samples
+
+    def take_late(self, t: float, acc: np.ndarray, gyro: np.ndarray) -> bool:
+        """An IMU sample into the open interval it falls in, or into the current one
+        already covered past it (another sensor's message integrated the held sample
+        beyond it: replayed with it). False: it is in order (every open interval that ends
+        before it is closed)."""
+        self.close_through(t)
+        for interval in self.open:
+            if interval.prev.t < t <= interval.kf.t:
+                interval.late.append((t, acc, gyro))
+                return True
+        imu = self.imu
+        if imu is not None and imu.t is not None and t < imu.t:
+            self.imu = imu.replayed([(t, acc, gyro)], imu.t)
+            return True
+        return False
+
+    def close_through(self, t: float) -> None:
+        """Every open interval that ends before ``t`` is complete: replayed in stamp order,
+        its factor kept for the next update, the interval after it restarted from the
+        sample it ends holding."""
+        while self.open and self.open[0].kf.t < t:
+            interval = self.open.pop(0)
+            done = interval.imu.replayed(interval.late, interval.kf.t)
+            self._closed.append((interval, done))
+            held = done.held_sample()
+            if self.open:
+                nxt = self.open[0]
+                nxt.imu = nxt.imu.replayed([], nxt.kf.t, held)
+            else:
+                assert self.imu is not None and self.imu.t is not None  # split() made it
+                self.imu = self.imu.replayed([], self.imu.t, held)
+
+    def flush(self, update: Update) -> None:
+        """The closed intervals' complete IMU factors into ``update``, each replacing its
+        provisional one."""
+        for interval, done in self._closed:
+            complete = Update(update.t, None)
+            self._imu_factors(interval.prev, interval.kf, done, complete)
+            update.replacing.extend(zip(interval.provisional, complete.new_factors,
+                                        strict=True))
+            self.completed += 1
+        self._closed = []
+
+    def abandon(self) -> None:
+        """The solver was rebuilt (its factor indices are new): the provisional factors stay
+        as they are, and the samples still to land for them are too late."""
+        self.open, self._closed = [], []

@@ -159,6 +159,13 @@ class ImuPreintegrator:
         self.t_sample: float | None = None
         self.acc: np.ndarray | None = None
         self.gyro: np.ndarray | None = None  # base_link
+        self._params = (params, outage_params, rotation, lever_arm)
+        # With ``record`` (a live node that does not wait for the IMU: keyframes.Motion),
+        # the interval's start and its samples as they came, to replay it (replayed).
+        self.record = False
+        self.bias = gtsam.imuBias.ConstantBias()
+        self._start: tuple = (None, None, None, None)
+        self.samples: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     def to_body(self, t: float, acc: np.ndarray, gyro: np.ndarray):
         if self.rotation is not None:
@@ -172,6 +179,8 @@ class ImuPreintegrator:
 
     def hold(self, t: float, acc: np.ndarray, gyro: np.ndarray) -> None:
         """A new sample: integrate the previous one up to ``t``, then hold this one."""
+        if self.record:
+            self.samples.append((t, acc, gyro))
         self.integrate_to(t)
         self.acc, self.gyro = self.to_body(t, acc, gyro)
         self.t = t
@@ -226,6 +235,41 @@ class ImuPreintegrator:
         self.pim.resetIntegrationAndSetBias(bias)
         self.outage.resetIntegrationAndSetBias(bias)
         self.held = False
+        self.bias = bias
+        self._start = (self.t, self.t_sample, self.acc, self.gyro)
+        self.samples = []
+
+    def split(self) -> ImuPreintegrator:
+        """The next interval's, from the time covered, holding this one's sample; this one
+        stays as it is, to be replayed when its late samples have landed."""
+        nxt = ImuPreintegrator(*self._params, max_hold=self.max_hold, period=self.period)
+        nxt.record = self.record
+        nxt.t, nxt.t_sample, nxt.acc, nxt.gyro = self.t, self.t_sample, self.acc, self.gyro
+        nxt.reset(self.bias)
+        return nxt
+
+    def replayed(self, late: list[tuple[float, np.ndarray, np.ndarray]], until: float,
+                 held: tuple[float, np.ndarray, np.ndarray] | None = None
+                 ) -> ImuPreintegrator:
+        """This interval as it would have been with every sample in stamp order: from its
+        start (holding ``held``, (stamp, body acc, body gyro), instead of the sample it
+        started with, when given), its samples and the ``late`` ones (raw, as hold takes
+        them), covered up to ``until``."""
+        out = ImuPreintegrator(*self._params, max_hold=self.max_hold, period=self.period)
+        out.record = self.record
+        out.t, out.t_sample, out.acc, out.gyro = self._start
+        if held is not None:
+            out.t_sample, out.acc, out.gyro = held
+        out.reset(self.bias)
+        for t, acc, gyro in sorted(self.samples + late, key=lambda sample: sample[0]):
+            out.hold(t, acc, gyro)
+        out.integrate_to(until)
+        return out
+
+    def held_sample(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """The sample held now: (stamp, body acc, body gyro)."""
+        assert self.t_sample is not None and self.acc is not None and self.gyro is not None
+        return self.t_sample, self.acc, self.gyro
 
     @property
     def dt(self) -> float:

@@ -105,6 +105,11 @@ class Update:
     new_factors: list[NewFactor] = field(default_factory=list)
     new_values: gtsam.Values = field(default_factory=gtsam.Values)
     new_timestamps: dict[int, float] = field(default_factory=dict)
+    # Factors whose solver index is kept (to be replaced later: provisional IMU factors),
+    # and (factor in the solver, its replacement) pairs: the solver removes the first and
+    # adds the second.
+    watch: list[NewFactor] = field(default_factory=list)
+    replacing: list[tuple[NewFactor, NewFactor]] = field(default_factory=list)
 
     def add(self, kind: Kind, factor: gtsam.NonlinearFactor, keyframe: int | None) -> None:
         self.new_factors.append(NewFactor(kind, factor, keyframe))

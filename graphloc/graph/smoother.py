@@ -74,7 +74,7 @@ class GraphSmoother:
         self.gnss = GnssReceivers(config, lambda: self.solver.backend, self.sensor_counts)
         self.alignments = Alignments(config, self.sensors)
         self.solver = Solver(config, make_backend(backend, self.cfg), self.history, self.gnss,
-                             self.alignments, self._accept)
+                             self.alignments, self._accept, self.motion.abandon)
         self.startup = Initializer(config, self.sensors, imu_sensor, heading_sensor,
                                    self.alignments.aligned, self.inputs, self.motion, self.gnss)
 
@@ -110,7 +110,7 @@ class GraphSmoother:
             return None
         if self.kf is None:
             return self._startup(m, sensor)
-        if m.t < self.kf.t:
+        if m.t < self.kf.t and not self.takes_late(m):
             counts.skip(Reason.OLDER_THAN_KEYFRAME)
             return None
         if isinstance(m, Imu):
@@ -126,6 +126,29 @@ class GraphSmoother:
         counts.skip(Reason.UNSUPPORTED_KIND)  # an Accel: the graph has no model for it
         return None
 
+    def complete_late(self, sensors: frozenset[str] | set[str]) -> bool:
+        """Live, with the stamp order not waiting for ``sensors``: if the preintegrated IMU
+        is one of them, its samples that land after a later-stamped message was fused
+        complete the IMU factors of the keyframes made before them (Motion.late_imu), where
+        they would have been dropped. Call before the first measurement. True: it applies
+        (an incremental backend, which can swap a factor: not batch)."""
+        imu = self.startup.imu_sensor
+        applies = imu is not None and imu.name in sensors and self.kf is None \
+            and self.backend.swaps
+        self.motion.late_imu = applies
+        return applies
+
+    def takes_late(self, m: Measurement) -> bool:
+        """Would ``m``, stamped before a message already fused, still be fused exactly: an
+        IMU sample (complete_late) inside an interval whose factor is not in yet?"""
+        imu, kf = self.startup.imu_sensor, self.kf
+        if not self.motion.late_imu or imu is None or m.sensor != imu.name \
+                or not isinstance(m, Imu):
+            return False
+        if kf is None:
+            return True  # held for start-up, in the IMU's own order (its noise is read there)
+        return m.t > (self.motion.open[0].prev.t if self.motion.open else kf.t)
+
     def estimate(self) -> State | None:
         if self.kf is None:
             return None
@@ -139,6 +162,11 @@ class GraphSmoother:
         if not self.history.keyframes:
             self._finished = Trajectory.empty()
             return self._finished
+        if self.motion.open:  # no later IMU sample came: what has landed is all there is
+            self.motion.close_through(math.inf)
+            update = Update(self._last_kf.t, None)
+            self.motion.flush(update)
+            self.solver.commit(update)
         values = None
         if isinstance(self.backend, Batch):
             try:
@@ -225,6 +253,8 @@ class GraphSmoother:
         if start is None:
             return None
         self.motion.imu = start.imu
+        if start.imu is not None:
+            start.imu.record = self.motion.late_imu  # (samples kept to replay: Motion)
         self.solver.with_imu = start.imu is not None
         self.imu_noise = start.imu_noise
         self._z0 = start.z0
@@ -239,6 +269,12 @@ class GraphSmoother:
         if sensor is self.startup.imu_sensor and m.linear_acceleration is not None \
                 and m.angular_velocity is not None:
             assert imu is not None  # made at start-up for the IMU sensor
+            if self.motion.late_imu and self.motion.take_late(
+                    m.t, m.linear_acceleration, m.angular_velocity):
+                self.sensor_counts[sensor.name].fuse("imu")  # (its interval was replayed)
+                return self._predicted(max(m.t, self._last_kf.t))
+            imu = self.motion.imu  # (restarted if an open interval closed)
+            assert imu is not None
             if imu.returns(m.t) and m.t > self._last_kf.t:
                 # Back after an outage: the first factor starts at this sample.
                 self._keyframe(m.t, [])
@@ -403,6 +439,7 @@ class GraphSmoother:
         if arm is not None:
             shift = shift + pred.rotation().matrix() @ arm - kf.pose.rotation().matrix() @ arm
         update = Update(t, None)
+        self.motion.flush(update)  # (late IMU samples' completed factors)
         for build in builders:
             update.add(*build(kf, shift, update), kf.index)
         self.solver.commit(update)
@@ -444,6 +481,7 @@ class GraphSmoother:
         kf = Keyframe(prev.index + 1, t, pose, vel, prev.bias, self.motion.omega())
         update = Update(t, kf)
         kf.insert_into(update.new_values, update.new_timestamps, self.solver.with_imu)
+        self.motion.flush(update)  # (late IMU samples' completed factors)
         self.motion.add_factors(prev, kf, update)
         self.alignments.extend(prev, kf, update)
         self.gnss.carry(kf, update)
@@ -471,6 +509,11 @@ class GraphSmoother:
                 owner = kf if f.keyframe == kf.index else self.history.keyframes[f.keyframe]
                 assert owner is not None  # the update's own keyframe: never a retired slot
                 owner.factors.append(f)
+        for old, new in update.replacing:  # (counted as the factors they replace were)
+            owner = self.history.keyframes[new.keyframe] if new.keyframe is not None else None
+            kept = [] if owner is None else [k for k, f in enumerate(owner.factors) if f is old]
+            if owner is not None and kept:
+                owner.factors[kept[0]] = new  # rebuilds take the complete one
         self.gnss.accept(kf)
         if update.keyframe is not None:
             self.history.add(kf)

@@ -22,9 +22,11 @@ before it. That wait is the floor of the smoothers' latency: the slowest sensor'
 ``no_wait_for`` names sensors the order does not wait for (``graphloc node --no-wait-for
 imu0``): the others are fused as soon as they are in order among themselves, and a message
 of such a sensor that lands after a later-stamped one was fused is dropped as ``late``,
-counted in the node's diagnostics. Exact stamp order traded for latency: on husky_bag1 the
-smoothers' p99 goes from 40 ms to 8-9 ms, a quarter of the IMU's samples are dropped, and the
-published positions move 0.09 m RMS (benchmarks/bench_live.py measures all three).
+counted in the node's diagnostics, unless the estimator takes it still: a smoother's IMU
+completes the keyframes made before its samples landed (GraphSmoother.complete_late; the
+issue ``late_completed``), so the graph is the stamp-ordered one and only the estimates
+published before the samples landed differ (benchmarks/bench_live.py measures the latency,
+what is dropped and completed, and how far both estimates lie from the stamp-ordered run's).
 
 Validation is the offline Stream's own (graphloc.sources.checks.validate and the sensor's
 covariance override), with the Stream's drop reasons; GNSS fixes get their ENU position about
@@ -320,6 +322,9 @@ class LiveFilter:
                 if not self._queue or not self._ready(now_ros):
                     return None
                 self.estimator = self.factory(self.config, self.frames)
+                complete = getattr(self.estimator, "complete_late", None)
+                if complete is not None and self.no_wait_for:
+                    complete(self.no_wait_for)  # late IMU samples complete their keyframe
             due: list[_Queued] = []
             # Everything (the EKF's way, window 0), or what is in stamp order (module doc).
             upto = self._newest - self.window
@@ -350,7 +355,9 @@ class LiveFilter:
     def _fuse(self, q: _Queued) -> None:
         m = q.m
         late = m.t < self._fused
-        if late and self.late == "drop":
+        completes = late and self.late == "drop" and m.sensor in self.no_wait_for \
+            and self._takes_late(m)
+        if late and self.late == "drop" and not completes:
             self.report.drop(m.sensor, Reason.LATE)
             return
         if not all(self._resolve(f) for f in sensor_frames(m)):
@@ -362,10 +369,18 @@ class LiveFilter:
         assert self.estimator is not None
         self.estimator.process(out)
         self.report[m.sensor].passed += 1
-        if late:
+        if completes:  # into the interval it belongs to, as in stamp order
+            self.report.issue(m.sensor, "late_completed")
+        elif late:
             self.report.issue(m.sensor, "late_fused")
         self._fused = max(self._fused, m.t)
         self._unpublished.append((m.t, q.arrival, m.sensor))
+
+    def _takes_late(self, m: Measurement) -> bool:
+        """Does the estimator complete an earlier keyframe with late ``m`` (the smoothers,
+        an IMU not waited for: GraphSmoother.takes_late)?"""
+        takes = getattr(self.estimator, "takes_late", None)
+        return takes is not None and bool(takes(m))
 
     def mark_published(self, state: State, wall: float | None = None) -> None:
         """The node published ``state``: the latency of every measurement it includes."""

@@ -246,8 +246,9 @@ def run_node(
     ``reorder_window`` (s of stamps) is the longest a measurement is held for stamp order
     (default: 0 for the EKF, which fuses a late one as ekf_node does; 0.3 for the smoothers,
     which hold each only until every sensor is past its stamp: graphloc.ros.live).
-    ``no_wait_for``: sensors that stamp order does not wait for (their late messages are
-    dropped instead: graphloc.ros.live). ``factory`` replaces
+    ``no_wait_for``: sensors that stamp order does not wait for (the IMU's late samples
+    complete the keyframes made before them, others are dropped: graphloc.ros.live).
+    ``factory`` replaces
     ``make_estimator(estimator, ...)`` (tests).
     """
     if estimator not in NODE_ESTIMATORS and factory is None:
@@ -289,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tf-wait", type=float, default=1.0)
     ap.add_argument("--no-wait-for", default="",
                     help="comma-separated sensors the smoothers' stamp order does not wait "
-                         "for (their late messages are dropped)")
+                         "for (late IMU samples complete their keyframes; others are "
+                         "dropped)")
     args = ap.parse_args(ours)
     try:
         run_node(args.config, args.estimator, args.static_transforms, args.node_name,

@@ -176,6 +176,48 @@ def test_a_sensor_the_order_does_not_wait_for_is_dropped_when_late_instead():
     assert made[0].seen[-1].t == 10.231
 
 
+class Completer(Recorder):
+    """Stand-in smoother that takes a late IMU sample (as GraphSmoother.takes_late does for
+    the interval it belongs to) once told which sensors are not waited for."""
+
+    def __init__(self, config: Config, frames: FrameTree):
+        super().__init__(config, frames)
+        self.not_waited: set[str] = set()
+
+    def complete_late(self, sensors) -> bool:  # noqa: ANN001
+        self.not_waited = set(sensors)
+        return True
+
+    def takes_late(self, m: Measurement) -> bool:
+        return m.sensor in self.not_waited and m.t > 10.1
+
+
+def test_a_late_sample_the_estimator_takes_is_completed_not_dropped():
+    made: list[Completer] = []
+
+    def factory(config: Config, frames: FrameTree) -> Completer:
+        made.append(Completer(config, frames))
+        return made[-1]
+
+    live = LiveFilter(_config(), factory, reorder_window=0.3, clock=lambda: 0.0,
+                      no_wait_for=("imu0",))
+    for k in range(5):
+        live.push(_imu(10.0 + 0.033 * k), arrival_ros=10.025 + 0.033 * k)
+        live.push(_odom(10.0 + 0.033 * k + 0.001), arrival_ros=10.0012 + 0.033 * k)
+    live.tick(now_ros=10.2)
+    assert made[0].not_waited == {"imu0"}  # told before the first measurement
+    live.push(_odom(10.2), arrival_ros=10.2004)
+    live.tick(now_ros=10.2004)
+    live.push(_imu(10.198), arrival_ros=10.223)  # after the odometry at 10.2: late
+    live.tick(now_ros=10.223)
+    assert made[0].seen[-1].t == 10.198  # given to the estimator, which takes it
+    assert live.report["imu0"].issues["late_completed"] == 1
+    assert "late" not in live.report["imu0"].dropped
+    live.push(_imu(10.05), arrival_ros=10.224)  # one it does not take: dropped
+    live.tick(now_ros=10.224)
+    assert live.report["imu0"].dropped["late"] == 1
+
+
 def test_a_sensor_not_waited_for_still_waits_for_the_others():
     # imu0 is not waited for; odom1 lands 20 ms after its stamps and is. An odometry
     # message of odom0 is held for odom1 alone: due at its stamp + odom1's delay + margin,
