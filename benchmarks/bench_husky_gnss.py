@@ -8,7 +8,9 @@ withheld. The gate: every fix offered, the share each estimator's
 seconds per estimator second) and the p99 keyframe update, beside the time to read the
 stream (the reference timed in the same run).
 Where isam2's and fixed_lag's time goes (solver update, reading the newest state,
-marginals, the gate's joint marginal, finish(), the rest) is printed after the tables.
+marginals, the gate's joint marginal, finish(), the rest) is printed after the tables,
+beside the same smoothers on the KITTI drive timed in the same run (bench_graph.py's 0.1 s
+keyframes): real-time factors, factors a second of log and the time a factor.
 The IMU's estimated heading offset per 50 s, every estimator's (smoothed where it has it),
 is printed beside the fixes' direction of travel minus the IMU's yaw. A reference
 that needs no estimator is printed first: the gyro and odometry's dead reckoning through
@@ -80,10 +82,36 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
     if "keyframe_update" in summary:  # the graph's: Latency.to_dict()
         update = summary["keyframe_update"]
         row["update_ms_p50"], row["update_ms_p99"] = update["p50_ms"], update["p99_ms"]
+        row["keyframes"], row["factors"] = summary["keyframes"], sum(summary["factors"].values())
     row["gnss"] = summary["sensors"].get("gps")
     if summary.get("alignment"):
         row["alignment"] = summary["alignment"]
     return row
+
+
+def kitti_reference(names: list[str]) -> dict:
+    """The same smoothers on the KITTI drive as benchmarks/bench_graph.py runs them (0.1 s
+    keyframes; the IMU and 1 Hz fixes alone), timed in this run: real-time factor, keyframes
+    and factors."""
+    config = apply_overrides(load_config(ROOT / "config" / "kitti.yaml"),
+                             {"graph.keyframe_period": 0.1})
+    stream = open_stream("kitti", config)
+    ms = list(stream)
+    log_seconds = ms[-1].t - ms[0].t
+    out = {}
+    for name in names:
+        est = make_estimator(name, config, stream.frames)
+        start = time.perf_counter()
+        for m in ms:
+            est.process(m)
+        est.finish()
+        wall = time.perf_counter() - start
+        summary = est.summary()
+        out[name] = {"log_s": log_seconds, "wall_s": wall,
+                     "real_time_factor": log_seconds / wall,
+                     "keyframes": summary["keyframes"],
+                     "factors": sum(summary["factors"].values())}
+    return out
 
 
 # Where a smoother's time goes: its solver's calls, by what they are for.
@@ -251,6 +279,20 @@ def main() -> None:
     results["gate"] = gate_experiment(config, stream.frames, every, fixes,
                                       args.estimators.split(","))
     log_seconds = gap_ms[-1].t - gap_ms[0].t
+    smoothers = [n for n in ("isam2", "fixed_lag") if n in args.estimators.split(",")]
+    if smoothers:
+        kitti = kitti_reference(smoothers)
+        results["kitti_reference"] = kitti
+        print("\nper second of log, husky_bag1 (gaps) against KITTI (0.1 s keyframes), this run:")
+        for name in smoothers:
+            h, k = results["gaps"][name], kitti[name]
+            h_fps, k_fps = h["factors"] / log_seconds, k["factors"] / k["log_s"]
+            h_us, k_us = 1e6 * h["wall_s"] / h["factors"], 1e6 * k["wall_s"] / k["factors"]
+            print(f"{name:10} {h['real_time_factor']:5.1f}x against {k['real_time_factor']:5.1f}x "
+                  f"(ratio {h['real_time_factor'] / k['real_time_factor']:.2f}); factors a second "
+                  f"{h_fps:.1f} against {k_fps:.1f} ({h_fps / k_fps:.2f}x); us a factor {h_us:.0f} "
+                  f"against {k_us:.0f} ({h_us / k_us:.2f}x); keyframes a second "
+                  f"{h['keyframes'] / log_seconds:.1f} against {k['keyframes'] / k['log_s']:.1f}")
     for name in ("isam2", "fixed_lag"):
         if name in args.estimators.split(","):
             split = time_split(name, config, stream.frames, gap_ms)

@@ -60,12 +60,11 @@ class Solver:
         self.history.record_leaving(self.backend, update.t, self.with_imu)
         start = time.perf_counter()
         try:
-            factors = update.new_factors + [new for _, new in update.replacing]
-            remove = [self._index.pop(id(old)) for old, _ in update.replacing]
-            indices = self.backend.update(_graph(factors), update.new_values,
+            remove = [self._index.pop(id(f)) for f in update.retire]
+            indices = self.backend.update(_graph(update.new_factors), update.new_values,
                                           update.new_timestamps, remove)
             if update.watch:
-                at = {id(f): k for k, f in enumerate(factors)}
+                at = {id(f): k for k, f in enumerate(update.new_factors)}
                 self._index.update((id(f), indices[at[id(f)]]) for f in update.watch)
             self._read(update)
         except (RuntimeError, IndexError) as exc:
@@ -116,8 +115,9 @@ class Solver:
                 _copy_value(update.new_values, sub.new_values, key)
                 if key in update.new_timestamps:  # (a lever arm has none: it never leaves)
                     sub.new_timestamps[key] = update.new_timestamps[key]
+            replacing = {id(f) for f in update.replacements}
             sub.new_factors = [self.gnss.rebuildable(f, values)
-                               for f in self._retried(update, step)]
+                               for f in self._retried(update, step) if id(f) not in replacing]
             for f in sub.new_factors:
                 graph.add(f.factor)
             values.insert(sub.new_values)

@@ -23,6 +23,7 @@ factors.nonholonomic_factor).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import gtsam
@@ -205,11 +206,18 @@ class Motion:
         imu = self.imu
         if imu is not None and imu.dt > 0:
             motion = True
+            if imu.held and (self.open or self._closed):
+                # The IMU fell silent: what has landed of the open intervals is all there is.
+                self.close_through(math.inf)
+                self.flush(update)
+                imu = self.imu
+                assert imu is not None  # (close_through restarts it, never removes it)
             first = len(update.new_factors)
             self._imu_factors(prev, kf, imu, update)
             assert imu.t_sample is not None  # dt > 0: a sample was held
-            if self.late_imu and imu.t_sample < t:
+            if self.late_imu and not imu.held and imu.t_sample < t:
                 # Samples stamped up to kf may still land: these factors are provisional.
+                # (Not through a silence: an IMU later than its hold is taken as silent.)
                 self.open.append(OpenInterval(prev, kf, imu, update.new_factors[first:]))
                 update.watch.extend(update.new_factors[first:])
                 self.imu = imu.split()
@@ -286,14 +294,20 @@ class Motion:
                 assert self.imu is not None and self.imu.t is not None  # split() made it
                 self.imu = self.imu.replayed([], self.imu.t, held)
 
+    @property
+    def pending(self) -> bool:
+        """Open intervals, or closed ones whose factors are not in yet."""
+        return bool(self.open or self._closed)
+
     def flush(self, update: Update) -> None:
-        """The closed intervals' complete IMU factors into ``update``, each replacing its
-        provisional one."""
+        """The closed intervals' complete IMU factors into ``update``, their provisional
+        ones retired (not one for one: the replay may find the interval measured where the
+        provisional one was held, with a nonholonomic factor beside it)."""
         for interval, done in self._closed:
-            complete = Update(update.t, None)
-            self._imu_factors(interval.prev, interval.kf, done, complete)
-            update.replacing.extend(zip(interval.provisional, complete.new_factors,
-                                        strict=True))
+            first = len(update.new_factors)
+            self._imu_factors(interval.prev, interval.kf, done, update)
+            update.replacements.extend(update.new_factors[first:])
+            update.retire.extend(interval.provisional)
             self.completed += 1
         self._closed = []
 

@@ -166,6 +166,7 @@ class ImuPreintegrator:
         self.bias = gtsam.imuBias.ConstantBias()
         self._start: tuple = (None, None, None, None)
         self.samples: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self.cuts: list[float] = []  # the times integrated to (other sensors' stamps)
 
     def to_body(self, t: float, acc: np.ndarray, gyro: np.ndarray):
         if self.rotation is not None:
@@ -187,6 +188,8 @@ class ImuPreintegrator:
         self.t_sample = t
 
     def integrate_to(self, t: float) -> None:
+        if self.record:
+            self.cuts.append(t)
         if self.acc is None or self.t is None or t <= self.t:
             return
         assert self.gyro is not None and self.t_sample is not None  # held with acc
@@ -237,7 +240,7 @@ class ImuPreintegrator:
         self.held = False
         self.bias = bias
         self._start = (self.t, self.t_sample, self.acc, self.gyro)
-        self.samples = []
+        self.samples, self.cuts = [], []
 
     def split(self) -> ImuPreintegrator:
         """The next interval's, from the time covered, holding this one's sample; this one
@@ -254,15 +257,22 @@ class ImuPreintegrator:
         """This interval as it would have been with every sample in stamp order: from its
         start (holding ``held``, (stamp, body acc, body gyro), instead of the sample it
         started with, when given), its samples and the ``late`` ones (raw, as hold takes
-        them), covered up to ``until``."""
+        them) and its cuts (a held sample's integration split where other sensors' stamps
+        split it), covered up to ``until``."""
         out = ImuPreintegrator(*self._params, max_hold=self.max_hold, period=self.period)
         out.record = self.record
         out.t, out.t_sample, out.acc, out.gyro = self._start
         if held is not None:
             out.t_sample, out.acc, out.gyro = held
         out.reset(self.bias)
-        for t, acc, gyro in sorted(self.samples + late, key=lambda sample: sample[0]):
-            out.hold(t, acc, gyro)
+        # (A cut and a sample at one stamp: the cut first, as hold() integrates to it.)
+        events: list[tuple[float, int, tuple | None]] = [(t, 0, None) for t in self.cuts]
+        events += [(s[0], 1, s) for s in self.samples + late]
+        for t, _, sample in sorted(events, key=lambda e: (e[0], e[1])):
+            if sample is None:
+                out.integrate_to(t)
+            else:
+                out.hold(*sample)
         out.integrate_to(until)
         return out
 

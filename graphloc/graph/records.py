@@ -105,11 +105,13 @@ class Update:
     new_factors: list[NewFactor] = field(default_factory=list)
     new_values: gtsam.Values = field(default_factory=gtsam.Values)
     new_timestamps: dict[int, float] = field(default_factory=dict)
-    # Factors whose solver index is kept (to be replaced later: provisional IMU factors),
-    # and (factor in the solver, its replacement) pairs: the solver removes the first and
-    # adds the second.
+    # Factors whose solver index is kept (provisional IMU factors, to be retired later);
+    # factors the solver holds that this update removes, and those of new_factors that
+    # replace them (a rebuilt window still holds the retired ones: its retry leaves these
+    # out).
     watch: list[NewFactor] = field(default_factory=list)
-    replacing: list[tuple[NewFactor, NewFactor]] = field(default_factory=list)
+    retire: list[NewFactor] = field(default_factory=list)
+    replacements: list[NewFactor] = field(default_factory=list)
 
     def add(self, kind: Kind, factor: gtsam.NonlinearFactor, keyframe: int | None) -> None:
         self.new_factors.append(NewFactor(kind, factor, keyframe))

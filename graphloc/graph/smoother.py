@@ -162,7 +162,7 @@ class GraphSmoother:
         if not self.history.keyframes:
             self._finished = Trajectory.empty()
             return self._finished
-        if self.motion.open:  # no later IMU sample came: what has landed is all there is
+        if self.motion.pending:  # no later IMU sample came: what has landed is all there is
             self.motion.close_through(math.inf)
             update = Update(self._last_kf.t, None)
             self.motion.flush(update)
@@ -509,11 +509,11 @@ class GraphSmoother:
                 owner = kf if f.keyframe == kf.index else self.history.keyframes[f.keyframe]
                 assert owner is not None  # the update's own keyframe: never a retired slot
                 owner.factors.append(f)
-        for old, new in update.replacing:  # (counted as the factors they replace were)
-            owner = self.history.keyframes[new.keyframe] if new.keyframe is not None else None
-            kept = [] if owner is None else [k for k, f in enumerate(owner.factors) if f is old]
-            if owner is not None and kept:
-                owner.factors[kept[0]] = new  # rebuilds take the complete one
+        for f in update.retire:  # provisional IMU factors, replaced among new_factors
+            self.factor_counts[f.kind.value] -= 1
+            owner = self.history.keyframes[f.keyframe] if f.keyframe is not None else None
+            if owner is not None:  # rebuilds take the complete one
+                owner.factors = [g for g in owner.factors if g is not f]
         self.gnss.accept(kf)
         if update.keyframe is not None:
             self.history.add(kf)

@@ -37,6 +37,17 @@ def _samples(n: int) -> list[tuple[float, np.ndarray, np.ndarray]]:
             for k in range(n)]
 
 
+def _fed(samples, cuts: tuple[float, ...]) -> ImuPreintegrator:
+    """Samples held in turn, each cut before it integrated to as it came."""
+    imu = _preintegrator()
+    for t, acc, gyro in samples:
+        for c in cuts:
+            if imu.t is not None and imu.t < c < t:
+                imu.integrate_to(c)
+        imu.hold(t, acc, gyro)
+    return imu
+
+
 def _same(a: ImuPreintegrator, b: ImuPreintegrator) -> None:
     pa, pb = a.current, b.current
     assert pa.deltaTij() == pytest.approx(pb.deltaTij(), abs=1e-12)
@@ -48,14 +59,13 @@ def _same(a: ImuPreintegrator, b: ImuPreintegrator) -> None:
 
 def test_a_replayed_interval_is_the_one_integrated_in_stamp_order():
     samples = _samples(12)
-    in_order = _preintegrator()
-    for s in samples:
-        in_order.hold(*s)
+    cuts = (0.035, 0.072, 0.105)  # other sensors' stamps: each splits a held sample's step
+    in_order = _fed(samples, cuts)
     in_order.integrate_to(0.125)
-    # The last four land after a keyframe at 0.125 s was made: the held sample stood in.
-    early = _preintegrator()
-    for s in samples[:8]:
-        early.hold(*s)
+    # The last four land after the odometry at 0.105 s and a keyframe at 0.125 s: the
+    # sample held at 0.08 s stood in for them, and the cut at 0.105 s fell inside it.
+    early = _fed(samples[:8], cuts)
+    early.integrate_to(0.105)
     early.integrate_to(0.125)
     assert abs(early.current.deltaVij()[0] - in_order.current.deltaVij()[0]) > 1e-4
     _same(early.replayed(samples[8:], 0.125), in_order)
@@ -123,3 +133,27 @@ def test_late_imu_samples_give_the_graph_of_stamp_order(husky_config, husky_stre
     assert taken == 0 and dropped > 300
     print(f"; dropped instead: {1e3 * _apart(lost, ref):.1f} mm")
     assert _apart(lost, ref) > 5e-3
+
+
+@pytest.mark.parametrize(("backend", "overrides", "delay", "silence"), [
+    # Later than the IMU's hold (three periods): the keyframes see it fall silent, so a
+    # provisional held factor comes back measured, with a nonholonomic factor beside it.
+    ("isam2", {"graph.nonholonomic_sigma": 0.1}, 0.13, None),
+    # Silent for longer than the window (25-33 s, lag 5 s): nothing opened in the silence
+    # is left for the window to marginalize while the solver is asked to remove it.
+    ("fixed_lag", {}, 0.03, (25.0, 33.0)),
+])
+def test_late_imu_samples_keep_one_imu_factor_per_interval(husky_config, husky_stream, backend,
+                                                           overrides, delay, silence) -> None:
+    stream, measurements = husky_stream
+    t0 = measurements[0].t
+    config = apply_overrides(husky_config, overrides) if overrides else husky_config
+    messages = [m for m in measurements if m.t - t0 < 45.0 and not (
+        silence and isinstance(m, Imu) and silence[0] <= m.t - t0 < silence[1])]
+    smoothed, _, taken, summary = _live(config, stream.frames, messages, backend, delay, True,
+                                        t0 + 20.0)
+    assert taken > 100 and summary["recoveries"] == 0
+    factors = summary["factors"]
+    # Every interval between keyframes has its IMU factor once: replaced, never doubled.
+    assert factors.get("imu", 0) + factors.get("imu_outage", 0) == summary["keyframes"] - 1
+    assert len(smoothed) == summary["keyframes"]
