@@ -465,3 +465,28 @@ def test_an_estimator_error_drops_that_measurement_only():
     assert live.report["imu0"].passed == 0  # read == passed + dropped, as the Stream's
     assert [m.sensor for m in live.estimator.seen] == ["odom0"]
     assert live.errors == ["imu0 t=1.000: ValueError: bad mount"]
+
+
+def test_a_live_smoother_publishes_what_it_would_with_smoothed_covariances(husky_config,
+                                                                           husky_stream):
+    # The node's smoothers skip the smoothed covariances (nothing live reads them, and
+    # fixed_lag's cost its update's path): the estimates they publish are unchanged.
+    from graphloc.estimator import make_estimator
+    from graphloc.ros.live import live_smoother_config
+
+    stream, measurements = husky_stream
+    live = live_smoother_config(husky_config)
+    assert not live.graph.smoothed_covariances and husky_config.graph.smoothed_covariances
+    assert live.sensors == husky_config.sensors
+    t0 = measurements[0].t
+    outputs = []
+    for config in (husky_config, live):
+        est = make_estimator("fixed_lag", config, stream.frames)
+        outputs.append([s for m in measurements if m.t - t0 < 30.0
+                        if (s := est.process(m)) is not None])
+    assert len(outputs[0]) == len(outputs[1]) > 100
+    for a, b in zip(*outputs, strict=True):
+        np.testing.assert_array_equal(a.position, b.position)
+        np.testing.assert_array_equal(a.pose_covariance, b.pose_covariance)
+    assert live_filter_for(husky_config, "fixed_lag").factory(
+        husky_config, stream.frames).cfg.smoothed_covariances is False
