@@ -103,6 +103,7 @@ class Solver:
         self._rebuilt()
         # Values only extra factors (no keyframe's: a test's fault) use go in the first try.
         extra = {k for f in update.new_factors if f.keyframe is None for k in f.factor.keys()}
+        replacing = {id(f) for f in update.replacements}
         for step in Retry:
             new = self.backend.restart()
             graph, values, stamps = self._window_graph()
@@ -115,7 +116,6 @@ class Solver:
                 _copy_value(update.new_values, sub.new_values, key)
                 if key in update.new_timestamps:  # (a lever arm has none: it never leaves)
                     sub.new_timestamps[key] = update.new_timestamps[key]
-            replacing = {id(f) for f in update.replacements}
             sub.new_factors = [self.gnss.rebuildable(f, values)
                                for f in self._retried(update, step) if id(f) not in replacing]
             for f in sub.new_factors:

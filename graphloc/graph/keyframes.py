@@ -98,7 +98,6 @@ class Motion:
         self.late_imu = False
         self.open: list[OpenInterval] = []  # oldest first
         self._closed: list[tuple[OpenInterval, ImuPreintegrator]] = []  # to flush
-        self.completed = 0  # intervals whose provisional factors were replaced
         # Every IMU-rate prediction until the next keyframe starts from the last one's
         # navigation state and gyro bias: made once, when it is accepted.
         self._nav: gtsam.NavState | None = None
@@ -308,7 +307,6 @@ class Motion:
             self._imu_factors(interval.prev, interval.kf, done, update)
             update.replacements.extend(update.new_factors[first:])
             update.retire.extend(interval.provisional)
-            self.completed += 1
         self._closed = []
 
     def abandon(self) -> None:

@@ -182,7 +182,7 @@ class ImuPreintegrator:
         """A new sample: integrate the previous one up to ``t``, then hold this one."""
         if self.record:
             self.samples.append((t, acc, gyro))
-        self.integrate_to(t)
+        self._integrate_to(t)  # (a sample's own stamp is no cut: replayed holds it there)
         self.acc, self.gyro = self.to_body(t, acc, gyro)
         self.t = t
         self.t_sample = t
@@ -190,6 +190,9 @@ class ImuPreintegrator:
     def integrate_to(self, t: float) -> None:
         if self.record:
             self.cuts.append(t)
+        self._integrate_to(t)
+
+    def _integrate_to(self, t: float) -> None:
         if self.acc is None or self.t is None or t <= self.t:
             return
         assert self.gyro is not None and self.t_sample is not None  # held with acc
@@ -245,11 +248,16 @@ class ImuPreintegrator:
     def split(self) -> ImuPreintegrator:
         """The next interval's, from the time covered, holding this one's sample; this one
         stays as it is, to be replayed when its late samples have landed."""
-        nxt = ImuPreintegrator(*self._params, max_hold=self.max_hold, period=self.period)
-        nxt.record = self.record
-        nxt.t, nxt.t_sample, nxt.acc, nxt.gyro = self.t, self.t_sample, self.acc, self.gyro
-        nxt.reset(self.bias)
-        return nxt
+        return self._sibling(self.t, self.t_sample, self.acc, self.gyro)
+
+    def _sibling(self, t, t_sample, acc, gyro) -> ImuPreintegrator:  # noqa: ANN001
+        """A preintegrator like this one, its interval starting at ``t`` holding the sample
+        (``t_sample``, body ``acc``, ``gyro``), with this one's bias."""
+        out = ImuPreintegrator(*self._params, max_hold=self.max_hold, period=self.period)
+        out.record = self.record
+        out.t, out.t_sample, out.acc, out.gyro = t, t_sample, acc, gyro
+        out.reset(self.bias)
+        return out
 
     def replayed(self, late: list[tuple[float, np.ndarray, np.ndarray]], until: float,
                  held: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -259,12 +267,8 @@ class ImuPreintegrator:
         started with, when given), its samples and the ``late`` ones (raw, as hold takes
         them) and its cuts (a held sample's integration split where other sensors' stamps
         split it), covered up to ``until``."""
-        out = ImuPreintegrator(*self._params, max_hold=self.max_hold, period=self.period)
-        out.record = self.record
-        out.t, out.t_sample, out.acc, out.gyro = self._start
-        if held is not None:
-            out.t_sample, out.acc, out.gyro = held
-        out.reset(self.bias)
+        start, *first = self._start
+        out = self._sibling(start, *(held if held is not None else first))
         # (A cut and a sample at one stamp: the cut first, as hold() integrates to it.)
         events: list[tuple[float, int, tuple | None]] = [(t, 0, None) for t in self.cuts]
         events += [(s[0], 1, s) for s in self.samples + late]
