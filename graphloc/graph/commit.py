@@ -82,7 +82,11 @@ class Solver:
             kf.bias = self.backend.bias(B(i))
         self.gnss.read_back(kf, self.backend)
         if self.cfg.covariances and self.backend.has_marginals:
-            kf.covariances["x"] = self.backend.covariance(X(i))
+            # A fix's keyframe has its pose's marginal already, in the joint with its bias
+            joint = next((c for k, c in kf.covariances.items()
+                          if k.startswith("xg") and c is not None), None)
+            kf.covariances["x"] = joint[:6, :6].copy() if joint is not None \
+                else self.backend.covariance(X(i))
             if self.with_imu and self.cfg.velocity_bias_covariances:
                 kf.covariances["v"] = self.backend.covariance(V(i))
                 kf.covariances["b"] = self.backend.covariance(B(i))
