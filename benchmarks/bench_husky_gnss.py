@@ -10,13 +10,17 @@ stream (the reference timed in the same run).
 Where isam2's and fixed_lag's time goes (solver update, reading the newest state,
 marginals, the gate's joint marginal, finish(), the rest) is printed after the tables,
 beside the same smoothers on the KITTI drive timed in the same run (bench_graph.py's 0.1 s
-keyframes): real-time factors, factors a second of log and the time a factor.
+keyframes): real-time factors, factors a second of log and the time a factor, and beside
+the same smoothers without the IMU's yaw (no alignment variables: what those cost).
 The IMU's estimated heading offset per 50 s, every estimator's (smoothed where it has it),
-is printed beside the fixes' direction of travel minus the IMU's yaw. A reference
+is printed beside the fixes' direction of travel minus the IMU's yaw, with how well the
+fixes know that (a 95 % interval per stretch, graphloc.alignment). A reference
 that needs no estimator is printed first: the gyro and odometry's dead reckoning through
-each gap, pinned to the fixes at both ends (pinned_dead_reckoning).
+each gap, pinned to the fixes at both ends, and placed on the withheld fixes themselves,
+the best any estimate of that shape could do (pinned_dead_reckoning).
 
     .venv/bin/python benchmarks/bench_husky_gnss.py [--estimators ekf,isam2,fixed_lag,batch]
+        [--gaps 60-90,200-230,300-330]
 
 Prints tables and writes benchmarks/results/husky_gnss.json (``--out PATH`` elsewhere; a
 run of some of the estimators writes husky_gnss.<names>.json unless told, so the record of
@@ -35,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from evo.core.geometry import umeyama_alignment
 
-from graphloc.alignment import gnss_minus_imu_yaw, stretch_medians
+from graphloc.alignment import stretch_median_intervals, stretch_medians, track_minus_yaw
 from graphloc.config import load_config
 from graphloc.distributed.grid import apply_overrides
 from graphloc.estimator import make_estimator
@@ -61,7 +65,11 @@ def rmse(t: np.ndarray, xy: np.ndarray, fixes: list[Gnss]) -> tuple[float, float
     return float(np.sqrt(np.mean(e**2))), float(np.percentile(e, 95))
 
 
-def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: float) -> dict:
+def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: float,
+               gaps: tuple[tuple[float, float], ...] = ()) -> dict:
+    """One estimator over ``ms``: its RMSE against the withheld and the fused fixes,
+    online and smoothed (and per gap, s after the first message, where ``gaps`` are
+    given), its speed, and what its summary says of the fixes and the alignment."""
     est = make_estimator(name, config, frames)
     online = []
     start = time.perf_counter()
@@ -78,6 +86,12 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
     if name != "ekf" and len(smoothed):
         row["smoothed_withheld"] = rmse(smoothed.t, smoothed.position, withheld)
         row["smoothed_fused"] = rmse(smoothed.t, smoothed.position, fused)
+    for a, b in gaps:
+        inside = [f for f in withheld if a <= f.t - ms[0].t <= b]
+        per = row.setdefault("per_gap", {})[f"{a:g}-{b:g}"] = {
+            "online": rmse(on[:, 0], on[:, 1:], inside)[0]}
+        if "smoothed_withheld" in row:
+            per["smoothed"] = rmse(smoothed.t, smoothed.position, inside)[0]
     summary = est.summary()
     if "keyframe_update" in summary:  # the graph's: Latency.to_dict()
         update = summary["keyframe_update"]
@@ -157,12 +171,15 @@ def time_split(name: str, config, frames, ms) -> dict[str, float]:
     return spent
 
 
-def pinned_dead_reckoning(config, ms, frames, withheld, fixes, margin: float = 8.0) -> dict:
-    """An estimator-free reference for the gaps: the IMU's yaw rate (through its mount)
+def pinned_dead_reckoning(config, ms, frames, withheld, fixes, gaps, margin: float = 8.0
+                          ) -> tuple[dict, dict]:
+    """Estimator-free references for the gaps: the IMU's yaw rate (through its mount)
     integrated to a heading, the wheel odometry's body velocity turned by it and integrated,
     over each gap plus ``margin`` s either side, then rotated and shifted (no scale) onto
-    the fused fixes of those margins. Its RMSE against the withheld fixes is what the gyro
-    and the odometry alone say about the shape of the path inside the gaps."""
+    the fused fixes of those margins (pinned), and, for a bound, onto the withheld fixes
+    themselves (the best rigid placement: what no estimator that keeps this path's shape
+    could beat). RMSE against the withheld fixes, per gap and all: what the gyro and the
+    odometry alone say about the shape of the path inside the gaps."""
     imu = [m for m in ms if isinstance(m, Imu)]
     sensor = next(s for s in config.sensors if s.name == imu[0].sensor)
     rot = Mounts(frames, config.frames.base_link_frame).of(sensor, imu[0].frame_id).rotation
@@ -173,8 +190,9 @@ def pinned_dead_reckoning(config, ms, frames, withheld, fixes, margin: float = 8
     ot = np.array([m.t for m in odom])
     ov = np.array([m.linear_velocity[:2] for m in odom])
     t0 = ms[0].t
-    out, errors = {}, []
-    for a, b in GAPS:
+    out: dict[str, dict] = {"pinned": {}, "best": {}}
+    errors: dict[str, list] = {"pinned": [], "best": []}
+    for a, b in gaps:
         t = np.arange(t0 + a - margin, t0 + b + margin, 0.01)
         h = np.interp(t, it, heading)
         v = np.stack([np.interp(t, ot, ov[:, k]) for k in range(2)], 1)
@@ -183,17 +201,21 @@ def pinned_dead_reckoning(config, ms, frames, withheld, fixes, margin: float = 8
         path = np.concatenate([[[0.0, 0.0]], np.cumsum(vw[:-1] * np.diff(t)[:, None], 0)])
         near = [f for f in fixes if t[0] <= f.t <= t[-1]]
         inside = [f for f in withheld if t0 + a <= f.t <= t0 + b]
+        truth = np.array([f.position[:2] for f in inside])
+
         def at(fs, t=t, path=path):
             return np.stack([np.interp([f.t for f in fs], t, path[:, k]) for k in range(2)], 1)
 
-        # The rotation and shift (no scale) that put the margins' path on their fixes
-        r, shift, _ = umeyama_alignment(at(near).T, np.array([f.position[:2] for f in near]).T)
-        placed = at(inside) @ r.T + shift
-        e = np.linalg.norm(placed - np.array([f.position[:2] for f in inside]), axis=1)
-        out[f"{a:g}-{b:g}"] = float(np.sqrt(np.mean(e**2)))
-        errors.append(e)
-    out["all"] = float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
-    return out
+        for placing, onto in (("pinned", near), ("best", inside)):
+            # the rotation and shift (no scale) that put the path on those fixes
+            r, shift, _ = umeyama_alignment(at(onto).T, np.array([f.position[:2]
+                                                                  for f in onto]).T)
+            e = np.linalg.norm(at(inside) @ r.T + shift - truth, axis=1)
+            out[placing][f"{a:g}-{b:g}"] = float(np.sqrt(np.mean(e**2)))
+            errors[placing].append(e)
+    for placing, e in errors.items():
+        out[placing]["all"] = float(np.sqrt(np.mean(np.concatenate(e) ** 2)))
+    return out["pinned"], out["best"]
 
 
 def gate_experiment(config, frames, ms, fixes, names) -> dict:
@@ -231,12 +253,15 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--estimators", default=ALL)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--gaps", default=",".join(f"{a:g}-{b:g}" for a, b in GAPS),
+                    help="the windows GNSS is withheld over, s after the first message")
     args = ap.parse_args()
+    gaps = tuple(tuple(float(x) for x in g.split("-")) for g in args.gaps.split(","))
     config = load_config(ROOT / "config" / "husky.yaml")
     results: dict = {"machine": platform.machine(), "cpus": os.cpu_count(),
                      "load_avg": os.getloadavg()}
     start = time.perf_counter()
-    stream = open_stream(BAG, config, drops=[f"gps:{a:g}-{b:g}" for a, b in GAPS])
+    stream = open_stream(BAG, config, drops=[f"gps:{a:g}-{b:g}" for a, b in gaps])
     gap_ms = list(stream)
     read_s = time.perf_counter() - start
     log_seconds = gap_ms[-1].t - gap_ms[0].t
@@ -251,12 +276,15 @@ def main() -> None:
                             [m for m in fixes if id(m) in odd],
                             [m for m in fixes if id(m) not in odd]),
     }
-    reference = pinned_dead_reckoning(config, gap_ms, stream.frames, gap_withheld,
-                                      [m for m in gap_ms if isinstance(m, Gnss)])
+    reference, bound = pinned_dead_reckoning(config, gap_ms, stream.frames, gap_withheld,
+                                             [m for m in gap_ms if isinstance(m, Gnss)], gaps)
     results["gaps_pinned_dead_reckoning"] = reference
-    print("gyro + odometry dead reckoning pinned to the fixes at both ends of each gap, "
-          "RMSE against the withheld fixes (m): " + ", ".join(
-              f"{k} {v:.2f}" for k, v in reference.items()))
+    results["gaps_best_rigid_dead_reckoning"] = bound
+    print("gyro + odometry dead reckoning through each gap, RMSE against the withheld fixes "
+          "(m), pinned to the fixes at both ends: " + ", ".join(
+              f"{k} {v:.2f}" for k, v in reference.items())
+          + "; placed on the withheld fixes themselves (a bound): " + ", ".join(
+              f"{k} {v:.2f}" for k, v in bound.items()))
     for label, (ms, withheld, fused) in experiments.items():
         print(f"\nhusky_bag1 + /fix, {label}: {len(withheld)} fixes withheld, {len(fused)} "
               f"fused; reading the stream {read_s:.2f} s")
@@ -265,7 +293,8 @@ def main() -> None:
               f"{'/ read':>7} {'p99 ms':>7}")
         results[label] = {}
         for name in args.estimators.split(","):
-            row = experiment(name, config, stream.frames, ms, withheld, fused, log_seconds)
+            row = experiment(name, config, stream.frames, ms, withheld, fused, log_seconds,
+                             gaps if label == "gaps" else ())
             results[label][name] = row
 
             def f(key: str, r=row) -> str:
@@ -276,6 +305,11 @@ def main() -> None:
                   f"{f('smoothed_withheld'):>18} {f('smoothed_fused'):>15} "
                   f"{row['real_time_factor']:12.1f} {row['wall_s'] / read_s:7.1f} "
                   f"{float('nan') if p99 is None else p99:7.1f}", flush=True)
+            if row.get("per_gap"):
+                print(f"{'':10} per gap: " + ", ".join(
+                    f"{k} {v['online']:.2f}" + (f" / {v['smoothed']:.2f}" if "smoothed" in v
+                                                else "") for k, v in row["per_gap"].items())
+                      + " (online" + (" / smoothed)" if name != "ekf" else ")"))
     results["gate"] = gate_experiment(config, stream.frames, every, fixes,
                                       args.estimators.split(","))
     log_seconds = gap_ms[-1].t - gap_ms[0].t
@@ -293,6 +327,22 @@ def main() -> None:
                   f"{h_fps:.1f} against {k_fps:.1f} ({h_fps / k_fps:.2f}x); us a factor {h_us:.0f} "
                   f"against {k_us:.0f} ({h_us / k_us:.2f}x); keyframes a second "
                   f"{h['keyframes'] / log_seconds:.1f} against {k['keyframes'] / k['log_s']:.1f}")
+        # The IMU's aligned yaw is a 6-dof alignment variable beside every keyframe, in
+        # every clique of the Bayes tree: its share of the time, timed in this run.
+        imu = next(s for s in config.sensors if s.kind == "imu" and "yaw" in s.fused)
+        unaligned = apply_overrides(config, {f"sensors.{imu.name}.fuse": [
+            f for f in imu.fused if f != "yaw"]})
+        print(f"without {imu.name}'s yaw (no alignment variables), the same gaps:")
+        for name in smoothers:
+            row = experiment(name, unaligned, stream.frames, gap_ms, gap_withheld,
+                             [m for m in gap_ms if isinstance(m, Gnss)], log_seconds)
+            with_yaw = results["gaps"][name]["real_time_factor"]
+            results.setdefault("without_imu_yaw", {})[name] = row
+            print(f"{name:10} {row['real_time_factor']:5.1f}x against {with_yaw:5.1f}x with it "
+                  f"({row['real_time_factor'] / with_yaw:.2f}x; against KITTI "
+                  f"{row['real_time_factor'] / kitti[name]['real_time_factor']:.2f}); online "
+                  f"{row['online_withheld'][0]:.2f} m against "
+                  f"{results['gaps'][name]['online_withheld'][0]:.2f} m")
     for name in ("isam2", "fixed_lag"):
         if name in args.estimators.split(","):
             split = time_split(name, config, stream.frames, gap_ms)
@@ -305,12 +355,20 @@ def main() -> None:
     # minus the IMU's yaw), median per 50 s, every other fix fused (the gaps hide the drift).
     t0 = every[0].t
     imu_frame = next(m.frame_id for m in every if isinstance(m, Imu))
-    track = gnss_minus_imu_yaw(every, stream.frames.lookup(
+    rows = track_minus_yaw(every, stream.frames.lookup(
         config.frames.base_link_frame, imu_frame).rotation, t0)
-    results["yaw_offset_per_50s"] = {"gnss_track_minus_imu": track}
-    print("\nthe IMU's yaw offset to ENU, median per 50 s (deg), every other fix fused:\n"
-          f"{'':22}" + "".join(f"{a:>7.0f}" for a in track) + "  worst |diff|")
+    starts = np.arange(0.0, rows[-1, 0], 50.0)
+    track = stretch_medians(rows[:, 0], rows[:, 1], starts)
+    # How well the fixes know it: their errors persist for seconds (block bootstrap)
+    interval = stretch_median_intervals(rows[:, 0], rows[:, 1], starts)
+    results["yaw_offset_per_50s"] = {"gnss_track_minus_imu": track,
+                                     "gnss_track_minus_imu_95": interval}
+    print("\nthe IMU's yaw offset to ENU, median per 50 s (deg), every other fix fused; the "
+          "worst difference from the reference, and outside its 95 % interval:\n"
+          f"{'':22}" + "".join(f"{a:>7.0f}" for a in track) + "  worst |diff|  outside")
     print(f"{'GNSS track - IMU yaw':22}" + "".join(f"{v:7.1f}" for v in track.values()))
+    print("  its 95 % interval: " + ", ".join(
+        f"{a:.0f} s {lo:.0f}-{hi:.0f}" for a, (lo, hi) in interval.items()))
     for name, row in results["every_other_fix"].items():
         entry = row.get("alignment", {}).get("imu0", {})
         smoothed = entry.get("smoothed")
@@ -322,12 +380,17 @@ def main() -> None:
         h = np.array(hist)
         med = stretch_medians(h[:, 0] - t0, h[:, 1], track)
         worst = max(abs(med[a] - track[a]) for a in track)
+        outside = max(max(interval[a][0] - med[a], med[a] - interval[a][1], 0.0)
+                      for a in track)
         results["yaw_offset_per_50s"][name] = med
         label = f"{name} ({'smoothed' if smoothed else 'online'})"
-        print(f"{label:22}" + "".join(f"{v:7.1f}" for v in med.values()) + f"  {worst:6.1f}")
+        print(f"{label:22}" + "".join(f"{v:7.1f}" for v in med.values())
+              + f"  {worst:6.1f}  {outside:11.1f}")
     out = args.out
     if out is None:
         part = "" if args.estimators == ALL else "." + args.estimators.replace(",", "_")
+        if gaps != GAPS:
+            part += ".gaps_" + args.gaps.replace(",", "_")
         out = ROOT / "benchmarks" / "results" / f"husky_gnss{part}.json"
     out.write_text(json.dumps(results, indent=1, default=float))
     print(f"wrote {out}")

@@ -146,7 +146,17 @@ def gnss_minus_imu_yaw(ms: Sequence[Measurement], base_from_imu: np.ndarray, t0:
     travel over ``span`` s (where the vehicle moves at least ``moved`` m) minus the IMU's
     yaw of base_link (its orientation through the mount ``base_from_imu``, a rotation
     matrix) at the middle of that span, in degrees. A reference for a log without ground
-    truth (husky_bag1: benchmarks/bench_husky_gnss.py, tests/graph/test_graph_husky.py)."""
+    truth (husky_bag1: benchmarks/bench_husky_gnss.py, tests/graph/test_graph_husky.py);
+    ``track_minus_yaw`` gives its rows, ``stretch_median_intervals`` its uncertainty."""
+    r = track_minus_yaw(ms, base_from_imu, t0, span, moved)
+    return stretch_medians(r[:, 0], r[:, 1],
+                           np.arange(0.0, r[-1, 0] if len(r) else 0.0, stretch), stretch)
+
+
+def track_minus_yaw(ms: Sequence[Measurement], base_from_imu: np.ndarray, t0: float,
+                    span: float = 2.0, moved: float = 1.0) -> np.ndarray:
+    """gnss_minus_imu_yaw's rows: (s after ``t0``, the fixes' direction of travel over
+    ``span`` s minus the IMU's yaw, deg), one a fix where the vehicle moved ``moved`` m."""
     imus = [(m.t, m.orientation) for m in ms if isinstance(m, Imu) and m.orientation is not None]
     yaw_t = np.array([t for t, _ in imus])
     yaw = np.unwrap([math.atan2(r[1, 0], r[0, 0]) for r in (
@@ -162,9 +172,7 @@ def gnss_minus_imu_yaw(ms: Sequence[Measurement], base_from_imu: np.ndarray, t0:
             tm = 0.5 * (fix_t[k] + fix_t[j])
             diff = math.atan2(d[1], d[0]) - float(np.interp(tm, yaw_t, yaw))
             rows.append((tm - t0, math.degrees(wrap(diff))))
-    r = np.array(rows).reshape(-1, 2)
-    return stretch_medians(r[:, 0], r[:, 1],
-                           np.arange(0.0, r[-1, 0] if len(r) else 0.0, stretch), stretch)
+    return np.array(rows).reshape(-1, 2)
 
 
 def stretch_medians(t: np.ndarray, values: np.ndarray, starts: Iterable[float],
@@ -177,4 +185,35 @@ def stretch_medians(t: np.ndarray, values: np.ndarray, starts: Iterable[float],
         inside = (t >= a) & (t < a + stretch)
         if inside.any():
             out[float(a)] = float(np.median(values[inside]))
+    return out
+
+
+def stretch_median_intervals(t: np.ndarray, values: np.ndarray, starts: Iterable[float],
+                             stretch: float = 50.0, block: float = 10.0, level: float = 0.95,
+                             draws: int = 2000, seed: int = 0
+                             ) -> dict[float, tuple[float, float]]:
+    """How well ``stretch_medians`` knows each stretch's median: its ``level`` interval by
+    a moving-block bootstrap, blocks of ``block`` s of consecutive samples redrawn. The
+    blocks because the samples are not independent: the fixes' errors persist for seconds
+    (husky_bag1's wander 3-5 m over 5-10 s where the wheels and the accelerometer say the
+    robot drove straight on), and overlapping spans share fixes. With only a few blocks a
+    stretch the interval is still too narrow (errors persisting 10 s, 50 s stretches: it
+    holds the true median ~62 % of the time, tests/test_alignment.py): a lower bound on
+    how uncertain the median is."""
+    rng = np.random.default_rng(seed)
+    out: dict[float, tuple[float, float]] = {}
+    for a in starts:
+        v = values[(t >= a) & (t < a + stretch)]
+        n = len(v)
+        if n == 0:
+            continue
+        inside = t[(t >= a) & (t < a + stretch)]
+        step = float(np.median(np.diff(inside))) if n > 1 else block
+        length = int(min(max(round(block / max(step, 1e-9)), 1), n))
+        count = -(-n // length)
+        first = rng.integers(0, n - length + 1, size=(draws, count))
+        idx = (first[:, :, None] + np.arange(length)).reshape(draws, -1)[:, :n]
+        medians = np.median(v[idx], axis=1)
+        lo, hi = np.quantile(medians, [(1 - level) / 2, (1 + level) / 2])
+        out[float(a)] = (float(lo), float(hi))
     return out

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
-from graphloc.alignment import track_heading, wrap
+from graphloc.alignment import stretch_median_intervals, track_heading, wrap
 
 
 def _fixes(heading_deg: float, speed: float, n: int, sigma: float, seed: int = 0,
@@ -59,3 +60,45 @@ def test_heading_in_a_turn_is_the_tangent_at_the_newest_fix():
     track = track_heading(fixes, baseline=5.0)
     expected = speed * fixes[-1][0] / radius  # tangent angle from +x
     assert abs(math.degrees(wrap(track.yaw - expected))) < 2.0
+
+
+def test_a_stretch_medians_interval_covers_the_true_median_as_often_as_it_says():
+    """Independent samples (blocks of one sample): the 95 % interval of each stretch's
+    median holds the true median (0) in about 95 % of 200 stretches, and no stretch is
+    reported where there are no samples."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 200 * 50.0, 0.4)
+    values = rng.normal(0.0, 10.0, len(t))
+    starts = np.arange(0.0, 200 * 50.0 + 100.0, 50.0)
+    got = stretch_median_intervals(t, values, starts, block=0.4, draws=500)
+    assert len(got) == 200  # (the last two starts have no samples)
+    covered = np.mean([lo <= 0.0 <= hi for lo, hi in got.values()])
+    assert 0.90 <= covered <= 0.99
+    # the median's sigma is sqrt(pi / 2) sigma / sqrt(n): the interval is ~3.92 of it
+    width = np.median([hi - lo for lo, hi in got.values()])
+    assert width == pytest.approx(3.92 * math.sqrt(math.pi / 2) * 10.0 / math.sqrt(125), rel=0.2)
+
+
+def test_correlated_samples_get_the_wider_interval_their_blocks_say():
+    """Samples that persist for 10 s (an AR(1) of 0.4 s steps, correlation time 10 s) know
+    their median far worse than as many independent ones: the 10 s blocks' interval is
+    over twice the width one-sample blocks give, and covers the true median over twice as
+    often. With five blocks a stretch it still covers it less often than it says (~62 %,
+    the doc's lower bound), and one-sample blocks far less (~20-30 %)."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 100 * 50.0, 0.4)
+    phi = math.exp(-0.4 / 10.0)
+    e = np.empty(len(t))
+    e[0] = rng.normal(0.0, 10.0)
+    for k in range(1, len(t)):
+        e[k] = phi * e[k - 1] + rng.normal(0.0, 10.0 * math.sqrt(1 - phi**2))
+    starts = np.arange(0.0, 100 * 50.0, 50.0)
+    blocks = stretch_median_intervals(t, e, starts, block=10.0, draws=500)
+    single = stretch_median_intervals(t, e, starts, block=0.4, draws=500)
+    ratio = np.median([(b[1] - b[0]) / (s[1] - s[0])
+                       for b, s in zip(blocks.values(), single.values(), strict=True)])
+    assert ratio > 2.0
+    covered = np.mean([lo <= 0.0 <= hi for lo, hi in blocks.values()])
+    covered_single = np.mean([lo <= 0.0 <= hi for lo, hi in single.values()])
+    assert covered > 2.0 * covered_single
+    assert 0.5 < covered < 0.8
