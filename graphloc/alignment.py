@@ -203,12 +203,11 @@ def stretch_median_intervals(t: np.ndarray, values: np.ndarray, starts: Iterable
     rng = np.random.default_rng(seed)
     out: dict[float, tuple[float, float]] = {}
     for a in starts:
-        v = values[(t >= a) & (t < a + stretch)]
-        n = len(v)
+        inside = (t >= a) & (t < a + stretch)
+        v, n = values[inside], int(inside.sum())
         if n == 0:
             continue
-        inside = t[(t >= a) & (t < a + stretch)]
-        step = float(np.median(np.diff(inside))) if n > 1 else block
+        step = float(np.median(np.diff(t[inside]))) if n > 1 else block
         length = int(min(max(round(block / max(step, 1e-9)), 1), n))
         count = -(-n // length)
         first = rng.integers(0, n - length + 1, size=(draws, count))
