@@ -80,12 +80,9 @@ class Solver:
         if self.with_imu:
             kf.velocity = self.backend.velocity(V(i))
             kf.bias = self.backend.bias(B(i))
-        self.gnss.read_back(kf, self.backend)
+        pose_cov = self.gnss.read_back(kf, self.backend)  # (a fix's: with its bias's joint)
         if self.cfg.covariances and self.backend.has_marginals:
-            # A fix's keyframe has its pose's marginal already, in the joint with its bias
-            joint = next((c for k, c in kf.covariances.items()
-                          if k.startswith("xg") and c is not None), None)
-            kf.covariances["x"] = joint[:6, :6].copy() if joint is not None \
+            kf.covariances["x"] = pose_cov if pose_cov is not None \
                 else self.backend.covariance(X(i))
             if self.with_imu and self.cfg.velocity_bias_covariances:
                 kf.covariances["v"] = self.backend.covariance(V(i))

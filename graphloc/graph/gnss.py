@@ -245,9 +245,12 @@ class GnssReceivers:
 
     # ------------------------------------------------------------------ read back, rebuild
 
-    def read_back(self, kf: Keyframe, backend: Backend) -> None:
-        """The newest keyframe's biases from the solver, and once a period their marginal."""
+    def read_back(self, kf: Keyframe, backend: Backend) -> np.ndarray | None:
+        """The newest keyframe's biases from the solver, and once a period their marginal.
+        Returns the keyframe pose's marginal where it came with a bias's joint (None: no
+        joint read; the caller asks the solver for it)."""
         i = kf.index
+        pose_cov = None
         for j in kf.gnss_bias:
             kf.gnss_bias[j] = -backend.point(G(j, i))
             joint = None
@@ -256,6 +259,8 @@ class GnssReceivers:
                 # root of the tree now (0.2 ms; asked at the gate, the bias is deeper: 1.5 ms).
                 joint = backend.joint_covariance([X(i), G(j, i)])
                 kf.covariances[f"xg{j}"] = joint
+                if joint is not None:
+                    pose_cov = joint[:6, :6].copy()
             hist = self.bias_history[j]
             if not hist or kf.t - hist[-1][0] >= self.cfg.alignment_record_period:
                 cov = None if not self.cfg.covariances else (
@@ -267,6 +272,7 @@ class GnssReceivers:
                 # Between reads, the last one read: a rebuild's prior on this bias is then
                 # near its marginal, not the loose stationary covariance.
                 kf.covariances[f"g{j}"] = self.last_bias[j].covariances.get(f"g{j}")
+        return pose_cov
 
     def accept(self, kf: Keyframe) -> None:
         for j in kf.gnss_bias:

@@ -205,10 +205,9 @@ class Motion:
         imu = self.imu
         if imu is not None and imu.dt > 0:
             motion = True
-            if imu.held and (self.open or self._closed):
+            if imu.held and self.pending:
                 # The IMU fell silent: what has landed of the open intervals is all there is.
-                self.close_through(math.inf)
-                self.flush(update)
+                self.close_all(update)
                 imu = self.imu
                 assert imu is not None  # (close_through restarts it, never removes it)
             first = len(update.new_factors)
@@ -308,6 +307,12 @@ class Motion:
             update.replacements.extend(update.new_factors[first:])
             update.retire.extend(interval.provisional)
         self._closed = []
+
+    def close_all(self, update: Update) -> None:
+        """No later IMU sample is coming (the IMU fell silent, or the run ends): every open
+        interval as what has landed of it, and every closed one's factors into ``update``."""
+        self.close_through(math.inf)
+        self.flush(update)
 
     def abandon(self) -> None:
         """The solver was rebuilt (its factor indices are new): the provisional factors stay

@@ -163,9 +163,8 @@ class GraphSmoother:
             self._finished = Trajectory.empty()
             return self._finished
         if self.motion.pending:  # no later IMU sample came: what has landed is all there is
-            self.motion.close_through(math.inf)
             update = Update(self._last_kf.t, None)
-            self.motion.flush(update)
+            self.motion.close_all(update)
             self.solver.commit(update)
         values = None
         if isinstance(self.backend, Batch):

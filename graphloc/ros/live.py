@@ -355,9 +355,9 @@ class LiveFilter:
     def _fuse(self, q: _Queued) -> None:
         m = q.m
         late = m.t < self._fused
-        completes = late and self.late == "drop" and m.sensor in self.no_wait_for \
-            and self._takes_late(m)
-        if late and self.late == "drop" and not completes:
+        dropping = late and self.late == "drop"
+        completes = dropping and m.sensor in self.no_wait_for and self._takes_late(m)
+        if dropping and not completes:
             self.report.drop(m.sensor, Reason.LATE)
             return
         if not all(self._resolve(f) for f in sensor_frames(m)):
