@@ -267,17 +267,18 @@ def main() -> None:
     log_seconds = gap_ms[-1].t - gap_ms[0].t
     results["read_stream_s"] = read_s
     gap_withheld = [m for m in stream.withheld if isinstance(m, Gnss)]
+    gap_fused = [m for m in gap_ms if isinstance(m, Gnss)]
     every = list(open_stream(BAG, config))
     fixes = [m for m in every if isinstance(m, Gnss)]
     odd = {id(m) for m in fixes[1::2]}
     experiments = {
-        "gaps": (gap_ms, gap_withheld, [m for m in gap_ms if isinstance(m, Gnss)]),
+        "gaps": (gap_ms, gap_withheld, gap_fused),
         "every_other_fix": ([m for m in every if id(m) not in odd],
                             [m for m in fixes if id(m) in odd],
                             [m for m in fixes if id(m) not in odd]),
     }
     reference, bound = pinned_dead_reckoning(config, gap_ms, stream.frames, gap_withheld,
-                                             [m for m in gap_ms if isinstance(m, Gnss)], gaps)
+                                             gap_fused, gaps)
     results["gaps_pinned_dead_reckoning"] = reference
     results["gaps_best_rigid_dead_reckoning"] = bound
     print("gyro + odometry dead reckoning through each gap, RMSE against the withheld fixes "
@@ -334,8 +335,8 @@ def main() -> None:
             f for f in imu.fused if f != "yaw"]})
         print(f"without {imu.name}'s yaw (no alignment variables), the same gaps:")
         for name in smoothers:
-            row = experiment(name, unaligned, stream.frames, gap_ms, gap_withheld,
-                             [m for m in gap_ms if isinstance(m, Gnss)], log_seconds)
+            row = experiment(name, unaligned, stream.frames, gap_ms, gap_withheld, gap_fused,
+                             log_seconds)
             with_yaw = results["gaps"][name]["real_time_factor"]
             results.setdefault("without_imu_yaw", {})[name] = row
             print(f"{name:10} {row['real_time_factor']:5.1f}x against {with_yaw:5.1f}x with it "
