@@ -11,7 +11,8 @@ Where isam2's and fixed_lag's time goes (solver update, reading the newest state
 marginals, the gate's joint marginal, finish(), the rest) is printed after the tables,
 beside the same smoothers on the KITTI drive timed in the same run (bench_graph.py's 0.1 s
 keyframes): real-time factors, factors a second of log and the time a factor, and beside
-the same smoothers without the IMU's yaw (no alignment variables: what those cost).
+the same smoothers without the IMU's yaw (no alignment variables: what those cost) and
+with its orientation fused at every keyframe (``orientation_period`` 0: what that costs).
 The IMU's estimated heading offset per 50 s, every estimator's (smoothed where it has it),
 is printed beside the fixes' direction of travel minus the IMU's yaw, with how well the
 fixes know that (a 95 % interval per stretch, graphloc.alignment). A reference
@@ -328,22 +329,32 @@ def main() -> None:
                   f"{h_fps:.1f} against {k_fps:.1f} ({h_fps / k_fps:.2f}x); us a factor {h_us:.0f} "
                   f"against {k_us:.0f} ({h_us / k_us:.2f}x); keyframes a second "
                   f"{h['keyframes'] / log_seconds:.1f} against {k['keyframes'] / k['log_s']:.1f}")
-        # The IMU's aligned yaw is a 6-dof alignment variable beside every keyframe, in
-        # every clique of the Bayes tree: its share of the time, timed in this run.
+        # The IMU's aligned yaw ties the keyframes it is fused at to a 6-dof alignment
+        # variable: its cost, and that of fusing it at every keyframe, timed in this run.
         imu = next(s for s in config.sensors if s.kind == "imu" and "yaw" in s.fused)
-        unaligned = apply_overrides(config, {f"sensors.{imu.name}.fuse": [
-            f for f in imu.fused if f != "yaw"]})
-        print(f"without {imu.name}'s yaw (no alignment variables), the same gaps:")
-        for name in smoothers:
-            row = experiment(name, unaligned, stream.frames, gap_ms, gap_withheld, gap_fused,
-                             log_seconds)
-            with_yaw = results["gaps"][name]["real_time_factor"]
-            results.setdefault("without_imu_yaw", {})[name] = row
-            print(f"{name:10} {row['real_time_factor']:5.1f}x against {with_yaw:5.1f}x with it "
-                  f"({row['real_time_factor'] / with_yaw:.2f}x; against KITTI "
-                  f"{row['real_time_factor'] / kitti[name]['real_time_factor']:.2f}); online "
-                  f"{row['online_withheld'][0]:.2f} m against "
-                  f"{results['gaps'][name]['online_withheld'][0]:.2f} m")
+        variants = {
+            f"without {imu.name}'s yaw (no alignment variables)": ("without_imu_yaw", {
+                f"sensors.{imu.name}.fuse": [f for f in imu.fused if f != "yaw"]}),
+            f"{imu.name}'s orientation at every keyframe (orientation_period 0)": (
+                "orientation_every_keyframe", {"graph.orientation_period": 0.0}),
+        }
+        for label, (key, overrides) in variants.items():
+            print(f"{label}, the same gaps:")
+            variant = apply_overrides(config, overrides)
+            for name in smoothers:
+                row = experiment(name, variant, stream.frames, gap_ms, gap_withheld,
+                                 gap_fused, log_seconds)
+                default = results["gaps"][name]
+                results.setdefault(key, {})[name] = row
+                print(f"{name:10} {row['real_time_factor']:5.1f}x against "
+                      f"{default['real_time_factor']:5.1f}x by default "
+                      f"({row['real_time_factor'] / default['real_time_factor']:.2f}x; against "
+                      f"KITTI {row['real_time_factor'] / kitti[name]['real_time_factor']:.2f}); "
+                      f"online {row['online_withheld'][0]:.2f} m against "
+                      f"{default['online_withheld'][0]:.2f} m, smoothed "
+                      + (f"{row['smoothed_withheld'][0]:.2f} m against "
+                         f"{default['smoothed_withheld'][0]:.2f} m"
+                         if "smoothed_withheld" in row else "-"))
     for name in ("isam2", "fixed_lag"):
         if name in args.estimators.split(","):
             split = time_split(name, config, stream.frames, gap_ms)

@@ -89,3 +89,34 @@ def test_first_fix_20_m_off_does_not_poison_the_online_estimate(offset20, name):
     print(f"\n{name}: online RMSE from 20 s on, clean {errors['clean']:.3f} m, first fix "
           f"20 m off {errors['jumped']:.3f} m")
     assert errors["jumped"] <= 1.5 * errors["clean"]
+
+
+@pytest.mark.parametrize("name", ["isam2", "fixed_lag"])
+def test_alignment_outlives_an_imu_dropout_longer_than_the_window(tmp_path, name):
+    """Scenario 03's IMU, its AHRS 20 deg off ENU, falls silent for 10 s (20-30 s), twice
+    the fixed-lag window. The alignment goes on unbroken: its one prior is its start's
+    (fixed_lag carries it to keyframes without an orientation before the window would lose
+    it), the solver never rebuilds, and the offset is within a degree from 10 s after the
+    dropout. Its orientation is fused once an orientation_period, at the keyframes the IMU
+    is there for."""
+    sc = load_scenario("03_imu_dropout")
+    assert [(d.start, d.end) for imu in sc.imus for d in imu.dropouts] == [(20.0, 30.0)]
+    sc = sc.model_copy(update={"imus": [
+        imu.model_copy(update={"orientation_yaw_offset_deg": 20.0}) for imu in sc.imus]})
+    sim = simulate(sc, tmp_path / "dropout", seed=4, duration=DURATION)
+    config = load_config(sim.config)
+    assert 2 * config.graph.lag <= 10.0
+    stream = open_stream(sim.log, config)
+    ms = list(stream)
+    est, _ = _run(name, config, stream.frames, ms)
+    summary = est.summary()
+    factors = summary["factors"]
+    assert summary["recoveries"] == 0
+    assert factors["alignment prior"] == 1
+    # 50 s with the IMU there, one orientation a period (at the first keyframe a period on)
+    expected = (DURATION - 10.0) / config.graph.orientation_period
+    assert 0.9 * expected <= factors["aligned orientation"] <= expected + 1
+    history = np.array(next(iter(summary["alignment"].values()))["history"])
+    late = history[history[:, 0] - ms[0].t >= 40.0]
+    assert len(late) > 0
+    assert float(np.max(np.abs(late[:, 1] - 20.0))) < 1.0

@@ -93,6 +93,14 @@ class GraphConfig(Model):
     init_alignment_position_sigma: float = 100.0
     alignment_fixed_sigma: float = 1e-4
     alignment_record_period: float = 1.0
+    # An IMU's absolute orientation is fused at one keyframe a period (s; 0: every
+    # keyframe): an AHRS's outputs are one filter's estimate, correlated over seconds, not
+    # independent at the keyframe rate, and each one fused ties its keyframe to the IMU's
+    # alignment. husky_bag1 + /fix, the gaps run: 0.5 instead of 0 made isam2 1.05-1.13x and
+    # fixed_lag 1.20-1.35x faster (alternated runs), every RMSE within 0.04 m. The
+    # simulator's AHRS errs white, sample by sample: there the offset 30 s on came within
+    # 0.44 deg at 0, 0.59 at 0.5, 1.20 at 1.0.
+    orientation_period: NonNegativeFloat = 0.5
     # Odometry between-factors: directions a twist sensor does not fuse, and the
     # out-of-plane directions of the Ackermann increment (z, roll, pitch), get these rates.
     unfused_twist_sigma: float = 10.0  # m/s or rad/s

@@ -27,6 +27,14 @@ from graphloc.graph.factors import ALIGNMENT_CHARS, POINT_CHARS
 # (GTSAM looks the key's character up without a check).
 _POSE_CHARS = "x" + ALIGNMENT_CHARS + "z"  # poses, alignments, the fault hook's
 
+# A chain's last state (a GNSS receiver's bias, a heading source's alignment) counts as held
+# by a fixed-lag window until it is this share of the window old (a margin against the
+# window's own horizon); the window carries the chain on to a keyframe without a
+# measurement once the last is CARRY_FRACTION old, or would be HOLD_FRACTION old at the
+# next keyframe.
+HOLD_FRACTION = 0.8
+CARRY_FRACTION = 0.5
+
 
 def relinearize_thresholds(cfg: GraphConfig) -> float | gtsam.ISAM2ThresholdMap:
     """One threshold, or per key kind and dimension: a pose relinearizes when its rotation

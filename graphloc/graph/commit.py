@@ -22,7 +22,7 @@ from graphloc.config import Config
 from graphloc.graph import factors as F
 from graphloc.graph.alignments import Alignments
 from graphloc.graph.backends import Backend
-from graphloc.graph.factors import A, B, L, P, V, X
+from graphloc.graph.factors import B, L, P, V, X
 from graphloc.graph.gnss import GnssReceivers, receiver_of
 from graphloc.graph.history import History
 from graphloc.graph.records import GNSS_STATES, MOTION, Keyframe, Kind, NewFactor, Update
@@ -104,6 +104,8 @@ class Solver:
         self._rebuilt()
         # Values only extra factors (no keyframe's: a test's fault) use go in the first try.
         extra = {k for f in update.new_factors if f.keyframe is None for k in f.factor.keys()}
+        owner = update.keyframe if update.keyframe is not None else self.history.latest
+        assert owner is not None  # as in _read
         replacing = {id(f) for f in update.replacements}
         for step in Retry:
             new = self.backend.restart()
@@ -117,7 +119,8 @@ class Solver:
                 _copy_value(update.new_values, sub.new_values, key)
                 if key in update.new_timestamps:  # (a lever arm has none: it never leaves)
                     sub.new_timestamps[key] = update.new_timestamps[key]
-            sub.new_factors = [self.gnss.rebuildable(f, values)
+            sub.new_factors = [self.alignments.rebuildable(self.gnss.rebuildable(f, values),
+                                                           values, owner)
                                for f in self._retried(update, step) if id(f) not in replacing]
             for f in sub.new_factors:
                 graph.add(f.factor)
@@ -136,9 +139,9 @@ class Solver:
     def _retried(self, update: Update, step: Retry) -> list[NewFactor]:
         if step is Retry.EVERYTHING:
             return list(update.new_factors)
-        if step is Retry.MOTION:
-            return [f for f in update.new_factors
-                    if f.kind in MOTION or f.kind is Kind.PRIOR or f.kind in GNSS_STATES]
+        if step is Retry.MOTION:  # (and the alignments' walk: it defines their states)
+            return [f for f in update.new_factors if f.kind in MOTION or f.kind is Kind.PRIOR
+                    or f.kind in GNSS_STATES or f.kind in (Kind.ALIGNMENT, Kind.ALIGNMENT_PRIOR)]
         # A prior from the prediction (and on any bias the update made).
         out = [f for f in update.new_factors if f.kind in GNSS_STATES]
         kf = update.keyframe
@@ -173,9 +176,8 @@ class Solver:
                                             + [self.cfg.init_gyro_bias_sigma**2] * 3))
             out.append(gtsam.PriorFactorVector(V(kf.index), kf.velocity, F.gaussian(cv)))
             out.append(gtsam.PriorFactorConstantBias(B(kf.index), kf.bias, F.gaussian(cb)))
-        for j, a in kf.alignment.items():
-            ca = self.alignments.prior_covariance(kf, j)
-            out.append(gtsam.PriorFactorPose3(A(j, kf.index), a, F.gaussian(ca * scale)))
+        for j in kf.alignment:
+            out.append(self.alignments.prior(kf, j, scale=scale))
         for j in kf.gnss_bias:
             out.append(self.gnss.bias_prior(kf, j, scale))
         return out
@@ -201,6 +203,10 @@ class Solver:
                 if f.kind is Kind.GNSS_BIAS and not values.exists(f.factor.keys()[0]):
                     # Its step from a bias before the window: a prior stands in.
                     graph.add(self.gnss.bias_prior(kf, receiver_of(f.factor.keys()[1])))
+                    continue
+                if f.kind is Kind.ALIGNMENT and not values.exists(f.factor.keys()[0]):
+                    # (as a bias's) its walk's step from an alignment before the window
+                    graph.add(self.alignments.rebuildable(f, values, kf).factor)
                     continue
                 graph.add(f.factor)
         return graph, values, stamps

@@ -22,18 +22,11 @@ from graphloc.counts import SensorFusion
 from graphloc.diagnostics import NisStats
 from graphloc.gnss_error import GnssErrorModel, error_model
 from graphloc.graph import factors as F
-from graphloc.graph.backends import Backend
+from graphloc.graph.backends import CARRY_FRACTION, HOLD_FRACTION, Backend
 from graphloc.graph.conversions import pose_covariance_to_ros
 from graphloc.graph.factors import G, L, P, X
 from graphloc.graph.inputs import GnssFix
 from graphloc.graph.records import Keyframe, Kind, NewFactor, Update
-
-# A receiver's last bias counts as held by a fixed-lag window until it is this share of the
-# window old (a margin against the window's own horizon); the window carries the bias on to
-# a keyframe without a fix once the last is CARRY_FRACTION old, or would be HOLD_FRACTION
-# old at the next keyframe.
-HOLD_FRACTION = 0.8
-CARRY_FRACTION = 0.5
 
 
 class GnssReceivers:

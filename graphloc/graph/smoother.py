@@ -72,7 +72,7 @@ class GraphSmoother:
         self.policy = KeyframePolicy(config)
         self.history = History(config, keep_history)
         self.gnss = GnssReceivers(config, lambda: self.solver.backend, self.sensor_counts)
-        self.alignments = Alignments(config, self.sensors)
+        self.alignments = Alignments(config, self.sensors, lambda: self.solver.backend)
         self.solver = Solver(config, make_backend(backend, self.cfg), self.history, self.gnss,
                              self.alignments, self._accept, self.motion.abandon)
         self.startup = Initializer(config, self.sensors, imu_sensor, heading_sensor,
@@ -218,7 +218,7 @@ class GraphSmoother:
         return self.gnss.summary()
 
     def alignment_summary(self) -> dict[str, Any]:
-        out = self.alignments.summary(self.kf, self.sensors)
+        out = self.alignments.summary(self.sensors)
         track = self.startup.track
         if track is not None:
             out["start-up heading"] = {"from": "GNSS track", "yaw_deg": math.degrees(
@@ -406,11 +406,12 @@ class GraphSmoother:
             rot = parts.rotation if parts.rotation is not None else kf.pose.rotation()
             pos = parts.position if parts.position is not None else np.zeros(3)
             self.alignments.start(j, kf, update, gtsam.Pose3(rot, pos))
+            self.alignments.hold(j, kf, update)
             # ``shift`` is the world's motion since kf: into the source's frame.
             pos = pos - np.asarray(kf.alignment[j].rotation().unrotate(shift))
             zero = np.zeros((3, 3))
             return Kind.ALIGNED_POSE, self.alignments.factor(
-                j, kf, gtsam.Pose3(rot, pos),
+                j, kf, update, gtsam.Pose3(rot, pos),
                 parts.rotation_cov if parts.rotation_cov is not None else zero,
                 parts.rotation_mask if parts.rotation is not None else (False,) * 3,
                 parts.position_cov, parts.position_mask if parts.position is not None
@@ -482,7 +483,7 @@ class GraphSmoother:
         kf.insert_into(update.new_values, update.new_timestamps, self.solver.with_imu)
         self.motion.flush(update)  # (late IMU samples' completed factors)
         self.motion.add_factors(prev, kf, update)
-        self.alignments.extend(prev, kf, update)
+        self.alignments.carry(kf, update)
         self.gnss.carry(kf, update)
         self.alignments.add_orientations(kf, update, self.motion.orientations,
                                          self.sensor_counts)
@@ -514,6 +515,7 @@ class GraphSmoother:
             if owner is not None:  # rebuilds take the complete one
                 owner.factors = [g for g in owner.factors if g is not f]
         self.gnss.accept(kf)
+        self.alignments.accept(kf)
         if update.keyframe is not None:
             self.history.add(kf)
         self.history.latest = kf
