@@ -29,7 +29,7 @@ from graphloc.alignment import aligned_sources
 from graphloc.config import Config, Sensor
 from graphloc.counts import SensorFusion
 from graphloc.graph import factors as F
-from graphloc.graph.backends import CARRY_FRACTION, HOLD_FRACTION, Backend
+from graphloc.graph.backends import Backend, chain_held, chains_to_carry
 from graphloc.graph.factors import ALIGNMENT_CHARS, A, X
 from graphloc.graph.inputs import Orientation, fuses_any
 from graphloc.graph.records import Keyframe, Kind, NewFactor, Update
@@ -106,7 +106,7 @@ class Alignments:
         last = self.last[j]
         self._insert(j, kf, update, last.alignment[j])
         step = self._walk(j, max(kf.t - last.t, 1e-3))
-        if self._held(j, last, kf.t):
+        if chain_held(self._backend(), self.cfg, A(j, last.index), last.t, kf.t):
             update.add(Kind.ALIGNMENT, gtsam.BetweenFactorPose3(
                 A(j, last.index), A(j, kf.index), gtsam.Pose3(),
                 gtsam.noiseModel.Diagonal.Variances(step)), kf.index)
@@ -123,26 +123,13 @@ class Alignments:
             if fuses_any(src, ("x", "y")) else tight
         return np.array([tight, tight, yaw, pos, pos, tight]) ** 2
 
-    def _held(self, j: int, last: Keyframe, t: float) -> bool:
-        """Whether the solver still holds A(j) at ``last`` at ``t`` (a fixed-lag window
-        loses it after its lag, with graph.gnss's margin; a rebuilt solver holds none
-        before its window)."""
-        backend = self._backend()
-        if backend.marginalizes and t - last.t >= HOLD_FRACTION * self.cfg.lag:
-            return False
-        return backend.holds(A(j, last.index))
-
     def carry(self, kf: Keyframe, update: Update) -> None:
         """In a fixed-lag window, each alignment goes on at keyframe ``kf`` when no factor
         of its source has held it for half the window (an IMU's orientation lost, a pose
         source silent): left to leave the window, it would start again from its marginal."""
-        if not self._backend().marginalizes:
-            return
-        lag, period = self.cfg.lag, self.cfg.keyframe_period
-        for j, last in self.last.items():
-            age = kf.t - last.t
-            if age >= CARRY_FRACTION * lag or age + period >= HOLD_FRACTION * lag:
-                self.hold(j, kf, update)
+        for j in chains_to_carry(self._backend(), self.cfg,
+                                 {j: last.t for j, last in self.last.items()}, kf.t):
+            self.hold(j, kf, update)
 
     def factor(self, j: int, kf: Keyframe, update: Update, measured: gtsam.Pose3,
                cov_rpy: np.ndarray, rot_mask: tuple, cov_xyz: np.ndarray | None = None,

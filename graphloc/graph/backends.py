@@ -15,6 +15,7 @@ whole history (notes: 138 s vs 17 s on KITTI).
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from typing import Any
 
 import gtsam
@@ -27,13 +28,6 @@ from graphloc.graph.factors import ALIGNMENT_CHARS, POINT_CHARS
 # (GTSAM looks the key's character up without a check).
 _POSE_CHARS = "x" + ALIGNMENT_CHARS + "z"  # poses, alignments, the fault hook's
 
-# A chain's last state (a GNSS receiver's bias, a heading source's alignment) counts as held
-# by a fixed-lag window until it is this share of the window old (a margin against the
-# window's own horizon); the window carries the chain on to a keyframe without a
-# measurement once the last is CARRY_FRACTION old, or would be HOLD_FRACTION old at the
-# next keyframe.
-HOLD_FRACTION = 0.8
-CARRY_FRACTION = 0.5
 
 
 def relinearize_thresholds(cfg: GraphConfig) -> float | gtsam.ISAM2ThresholdMap:
@@ -127,6 +121,35 @@ class Backend:
     def estimate(self) -> gtsam.Values:
         """Every value the solver holds (call once, at the end)."""
         raise NotImplementedError
+
+
+# A chain's last state (a GNSS receiver's bias, a heading source's alignment) counts as held
+# by a fixed-lag window until it is this share of the window old (a margin against the
+# window's own horizon); the window carries the chain on to a keyframe without a
+# measurement once the last is CARRY_FRACTION old, or would be HOLD_FRACTION old at the
+# next keyframe.
+HOLD_FRACTION = 0.8
+CARRY_FRACTION = 0.5
+
+
+def chain_held(backend: Backend, cfg: GraphConfig, key: int, stamp: float, t: float) -> bool:
+    """Whether the solver still holds a chain's last state ``key`` (stamped ``stamp``) at
+    ``t``: a fixed-lag window loses it after its lag (HOLD_FRACTION's margin), and a solver
+    rebuilt from the smoother's window holds none before it."""
+    if backend.marginalizes and t - stamp >= HOLD_FRACTION * cfg.lag:
+        return False
+    return backend.holds(key)
+
+
+def chains_to_carry(backend: Backend, cfg: GraphConfig, stamps: Mapping[int, float],
+                    t: float) -> list[int]:
+    """The chains (index -> its last state's stamp) a fixed-lag window carries on to the
+    keyframe at ``t`` before it would lose them; none where the solver keeps every state."""
+    if not backend.marginalizes:
+        return []
+    lag, period = cfg.lag, cfg.keyframe_period
+    return [j for j, s in stamps.items()
+            if t - s >= CARRY_FRACTION * lag or t - s + period >= HOLD_FRACTION * lag]
 
 
 class Isam2(Backend):

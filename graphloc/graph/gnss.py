@@ -22,7 +22,7 @@ from graphloc.counts import SensorFusion
 from graphloc.diagnostics import NisStats
 from graphloc.gnss_error import GnssErrorModel, error_model
 from graphloc.graph import factors as F
-from graphloc.graph.backends import CARRY_FRACTION, HOLD_FRACTION, Backend
+from graphloc.graph.backends import Backend, chain_held, chains_to_carry
 from graphloc.graph.conversions import pose_covariance_to_ros
 from graphloc.graph.factors import G, L, P, X
 from graphloc.graph.inputs import GnssFix
@@ -136,23 +136,18 @@ class GnssReceivers:
         break, the chain would start again from the stationary prior, independent of the
         position that the earlier fixes, biased alike, put where it is: every break would
         count the bias as news (multipath, seed 2: NEES 7.4 against isam2's 2.3)."""
-        if not self._backend().marginalizes:
-            return
-        lag, period = self.cfg.lag, self.cfg.keyframe_period
-        for j, last in self.last_bias.items():
-            age = kf.t - last.t
-            if age >= CARRY_FRACTION * lag or age + period >= HOLD_FRACTION * lag:
-                self._bias_key(j, kf, update)
+        for j in chains_to_carry(self._backend(), self.cfg,
+                                 {j: last.t for j, last in self.last_bias.items()}, kf.t):
+            self._bias_key(j, kf, update)
 
     def _held_bias(self, j: int, t: float) -> Keyframe | None:
-        """The keyframe with receiver j's last bias, if the solver still holds it at ``t``:
-        a fixed-lag window loses it after ``lag`` s (a margin against its own horizon), and
-        a solver rebuilt from the smoother's window (recovery) holds none before it."""
+        """The keyframe with receiver j's last bias, if the solver still holds it at ``t``
+        (backends.chain_held)."""
         last = self.last_bias.get(j)
-        backend = self._backend()
-        if last is None or (backend.marginalizes and t - last.t >= HOLD_FRACTION * self.cfg.lag):
+        if last is None or not chain_held(self._backend(), self.cfg, G(j, last.index),
+                                          last.t, t):
             return None
-        return last if backend.holds(G(j, last.index)) else None
+        return last
 
     # ------------------------------------------------------------------ the gate
 
