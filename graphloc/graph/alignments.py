@@ -18,6 +18,7 @@ keyframe to the alignment (every clique of the Bayes tree).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -46,6 +47,7 @@ class Alignments:
         self.history: dict[int, list[tuple[float, float, float]]] = {j: [] for j in self.sources}
         self.smoothed: dict[int, list[tuple[float, float]]] = {}
         self.covariance: dict[int, np.ndarray | None] = {}  # A(j)'s newest marginal read
+        self._reads: dict[int, list[tuple[float, np.ndarray]]] = {j: [] for j in self.sources}
         self.last: dict[int, Keyframe] = {}  # the newest keyframe holding A(j), accepted
         self._orientation_fused: dict[str, float] = {}  # sensor -> t of its last keyframe
 
@@ -105,14 +107,12 @@ class Alignments:
             return
         last = self.last[j]
         self._insert(j, kf, update, last.alignment[j])
-        step = self._walk(j, max(kf.t - last.t, 1e-3))
         if chain_held(self._backend(), self.cfg, A(j, last.index), last.t, kf.t):
             update.add(Kind.ALIGNMENT, gtsam.BetweenFactorPose3(
-                A(j, last.index), A(j, kf.index), gtsam.Pose3(),
-                gtsam.noiseModel.Diagonal.Variances(step)), kf.index)
+                A(j, last.index), A(j, kf.index), gtsam.Pose3(), gtsam.noiseModel.Diagonal
+                .Variances(self._walk(j, max(kf.t - last.t, 1e-3)))), kf.index)
         else:
-            update.add(Kind.ALIGNMENT_PRIOR, self.prior(last, j, A(j, kf.index), step),
-                       kf.index)
+            update.add(Kind.ALIGNMENT_PRIOR, self.prior(kf, j), kf.index)
 
     def _walk(self, j: int, dt: float) -> np.ndarray:
         """The random walk's variances over ``dt`` s (GTSAM's Pose3 order: rotation, then
@@ -156,34 +156,35 @@ class Alignments:
                 cov = backend.covariance(A(j, i)) if self.cfg.covariances else None
                 kf.covariances[f"a{j}"] = cov
                 self.covariance[j] = cov
+                if cov is not None:
+                    self._reads[j].append((kf.t, cov))
                 sigma = math.degrees(math.sqrt(cov[2, 2])) if cov is not None else math.nan
                 hist.append((kf.t, math.degrees(kf.alignment[j].rotation().yaw()), sigma))
 
     def prior_covariance(self, kf: Keyframe, j: int) -> np.ndarray:
-        """A(j) at ``kf``: its marginal if read there, else the newest read (between reads),
-        else its start-up sigmas (a rebuild's prior)."""
+        """A(j) at ``kf`` for a rebuild's prior: its marginal if read there, else the last
+        one read before it grown by the walk since (a later read would already hold what
+        the rebuilt window adds back), else its start-up sigmas."""
         ca = kf.covariances.get(f"a{j}")
-        if ca is None:
-            ca = self.covariance.get(j)
-        if ca is None:
-            ca = np.diag([self.cfg.alignment_fixed_sigma**2] * 2
-                         + [self.cfg.init_alignment_yaw_sigma**2]
-                         + [self.cfg.init_alignment_position_sigma**2] * 3)
-        return ca
+        if ca is not None:
+            return ca
+        reads = self._reads[j]
+        k = bisect.bisect_right(reads, kf.t, key=lambda r: r[0])
+        if k:
+            t, cov = reads[k - 1]
+            return cov + np.diag(self._walk(j, kf.t - t))
+        return np.diag([self.cfg.alignment_fixed_sigma**2] * 2
+                       + [self.cfg.init_alignment_yaw_sigma**2]
+                       + [self.cfg.init_alignment_position_sigma**2] * 3)
 
-    def prior(self, kf: Keyframe, j: int, key: int | None = None,
-              grown: np.ndarray | None = None, scale: float = 1.0) -> gtsam.NonlinearFactor:
-        """A prior on ``key`` (default A(j) at ``kf``) at ``kf``'s A(j): its marginal
-        (prior_covariance), plus the walk's ``grown`` variances, times ``scale``."""
-        cov = self.prior_covariance(kf, j) * scale
-        if grown is not None:
-            cov = cov + np.diag(grown)
-        return gtsam.PriorFactorPose3(A(j, kf.index) if key is None else key,
-                                      kf.alignment[j], F.gaussian(cov))
+    def prior(self, kf: Keyframe, j: int, scale: float = 1.0) -> gtsam.NonlinearFactor:
+        """A prior on A(j) at ``kf``: its value there, and prior_covariance times ``scale``."""
+        return gtsam.PriorFactorPose3(A(j, kf.index), kf.alignment[j],
+                                      F.gaussian(self.prior_covariance(kf, j) * scale))
 
     def rebuildable(self, f: NewFactor, values: gtsam.Values, kf: Keyframe) -> NewFactor:
         """A step of the walk to ``kf``'s A(j) from one the rebuilt window lacks becomes a
-        prior on it, from its last marginal (prior_covariance)."""
+        prior on it (prior_covariance: the walk since the last marginal read included)."""
         if f.kind is not Kind.ALIGNMENT or values.exists(f.factor.keys()[0]):
             return f
         return NewFactor(Kind.ALIGNMENT_PRIOR, self.prior(kf, source_of(f.factor.keys()[1])),

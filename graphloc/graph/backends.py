@@ -29,7 +29,6 @@ from graphloc.graph.factors import ALIGNMENT_CHARS, POINT_CHARS
 _POSE_CHARS = "x" + ALIGNMENT_CHARS + "z"  # poses, alignments, the fault hook's
 
 
-
 def relinearize_thresholds(cfg: GraphConfig) -> float | gtsam.ISAM2ThresholdMap:
     """One threshold, or per key kind and dimension: a pose relinearizes when its rotation
     moves by ``relinearize_threshold`` rad or its translation by

@@ -22,10 +22,18 @@ from graphloc.config import Config
 from graphloc.graph import factors as F
 from graphloc.graph.alignments import Alignments
 from graphloc.graph.backends import Backend
-from graphloc.graph.factors import B, L, P, V, X
+from graphloc.graph.factors import A, B, L, P, V, X
 from graphloc.graph.gnss import GnssReceivers, receiver_of
 from graphloc.graph.history import History
-from graphloc.graph.records import GNSS_STATES, MOTION, Keyframe, Kind, NewFactor, Update
+from graphloc.graph.records import (
+    ALIGNMENT_STATES,
+    GNSS_STATES,
+    MOTION,
+    Keyframe,
+    Kind,
+    NewFactor,
+    Update,
+)
 
 
 class Retry(Enum):
@@ -106,10 +114,16 @@ class Solver:
         extra = {k for f in update.new_factors if f.keyframe is None for k in f.factor.keys()}
         owner = update.keyframe if update.keyframe is not None else self.history.latest
         assert owner is not None  # as in _read
+        # An update for the last keyframe may have held alignments there (Alignments.hold):
+        # they are its values and factors, not the window's, while the window is rebuilt.
+        own = [j for j in owner.alignment
+               if update.keyframe is None and update.new_values.exists(A(j, owner.index))]
         replacing = {id(f) for f in update.replacements}
         for step in Retry:
             new = self.backend.restart()
+            held = {j: owner.alignment.pop(j) for j in own}
             graph, values, stamps = self._window_graph()
+            owner.alignment.update(held)
             sub = Update(update.t, update.keyframe)
             for key in update.new_values.keys():
                 if key in extra and step is not Retry.EVERYTHING:
@@ -139,14 +153,18 @@ class Solver:
     def _retried(self, update: Update, step: Retry) -> list[NewFactor]:
         if step is Retry.EVERYTHING:
             return list(update.new_factors)
-        if step is Retry.MOTION:  # (and the alignments' walk: it defines their states)
+        if step is Retry.MOTION:
             return [f for f in update.new_factors if f.kind in MOTION or f.kind is Kind.PRIOR
-                    or f.kind in GNSS_STATES or f.kind in (Kind.ALIGNMENT, Kind.ALIGNMENT_PRIOR)]
-        # A prior from the prediction (and on any bias the update made).
+                    or f.kind in GNSS_STATES or f.kind in ALIGNMENT_STATES]
+        # A prior from the prediction (and on any bias the update made; an update for the
+        # last keyframe keeps the walk of any alignment it held there, which the
+        # prediction's priors, of a new keyframe only, would not cover).
         out = [f for f in update.new_factors if f.kind in GNSS_STATES]
         kf = update.keyframe
         if kf is not None:
             out += [NewFactor(Kind.PRIOR, f, kf.index) for f in self._priors(kf, loose=True)]
+        else:
+            out += [f for f in update.new_factors if f.kind in ALIGNMENT_STATES]
         return out
 
     def _start_over(self, update: Update) -> None:

@@ -46,6 +46,8 @@ class Kind(Enum):
 MOTION = {Kind.IMU, Kind.IMU_OUTAGE, Kind.ODOMETRY, Kind.ACKERMANN, Kind.LINK}  # chain keyframes
 # The factors that define a GNSS receiver's states (bias, antenna, lever arm), not a fix.
 GNSS_STATES = {Kind.GNSS_BIAS, Kind.GNSS_BIAS_PRIOR, Kind.GNSS_ANTENNA, Kind.GNSS_ARM_PRIOR}
+# The factors that define a heading source's alignment states (its walk, its priors).
+ALIGNMENT_STATES = {Kind.ALIGNMENT, Kind.ALIGNMENT_PRIOR}
 
 
 @dataclass(frozen=True)
