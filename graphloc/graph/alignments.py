@@ -46,7 +46,7 @@ class Alignments:
         self.sources = {j: sensors[n] for n, j in self.aligned.items()}
         self.history: dict[int, list[tuple[float, float, float]]] = {j: [] for j in self.sources}
         self.smoothed: dict[int, list[tuple[float, float]]] = {}
-        self.covariance: dict[int, np.ndarray | None] = {}  # A(j)'s newest marginal read
+        # A(j)'s marginals as read (t, covariance), the newest last
         self._reads: dict[int, list[tuple[float, np.ndarray]]] = {j: [] for j in self.sources}
         self.last: dict[int, Keyframe] = {}  # the newest keyframe holding A(j), accepted
         self._orientation_fused: dict[str, float] = {}  # sensor -> t of its last keyframe
@@ -155,7 +155,6 @@ class Alignments:
                 # Its marginal once a period (one more call; the history is for people).
                 cov = backend.covariance(A(j, i)) if self.cfg.covariances else None
                 kf.covariances[f"a{j}"] = cov
-                self.covariance[j] = cov
                 if cov is not None:
                     self._reads[j].append((kf.t, cov))
                 sigma = math.degrees(math.sqrt(cov[2, 2])) if cov is not None else math.nan
@@ -220,8 +219,8 @@ class Alignments:
                 if last is not None and fuses_any(sensors[name], ("x", "y")):
                     a = last.alignment[j]
                     entry["position_offset_m"] = np.asarray(a.translation()).tolist()
-                    cov = self.covariance.get(j)
-                    if cov is not None:  # the marginal's translation block, turned to ENU
+                    if self._reads[j]:  # the newest marginal's translation block, in ENU
+                        cov = self._reads[j][-1][1]
                         r = a.rotation().matrix()
                         entry["position_offset_sigma_m"] = np.sqrt(np.diag(
                             r @ cov[3:, 3:] @ r.T)).tolist()

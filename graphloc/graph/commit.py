@@ -116,8 +116,8 @@ class Solver:
         assert owner is not None  # as in _read
         # An update for the last keyframe may have held alignments there (Alignments.hold):
         # they are its values and factors, not the window's, while the window is rebuilt.
-        own = [j for j in owner.alignment
-               if update.keyframe is None and update.new_values.exists(A(j, owner.index))]
+        own = [] if update.keyframe is not None else [
+            j for j in owner.alignment if update.new_values.exists(A(j, owner.index))]
         replacing = {id(f) for f in update.replacements}
         for step in Retry:
             new = self.backend.restart()
@@ -222,11 +222,8 @@ class Solver:
                     # Its step from a bias before the window: a prior stands in.
                     graph.add(self.gnss.bias_prior(kf, receiver_of(f.factor.keys()[1])))
                     continue
-                if f.kind is Kind.ALIGNMENT and not values.exists(f.factor.keys()[0]):
-                    # (as a bias's) its walk's step from an alignment before the window
-                    graph.add(self.alignments.rebuildable(f, values, kf).factor)
-                    continue
-                graph.add(f.factor)
+                # (an alignment's walk step from one before the window: a prior instead)
+                graph.add(self.alignments.rebuildable(f, values, kf).factor)
         return graph, values, stamps
 
 

@@ -55,8 +55,8 @@ def test_without_fault_no_recovery(kitti_start):
 
 
 class _FailingBackend:
-    """A backend whose updates raise: ``first`` for the one in hand, then ``retries`` of
-    the rebuilt solvers' (the recovery's retries, in Retry's order)."""
+    """A backend whose updates raise while ``retries[0]`` lasts, a count shared with the
+    solvers it restarts: the update in hand's, then the recovery's tries in Retry's order."""
 
     def __init__(self, inner, retries: list[int]):
         self.inner, self.retries = inner, retries
