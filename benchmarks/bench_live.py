@@ -16,7 +16,10 @@ replayed the same way (the reference). Each smoother also runs without waiting f
 message was fused complete the IMU factors of the keyframes made before them
 (GraphSmoother.complete_late). That run prints how many samples were completed late and
 how many dropped, and how far its published positions, and its smoothed trajectory
-(finish()), lie from the stamp-ordered run's at the same stamps (RMS, p99, max).
+(finish()), lie from the stamp-ordered run's at the same stamps (RMS, p99, max). Then each
+publishes its estimate carried to the tick's time (ekf_node's ``predict_to_current_time``,
+trajectory.extrapolated): the EKF, and the smoothers without waiting for the IMU, whose
+late samples then reach a publication in their own tick; the same distances are printed.
 
     .venv/bin/python benchmarks/bench_live.py [--estimators ekf,fixed_lag,isam2]
 
@@ -38,6 +41,7 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from graphloc.config import load_config
+from graphloc.distributed.grid import apply_overrides
 from graphloc.estimator import make_estimator
 from graphloc.measurements import Measurement
 from graphloc.ros.live import FUSES_LATE, LiveFilter, live_filter_for
@@ -160,7 +164,7 @@ def main() -> None:
           f"{config.ekf.frequency:g} Hz; arrival minus stamp: " + ", ".join(
               f"{n} {d['p50_ms']:.1f} ms (max {d['max_ms']:.1f})" for n, d in delays.items()))
     names = [s.name for s in config.sensors]
-    print(f"{'estimator':<28}{'ticks':<17}{'p50 ms':>8}{'p99 ms':>8}{'tick p99 ms':>13}"
+    print(f"{'estimator':<36}{'ticks':<17}{'p50 ms':>8}{'p99 ms':>8}{'tick p99 ms':>13}"
           f"{'dropped':>10}   p99 ms per sensor ({', '.join(names)})")
     names_run = args.estimators.split(",")
     runs = [(name, name) for name in names_run]
@@ -168,6 +172,11 @@ def main() -> None:
     if imus:
         runs += [(f"{name}, no wait for IMU", name) for name in names_run
                  if name not in FUSES_LATE]
+    # Published carried to the tick's time (predict_to_current_time): the EKF, and the
+    # smoothers not waiting for the IMU, whose late samples then reach a publication at once.
+    runs += [(f"{name}, to now" if name in FUSES_LATE or not imus
+              else f"{name}, no wait for IMU, to now", name) for name in names_run]
+    predicting = apply_overrides(config, {"ekf.predict_to_current_time": True})
     if "fixed_lag" in args.estimators:
         runs.append(("fixed_lag, as before", "fixed_lag"))
     stamp_ordered: dict[str, tuple] = {}  # each smoother's published and smoothed (t, x, y)
@@ -176,7 +185,7 @@ def main() -> None:
         if label.endswith("as before"):
             live = FixedWindow(config, name)
         else:
-            live = live_filter_for(config, name,
+            live = live_filter_for(predicting if label.endswith("to now") else config, name,
                                    no_wait_for=imus if "no wait" in label else ())
         live.clock = clock
         on_arrival = live.tick_on_arrival
@@ -186,21 +195,21 @@ def main() -> None:
         positions, smoothed = row.pop("positions"), row.pop("smoothed")
         if label == name:
             stamp_ordered[name] = (positions, smoothed)
-        elif "no wait" in label and name in stamp_ordered:
+        elif name in stamp_ordered and ("no wait" in label or label.endswith("to now")):
             ref_positions, ref_smoothed = stamp_ordered[name]
             row["published_apart_from_stamp_order"] = apart(ref_positions, positions)
             if smoothed is not None and ref_smoothed is not None:
                 row["smoothed_apart_from_stamp_order"] = apart(ref_smoothed, smoothed)
         results["runs"][label] = row
         lat, c = row["latency"], row["publishing_tick"]
-        print(f"{label:<28}{row['ticks']:<17}{lat['p50_ms']:8.1f}{lat['p99_ms']:8.1f}"
+        print(f"{label:<36}{row['ticks']:<17}{lat['p50_ms']:8.1f}{lat['p99_ms']:8.1f}"
               f"{c['p99_ms']:13.2f}{sum(sum(d.values()) for d in row['dropped'].values()):10d}"
               "   " + ", ".join(f"{row['per_sensor'].get(n, {}).get('p99_ms', math.nan):.1f}"
                             for n in names))
         moved = row.get("published_apart_from_stamp_order")
         if moved:
             lost = {n: sum(d.values()) for n, d in row["dropped"].items()}
-            print(f"{'':<28}completed late {row['completed_late']}, dropped per sensor "
+            print(f"{'':<36}completed late {row['completed_late']}, dropped per sensor "
                   f"{lost}; from the stamp-ordered run's at its stamps: published positions "
                   f"{moved['rms_m']:.3f} m RMS (p99 {moved['p99_m']:.3f}, max "
                   f"{moved['max_m']:.3f})", end="")

@@ -3,6 +3,7 @@
 A ``State`` is one estimate the way nav_msgs/Odometry carries it: the pose of base_link in
 the world frame, the twist in base_link, covariances in ROS order. A ``Trajectory`` holds
 many states as numpy arrays (one row per state) for evaluation and plotting.
+``extrapolated`` carries a state forward at its own twist (a node's predict_to_current_time).
 
 TUM files (``t x y z qx qy qz qw``, space separated) are what evo reads. The CSV adds the
 velocities and the diagonal of the pose covariance.
@@ -10,6 +11,7 @@ velocities and the diagonal of the pose covariance.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from graphloc.errors import LogError
+from graphloc.frames import matrix_to_quat, quat_to_matrix
 
 CSV_COLUMNS = (
     "t,x,y,z,qx,qy,qz,qw,vx,vy,vz,wx,wy,wz,"
@@ -117,6 +120,33 @@ class TrajectoryFile(Trajectory):
         for f in Trajectory.__slots__:
             object.__setattr__(self, f, getattr(loaded, f))
         return getattr(self, name)
+
+
+def extrapolated(state: State, t: float) -> State:
+    """``state`` carried forward to ``t`` at its own body twist, held constant: what
+    robot_localization's ``predict_to_current_time`` publishes. R' = R exp([w] dt) and
+    p' = p + R v dt: first order in dt for the position, whose next term (the arc's,
+    w v dt^2 / 2) is under a millimetre over the tens of milliseconds a node predicts
+    ahead. The pose covariance grows by the twist's over dt (where the state has one;
+    roll, pitch and yaw by the body rates', as for small roll and pitch)."""
+    dt = t - state.t
+    if not dt > 0.0:
+        return state
+    r = quat_to_matrix(state.orientation)
+    w = np.asarray(state.angular_velocity, dtype=float) * dt
+    angle = float(np.linalg.norm(w))
+    k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    turn = np.eye(3) if angle < 1e-12 else np.eye(3) + math.sin(angle) / angle * k \
+        + (1.0 - math.cos(angle)) / angle**2 * (k @ k)  # Rodrigues
+    cov = state.pose_covariance
+    if cov is not None and state.twist_covariance is not None:
+        tw = np.asarray(state.twist_covariance, dtype=float)
+        cov = np.array(cov, dtype=float)
+        cov[:3, :3] += r @ tw[:3, :3] @ r.T * dt**2
+        cov[3:, 3:] += tw[3:, 3:] * dt**2
+    return State(t, np.asarray(state.position) + r @ np.asarray(state.linear_velocity) * dt,
+                 matrix_to_quat(r @ turn), state.linear_velocity, state.angular_velocity, cov,
+                 state.twist_covariance)
 
 
 def tum_line(state: State) -> str:

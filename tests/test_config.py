@@ -156,3 +156,12 @@ def test_robot_localization_initial_state(tmp_path, husky_rl_yaml):
                     f"        initial_state: {state}\n        frequency: 30.0")
     config = load_config(_write(tmp_path, text, "ekf.yaml"))
     assert config.ekf.initial_state == tuple(state)
+
+
+def test_robot_localization_predict_to_current_time(tmp_path, husky_rl_yaml):
+    """ekf_node's predict_to_current_time reaches the nodes (graphloc.ros.live); off by
+    default, as in robot_localization."""
+    assert not load_config(husky_rl_yaml).ekf.predict_to_current_time
+    text = _rl_text(husky_rl_yaml, "        frequency: 30.0",
+                    "        predict_to_current_time: true\n        frequency: 30.0")
+    assert load_config(_write(tmp_path, text, "ekf.yaml")).ekf.predict_to_current_time

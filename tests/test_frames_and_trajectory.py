@@ -15,7 +15,7 @@ from graphloc.frames import (
     rpy_to_matrix,
     rpy_to_quat,
 )
-from graphloc.trajectory import State, Trajectory, read_tum, write_tum
+from graphloc.trajectory import State, Trajectory, extrapolated, read_tum, write_tum
 
 
 def test_rpy_is_zyx_as_robot_localization():
@@ -67,3 +67,28 @@ def test_tum_file_reads_back_in_evo(tmp_path):
     np.testing.assert_allclose(traj.orientations_quat_wxyz[:, [1, 2, 3, 0]],
                                [s.orientation for s in states], atol=1e-6)
     np.testing.assert_allclose(ours.position, traj.positions_xyz, atol=1e-9)
+
+
+def test_a_state_extrapolated_at_its_twist_matches_the_arc_by_hand():
+    # Heading north (yaw 90 deg), driving 2 m/s forward and turning left at 0.4 rad/s,
+    # carried 0.05 s ahead. By hand: the arc's chord, 2 v sin(w dt / 2) / w = 0.09999833 m,
+    # points 0.01 rad left of north; first order gives the 0.1 m north alone, 1 mm off
+    # sideways (w v dt^2 / 2), far under what a node predicts for. The yaw grows by 0.02.
+    q = np.array([0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)])
+    twist_cov = np.diag([0.04, 0.01, 0.0, 0.0, 0.0, 0.0025])
+    state = State(3.0, np.array([1.0, 2.0, 0.0]), q, np.array([2.0, 0.0, 0.0]),
+                  np.array([0.0, 0.0, 0.4]), np.eye(6) * 0.01, twist_cov)
+    out = extrapolated(state, 3.05)
+    assert out.t == 3.05
+    chord = 2.0 * 2.0 * math.sin(0.01) / 0.4
+    arc_end = [1.0 - chord * math.sin(0.01), 2.0 + chord * math.cos(0.01), 0.0]
+    np.testing.assert_allclose(out.position, arc_end, atol=1.1e-3)
+    np.testing.assert_allclose(out.position, [1.0, 2.1, 0.0], atol=1e-12)
+    np.testing.assert_allclose(quat_to_rpy(out.orientation), [0.0, 0.0, math.pi / 2 + 0.02],
+                               atol=1e-12)
+    # The covariance grows by the twist's over dt, forward speed now along world y: 0.04 and
+    # 0.01 m^2/s^2 times 0.0025 s^2 onto y and x, 0.0025 rad^2/s^2 onto yaw.
+    np.testing.assert_allclose(np.diag(out.pose_covariance),
+                               [0.01 + 0.01 * 0.0025, 0.01 + 0.04 * 0.0025, 0.01, 0.01, 0.01,
+                                0.01 + 0.0025 * 0.0025], atol=1e-15)
+    assert extrapolated(state, 2.9) is state  # never backwards

@@ -40,6 +40,10 @@ class EkfConfig(Model):
     )
     dynamic_process_noise_covariance: bool = False
     initial_state: tuple[float, ...] | None = None  # 15 values; None: zeros
+    # The node publishes its estimate carried to the current time at the estimate's twist
+    # (trajectory.extrapolated), not at the newest stamp fused; every node, every estimator
+    # (graphloc.ros.live). The estimator itself is not moved.
+    predict_to_current_time: bool = False
     # graphloc, not ekf_node: a GNSS gate that has rejected every fix for this long (s)
     # lets the next one in, as the smoother's does (a drifted filter must not lock GNSS
     # out for good; ekf_node would). None: never.

@@ -39,6 +39,7 @@ _FILTER_KEYS = {
     "initial_estimate_covariance": ("ekf", "initial_estimate_covariance"),
     "initial_state": ("ekf", "initial_state"),
     "dynamic_process_noise_covariance": ("ekf", "dynamic_process_noise_covariance"),
+    "predict_to_current_time": ("ekf", "predict_to_current_time"),
     # ukf_node's (the ekf ignores them)
     "alpha": ("ekf", "alpha"),
     "kappa": ("ekf", "kappa"),
@@ -54,7 +55,7 @@ _FILTER_KEYS = {
 _IGNORED_KEYS = {
     "use_sim_time", "clear_params", "filter_type", "transform_time_offset", "transform_timeout",
     "print_diagnostics", "debug", "debug_out_file", "publish_tf", "publish_acceleration",
-    "permit_corrected_publication", "reset_on_time_jump", "predict_to_current_time",
+    "permit_corrected_publication", "reset_on_time_jump",
     "smooth_lagged_data", "history_length", "disabled_at_startup", "base_link_frame_output",
     "use_control", "stamped_control", "control_timeout", "control_config",
     "acceleration_limits", "acceleration_gains", "deceleration_limits", "deceleration_gains",

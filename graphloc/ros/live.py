@@ -28,6 +28,14 @@ issue ``late_completed``), so the graph is the stamp-ordered one and only the es
 published before the samples landed differ (benchmarks/bench_live.py measures the latency,
 what is dropped and completed, and how far both estimates lie from the stamp-ordered run's).
 
+Publishing. A tick's estimate is published when its stamp is newer than the last one
+published. With ``predict_to_current_time`` (ekf_node's parameter, config.ekf), it is first
+carried to the tick's ROS time at its own twist (trajectory.extrapolated), as ekf_node
+predicts its filter to the current time; the estimator itself is not moved, so no message
+stamped before that time becomes late by it. Every tick then publishes, and a late IMU
+sample a smoother takes (``no_wait_for``) reaches a publication in its own tick, not with
+the next message.
+
 Validation is the offline Stream's own (graphloc.sources.checks.validate and the sensor's
 covariance override), with the Stream's drop reasons; GNSS fixes get their ENU position about
 the configured datum or the first valid fix, as offline.
@@ -65,7 +73,7 @@ from graphloc.measurements import Measurement
 from graphloc.ros.convert import sensor_frames
 from graphloc.sources.checks import MessageChecks, StreamReport
 from graphloc.timing import Latency
-from graphloc.trajectory import State
+from graphloc.trajectory import State, extrapolated
 
 EstimatorFactory = Callable[[Config, FrameTree], Estimator]
 TransformLookup = Callable[[str, str], Transform | None]  # (target, source) -> target<-source
@@ -167,6 +175,8 @@ class LiveFilter:
         self._delays: dict[str, LongestDelay] = {}  # s, arrival (ROS) - stamp
         self._clock_pairs: deque[tuple[float, float]] = deque(maxlen=10)  # (wall, ROS)
         self.tick_on_arrival = late == "drop"
+        # Publish the estimate carried to the tick's ROS time (the module doc).
+        self.predict_to_current_time = config.ekf.predict_to_current_time
         self._tick_lock = threading.Lock()  # one tick at a time (callbacks and timer)
         self._timeouts = {s.name: s.timeout if s.timeout is not None
                           else DEFAULT_SENSOR_TIMEOUT for s in config.sensors}
@@ -348,6 +358,8 @@ class LiveFilter:
             advance(now_ros)
         self.tick_times.append(self.clock() - start)
         state = self.estimator.estimate()
+        if state is not None and self.predict_to_current_time and math.isfinite(now_ros):
+            state = extrapolated(state, now_ros)
         if state is None or (self.published is not None and state.t <= self.published.t):
             return None
         return state

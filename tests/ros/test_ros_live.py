@@ -12,6 +12,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from graphloc.config import Config, Sensor, StaticTransform, load_config
+from graphloc.config.ekf import EkfConfig
 from graphloc.errors import ConfigError
 from graphloc.frames import FrameTree, Transform, rpy_to_matrix
 from graphloc.measurements import Imu, Measurement, Odometry
@@ -216,6 +217,54 @@ def test_a_late_sample_the_estimator_takes_is_completed_not_dropped():
     live.push(_imu(10.05), arrival_ros=10.224)  # one it does not take: dropped
     live.tick(now_ros=10.224)
     assert live.report["imu0"].dropped["late"] == 1
+
+
+class MovingCompleter(Completer):
+    """Completer whose estimate drives east at 1 m/s, turning at 0.5 rad/s."""
+
+    def estimate(self) -> State | None:
+        state = super().estimate()
+        if state is None:
+            return None
+        return dataclasses.replace(state, position=np.array([state.t, 0.0, 0.0]),
+                                   linear_velocity=np.array([1.0, 0.0, 0.0]),
+                                   angular_velocity=np.array([0.0, 0.0, 0.5]))
+
+
+@pytest.mark.parametrize("predict", [False, True])
+def test_predicting_to_the_current_time_publishes_a_late_sample_in_its_own_tick(predict):
+    """A late IMU sample (not waited for) changes the newest estimate but not its stamp:
+    it reaches a publication with the next message, unless the node publishes the
+    estimate carried to the tick's time (predict_to_current_time, as ekf_node does)."""
+    config = _config().model_copy(update={"ekf": EkfConfig(predict_to_current_time=predict)})
+    clock = iter([])
+    live = LiveFilter(config, MovingCompleter, reorder_window=0.3,
+                      clock=lambda: next(clock), no_wait_for=("imu0",))
+    for k in range(5):
+        live.push(_imu(10.0 + 0.033 * k), arrival=0.0, arrival_ros=10.025 + 0.033 * k)
+        live.push(_odom(10.0 + 0.033 * k + 0.001), arrival=0.0,
+                  arrival_ros=10.0012 + 0.033 * k)
+    clock = iter([1.0, 1.0])
+    live.mark_published(live.tick(now_ros=10.2), wall=1.0)  # the start-up's
+    live.push(_odom(10.2), arrival=2.0, arrival_ros=10.2004)
+    clock = iter([2.0, 2.0])
+    live.mark_published(live.tick(now_ros=10.2004), wall=2.001)
+    live.push(_imu(10.198), arrival=2.022, arrival_ros=10.223)  # after the odometry: late
+    clock = iter([2.022, 2.022])
+    state = live.tick(now_ros=10.223)
+    assert live.report["imu0"].issues["late_completed"] == 1
+    if not predict:
+        assert state is None  # the newest stamp, 10.2, is published already
+        assert live.sensor_latencies.get("imu0", []) == []
+        return
+    assert state.t == pytest.approx(10.223)
+    # By hand: from (10.2, 0) heading east at 1 m/s and turning at 0.5 rad/s, 23 ms on:
+    # 23 mm east, yaw 0.0115 rad.
+    np.testing.assert_allclose(state.position, [10.223, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(state.orientation, [0, 0, math.sin(0.0115 / 2),
+                                                   math.cos(0.0115 / 2)], atol=1e-12)
+    live.mark_published(state, wall=2.023)
+    assert live.sensor_latencies["imu0"] == [pytest.approx(0.001)]
 
 
 def test_a_sensor_not_waited_for_still_waits_for_the_others():
