@@ -33,6 +33,12 @@ HERE = Path(__file__).resolve().parent
 # 109x against 428x) 8x put it 0.47-1.95 m from robot_localization's answer, run to run.
 RATE = 4.0
 SMOOTHER = "fixed_lag"  # iSAM2 runs at ~5x real time on one core, too slow for RATE
+# A node that kept up with the playback publishes within a few timer periods (p99 18.5 ms
+# at 4x here). Starved by a loaded machine (a CI run, 2026-12-16: p99 248 ms at 4x), its
+# ticks fuse other batches of messages and its answer moves by metres (2.38 m): that run
+# is not robot_localization's test, which plays in real time. It is played again at half
+# the rate, once.
+STARVED_P99_MS = 100.0
 
 
 def _namespace_prefix() -> list[str]:
@@ -51,17 +57,29 @@ def _namespace_prefix() -> list[str]:
 
 @pytest.fixture(scope="module")
 def scenario(ros, tmp_path_factory, husky_bag, husky_rl_yaml, husky_expected_yaml) -> dict:
+    result = _play(tmp_path_factory, husky_bag, husky_rl_yaml, husky_expected_yaml, RATE)
+    p99 = result["ekf"]["latency"]["p99_ms"]
+    if p99 > STARVED_P99_MS:
+        print(f"\nekf node starved at {RATE:g}x (latency p99 {p99:.0f} ms > "
+              f"{STARVED_P99_MS:g} ms): played again at {RATE / 2:g}x")
+        result = _play(tmp_path_factory, husky_bag, husky_rl_yaml, husky_expected_yaml,
+                       RATE / 2)
+    return result
+
+
+def _play(tmp_path_factory, husky_bag, husky_rl_yaml, husky_expected_yaml,  # noqa: ANN001
+          rate: float) -> dict:
     out = tmp_path_factory.mktemp("ros_husky")
     prefix = _namespace_prefix()
     cmd = [*prefix, sys.executable, str(HERE / "scenario.py"), str(out),
            "--bag", str(husky_bag), "--params", str(husky_rl_yaml),
-           "--transforms", str(husky_expected_yaml), "--rate", str(RATE),
+           "--transforms", str(husky_expected_yaml), "--rate", str(rate),
            "--smoother", SMOOTHER] + (["--netns"] if prefix else [])
     print(f"\nscenario: {' '.join(cmd)}")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             start_new_session=True, text=True)
     try:
-        output, _ = proc.communicate(timeout=240)
+        output, _ = proc.communicate(timeout=140 + 400 / rate)  # 4x: 240 s
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
