@@ -128,9 +128,11 @@ def extrapolated(state: State, t: float) -> State:
     p' = p + R v dt: first order in dt for the position, whose next term (the arc's,
     w v dt^2 / 2) is under a millimetre over the tens of milliseconds a node predicts
     ahead. The pose covariance grows by the twist's over dt (where the state has one;
-    roll, pitch and yaw by the body rates', as for small roll and pitch)."""
+    roll, pitch and yaw by the body rates', as for small roll and pitch): first order, with
+    no process noise and no cross terms, so less than ekf_node's predict adds. A ``t``
+    not after the state's (or not finite) returns the state as it is."""
     dt = t - state.t
-    if not dt > 0.0:
+    if not (dt > 0.0 and math.isfinite(dt)):
         return state
     r = quat_to_matrix(state.orientation)
     w = np.asarray(state.angular_velocity, dtype=float) * dt

@@ -92,3 +92,14 @@ def test_a_state_extrapolated_at_its_twist_matches_the_arc_by_hand():
                                [0.01 + 0.01 * 0.0025, 0.01 + 0.04 * 0.0025, 0.01, 0.01, 0.01,
                                 0.01 + 0.0025 * 0.0025], atol=1e-15)
     assert extrapolated(state, 2.9) is state  # never backwards
+
+
+def test_extrapolation_turns_about_the_body_axis():
+    # Rolled 90 deg (body z along world -y), turning at 1 rad/s about body z for 0.1 s: the
+    # body x axis tilts up toward world z, (cos 0.1, 0, sin 0.1). A turn about world z (the
+    # rotation on the wrong side) would swing it toward world y instead.
+    q = np.array([math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)])
+    state = State(0.0, np.zeros(3), q, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    x_axis = quat_to_matrix(extrapolated(state, 0.1).orientation)[:, 0]
+    np.testing.assert_allclose(x_axis, [math.cos(0.1), 0.0, math.sin(0.1)], atol=1e-12)
+    assert extrapolated(state, math.inf) is state

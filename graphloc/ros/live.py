@@ -31,10 +31,12 @@ what is dropped and completed, and how far both estimates lie from the stamp-ord
 Publishing. A tick's estimate is published when its stamp is newer than the last one
 published. With ``predict_to_current_time`` (ekf_node's parameter, config.ekf), it is first
 carried to the tick's ROS time at its own twist (trajectory.extrapolated), as ekf_node
-predicts its filter to the current time; the estimator itself is not moved, so no message
-stamped before that time becomes late by it. Every tick then publishes, and a late IMU
-sample a smoother takes (``no_wait_for``) reaches a publication in its own tick, not with
-the next message.
+predicts its filter to the current time at every timer tick; the estimator itself is not
+moved, so no message stamped before that time becomes late by it (ekf_node's filter is, and
+fuses an older message without predicting). Every tick then publishes while a sensor is
+live (heard within its timeout), and a late IMU sample a smoother takes (``no_wait_for``)
+reaches a publication in its own tick, not with the next message. Under sim time the tick's
+time is the newest /clock (rosbag play: 100 Hz), so two ticks within one step publish once.
 
 Validation is the offline Stream's own (graphloc.sources.checks.validate and the sensor's
 covariance override), with the Stream's drop reasons; GNSS fixes get their ENU position about
@@ -185,6 +187,7 @@ class LiveFilter:
         self.latencies: list[float] = []  # s, arrival -> publication
         self.sensor_latencies: dict[str, list[float]] = {}  # the same, per sensor
         self.published: State | None = None
+        self._included_to = math.inf  # the stamp of the estimate the last tick returned
         self.tick_times: list[float] = []  # s of wall time per tick that fused something
         self.errors: list[str] = []  # estimator exceptions, newest last (the node logs them)
 
@@ -342,26 +345,35 @@ class LiveFilter:
                 upto = max(upto, min(self.in_order_to(now_ros), self._newest))
             while self._queue and self._queue[0].t <= upto:
                 due.append(heapq.heappop(self._queue))
-        if not due and not hasattr(self.estimator, "advance"):
-            return None
-        start = self.clock()
-        for q in due:
-            try:
-                self._fuse(q)
-            except Exception as exc:  # noqa: BLE001 - one bad measurement must not stop it
-                self.report.drop(q.m.sensor, Reason.ESTIMATOR_ERROR)
-                self.errors.append(f"{q.m.sensor} t={q.t:.3f}: {type(exc).__name__}: {exc}")
+            # Carried to now while a sensor is live (not past its timeout), as ekf_node
+            # predicts at every timer tick; not on and on at the last twist after they stop.
+            predicting = self.predict_to_current_time and math.isfinite(now_ros) and any(
+                now_ros - last <= self._timeouts.get(name, DEFAULT_SENSOR_TIMEOUT)
+                for name, last in self.last_arrival_ros.items())
         # An estimator with its own timer (graphloc's Ekf replays ekf_node's on the stamps)
         # may offer advance(t): run its ticks due by now rather than wait for the next stamp.
         advance = getattr(self.estimator, "advance", None)
-        if advance is not None and math.isfinite(now_ros):
-            advance(now_ros)
-        self.tick_times.append(self.clock() - start)
-        state = self.estimator.estimate()
-        if state is not None and self.predict_to_current_time and math.isfinite(now_ros):
-            state = extrapolated(state, now_ros)
+        if due or advance is not None:
+            start = self.clock()
+            for q in due:
+                try:
+                    self._fuse(q)
+                except Exception as exc:  # noqa: BLE001 - one bad measurement must not stop it
+                    self.report.drop(q.m.sensor, Reason.ESTIMATOR_ERROR)
+                    self.errors.append(
+                        f"{q.m.sensor} t={q.t:.3f}: {type(exc).__name__}: {exc}")
+            if advance is not None and math.isfinite(now_ros):
+                advance(now_ros)
+            self.tick_times.append(self.clock() - start)
+        elif not predicting:
+            return None
+        estimate = self.estimator.estimate()
+        state = extrapolated(estimate, now_ros) if estimate is not None and predicting \
+            else estimate
         if state is None or (self.published is not None and state.t <= self.published.t):
             return None
+        assert estimate is not None
+        self._included_to = estimate.t
         return state
 
     def _fuse(self, q: _Queued) -> None:
@@ -401,7 +413,10 @@ class LiveFilter:
         if start_up and self._first_arrival is not None:
             self.first_estimate_s = wall - self._first_arrival
         self.published = state
-        while self._unpublished and self._unpublished[0][0] <= state.t:
+        # What the estimate includes: the messages fused up to its own stamp, not the time
+        # it was carried to (an EKF holds what its timer has not reached yet).
+        included = min(state.t, self._included_to)
+        while self._unpublished and self._unpublished[0][0] <= included:
             _, arrival, sensor = self._unpublished.popleft()
             if not start_up:
                 self.latencies.append(wall - arrival)

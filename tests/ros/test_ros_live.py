@@ -267,6 +267,56 @@ def test_predicting_to_the_current_time_publishes_a_late_sample_in_its_own_tick(
     assert live.sensor_latencies["imu0"] == [pytest.approx(0.001)]
 
 
+def test_predicting_timer_ticks_publish_while_a_sensor_is_live():
+    """With nothing new to fuse, a timer tick still publishes the estimate carried to its
+    time, as ekf_node does, until every sensor is past its timeout (imu0 and odom0: 1 s)."""
+    config = _config().model_copy(update={"ekf": EkfConfig(predict_to_current_time=True)})
+    live = LiveFilter(config, MovingCompleter, clock=lambda: 0.0)
+    live.push(_imu(10.0), arrival=0.0, arrival_ros=10.001)
+    live.push(_odom(10.0), arrival=0.0, arrival_ros=10.001)
+    first = live.tick(now_ros=10.01)
+    live.mark_published(first)
+    assert first.t == pytest.approx(10.01)
+    ahead = live.tick(now_ros=10.5)  # nothing queued: carried on, 0.5 s at 1 m/s
+    assert ahead is not None and ahead.t == 10.5
+    np.testing.assert_allclose(ahead.position[:2], [10.5, 0.0], atol=1e-12)
+    live.mark_published(ahead)
+    assert live.tick(now_ros=11.2) is None  # both sensors silent for over 1 s: stale
+
+
+class Holding(Recorder):
+    """Stand-in EKF: its estimate leaves out the newest measurement (its timer has not
+    reached it yet)."""
+
+    def estimate(self) -> State | None:
+        if len(self.seen) < 2:
+            return None
+        t = sorted(m.t for m in self.seen)[-2]
+        return State(t, np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3), np.zeros(3))
+
+
+def test_a_predicted_publication_counts_only_what_the_estimate_includes():
+    config = _config().model_copy(update={"ekf": EkfConfig(predict_to_current_time=True)})
+    clock = iter([])
+    live = LiveFilter(config, Holding, late="fuse", clock=lambda: next(clock))
+    live.push(_imu(9.99), arrival=0.5, arrival_ros=9.991)
+    for k, t in enumerate((10.0, 10.01, 10.02)):
+        live.push(_odom(t), arrival=1.0 + k, arrival_ros=t + 0.001)
+    clock = iter([3.5, 3.5])
+    first = live.tick(now_ros=10.03)
+    assert first.t == pytest.approx(10.03)  # the estimate, at 10.01, carried to now
+    live.mark_published(first, wall=3.5)  # the start-up's: no latency; 10.02 not in it
+    live.push(_odom(10.04), arrival=4.0, arrival_ros=10.041)
+    clock = iter([4.0, 4.0])
+    live.mark_published(live.tick(now_ros=10.05), wall=4.01)
+    # The estimate is at 10.02 now: 10.02's latency, and not yet 10.04's, fused but held.
+    np.testing.assert_allclose(live.latencies, [1.01])
+    live.push(_odom(10.06), arrival=5.0, arrival_ros=10.061)
+    clock = iter([5.0, 5.0])
+    live.mark_published(live.tick(now_ros=10.07), wall=5.01)
+    np.testing.assert_allclose(live.latencies, [1.01, 1.01])  # 10.04's, now included
+
+
 def test_a_sensor_not_waited_for_still_waits_for_the_others():
     # imu0 is not waited for; odom1 lands 20 ms after its stamps and is. An odometry
     # message of odom0 is held for odom1 alone: due at its stamp + odom1's delay + margin,
