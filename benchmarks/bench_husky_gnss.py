@@ -10,7 +10,9 @@ stream (the reference timed in the same run).
 Where isam2's and fixed_lag's time goes (solver update, reading the newest state,
 marginals, the gate's joint marginal, finish(), the rest) is printed after the tables,
 beside the same smoothers on the KITTI drive timed in the same run (bench_graph.py's 0.1 s
-keyframes): real-time factors, factors a second of log and the time a factor, and beside
+keyframes): real-time factors, factors a second of log and the time a factor; then both
+logs alternated over three rounds, the ratio taken within each (this machine's speed drifts
+by up to 2x within minutes, so a single pair lands anywhere in that range); and beside
 the same smoothers without the IMU's yaw (no alignment variables: what those cost) and
 with its orientation fused at every keyframe (``orientation_period`` 0: what that costs).
 The IMU's estimated heading offset per 50 s, every estimator's (smoothed where it has it),
@@ -104,28 +106,55 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
     return row
 
 
-def kitti_reference(names: list[str]) -> dict:
-    """The same smoothers on the KITTI drive as benchmarks/bench_graph.py runs them (0.1 s
-    keyframes; the IMU and 1 Hz fixes alone), timed in this run: real-time factor, keyframes
-    and factors."""
+def timed(name: str, config, frames, ms) -> tuple[float, dict]:
+    """One run of estimator ``name`` over ``ms``: its wall seconds and its summary."""
+    est = make_estimator(name, config, frames)
+    start = time.perf_counter()
+    for m in ms:
+        est.process(m)
+    est.finish()
+    return time.perf_counter() - start, est.summary()
+
+
+def kitti_drive():
+    """The KITTI drive as benchmarks/bench_graph.py runs it (0.1 s keyframes; the IMU and
+    1 Hz fixes alone): (config, frames, measurements)."""
     config = apply_overrides(load_config(ROOT / "config" / "kitti.yaml"),
                              {"graph.keyframe_period": 0.1})
     stream = open_stream("kitti", config)
-    ms = list(stream)
+    return config, stream.frames, list(stream)
+
+
+def kitti_reference(names: list[str]) -> dict:
+    """The same smoothers on the KITTI drive, timed in this run: real-time factor,
+    keyframes and factors."""
+    config, frames, ms = kitti_drive()
     log_seconds = ms[-1].t - ms[0].t
     out = {}
     for name in names:
-        est = make_estimator(name, config, stream.frames)
-        start = time.perf_counter()
-        for m in ms:
-            est.process(m)
-        est.finish()
-        wall = time.perf_counter() - start
-        summary = est.summary()
+        wall, summary = timed(name, config, frames, ms)
         out[name] = {"log_s": log_seconds, "wall_s": wall,
                      "real_time_factor": log_seconds / wall,
                      "keyframes": summary["keyframes"],
                      "factors": sum(summary["factors"].values())}
+    return out
+
+
+def alternated_speed(names: list[str], config, frames, ms, rounds: int = 3) -> dict:
+    """Each smoother on husky_bag1 (``ms``) and then on KITTI, ``rounds`` times over: this
+    machine's speed drifts by up to 2x within minutes, so the ratio of the two real-time
+    factors is taken within each round (and its median), not between two runs minutes
+    apart."""
+    k_config, k_frames, k_ms = kitti_drive()
+    log_seconds, k_log = ms[-1].t - ms[0].t, k_ms[-1].t - k_ms[0].t
+    out: dict = {name: {"husky": [], "kitti": []} for name in names}
+    for _ in range(rounds):
+        for name in names:
+            out[name]["husky"].append(log_seconds / timed(name, config, frames, ms)[0])
+            out[name]["kitti"].append(k_log / timed(name, k_config, k_frames, k_ms)[0])
+    for row in out.values():
+        row["ratio"] = [h / k for h, k in zip(row["husky"], row["kitti"], strict=True)]
+        row["ratio_median"] = float(np.median(row["ratio"]))
     return out
 
 
@@ -329,6 +358,14 @@ def main() -> None:
                   f"{h_fps:.1f} against {k_fps:.1f} ({h_fps / k_fps:.2f}x); us a factor {h_us:.0f} "
                   f"against {k_us:.0f} ({h_us / k_us:.2f}x); keyframes a second "
                   f"{h['keyframes'] / log_seconds:.1f} against {k['keyframes'] / k['log_s']:.1f}")
+        rounds = alternated_speed(smoothers, config, stream.frames, gap_ms)
+        results["alternated_speed"] = rounds
+        print(f"alternated, {len(rounds[smoothers[0]]['ratio'])} rounds of husky_bag1 then "
+              "KITTI (the ratio taken within each round):")
+        for name, row in rounds.items():
+            print(f"{name:10} husky {min(row['husky']):5.1f}-{max(row['husky']):5.1f}x, KITTI "
+                  f"{min(row['kitti']):5.1f}-{max(row['kitti']):5.1f}x; ratio median "
+                  f"{row['ratio_median']:.2f} ({min(row['ratio']):.2f}-{max(row['ratio']):.2f})")
         # The IMU's aligned yaw ties the keyframes it is fused at to a 6-dof alignment
         # variable: its cost, and that of fusing it at every keyframe, timed in this run.
         imu = next(s for s in config.sensors if s.kind == "imu" and "yaw" in s.fused)
