@@ -125,10 +125,10 @@ def kitti_drive():
     return config, stream.frames, list(stream)
 
 
-def kitti_reference(names: list[str]) -> dict:
-    """The same smoothers on the KITTI drive, timed in this run: real-time factor,
-    keyframes and factors."""
-    config, frames, ms = kitti_drive()
+def kitti_reference(names: list[str], kitti) -> dict:
+    """The same smoothers on the KITTI drive (kitti_drive()), timed in this run: real-time
+    factor, keyframes and factors."""
+    config, frames, ms = kitti
     log_seconds = ms[-1].t - ms[0].t
     out = {}
     for name in names:
@@ -140,12 +140,12 @@ def kitti_reference(names: list[str]) -> dict:
     return out
 
 
-def alternated_speed(names: list[str], config, frames, ms, rounds: int = 3) -> dict:
+def alternated_speed(names: list[str], config, frames, ms, kitti, rounds: int = 3) -> dict:
     """Each smoother on husky_bag1 (``ms``) and then on KITTI, ``rounds`` times over: this
     machine's speed drifts by up to 2x within minutes, so the ratio of the two real-time
     factors is taken within each round (and its median), not between two runs minutes
-    apart."""
-    k_config, k_frames, k_ms = kitti_drive()
+    apart. ``kitti``: kitti_drive()."""
+    k_config, k_frames, k_ms = kitti
     log_seconds, k_log = ms[-1].t - ms[0].t, k_ms[-1].t - k_ms[0].t
     out: dict = {name: {"husky": [], "kitti": []} for name in names}
     for _ in range(rounds):
@@ -176,20 +176,15 @@ def time_split(name: str, config, frames, ms) -> dict[str, float]:
     for method, purpose in _SOLVER_CALLS.items():
         original = getattr(backend_class, method)
 
-        def timed(self, *a, _f=original, _p=purpose):
+        def counted(self, *a, _f=original, _p=purpose):
             t0 = time.perf_counter()
             try:
                 return _f(self, *a)
             finally:
                 spent[_p] = spent.get(_p, 0.0) + time.perf_counter() - t0
-        setattr(backend_class, method, timed)
+        setattr(backend_class, method, counted)
     try:
-        est = make_estimator(name, config, frames)
-        start = time.perf_counter()
-        for m in ms:
-            est.process(m)
-        est.finish()
-        total = time.perf_counter() - start
+        total, _ = timed(name, config, frames, ms)
     finally:
         for method, original in saved.items():
             if original is None:
@@ -346,7 +341,8 @@ def main() -> None:
     log_seconds = gap_ms[-1].t - gap_ms[0].t
     smoothers = [n for n in ("isam2", "fixed_lag") if n in args.estimators.split(",")]
     if smoothers:
-        kitti = kitti_reference(smoothers)
+        drive = kitti_drive()
+        kitti = kitti_reference(smoothers, drive)
         results["kitti_reference"] = kitti
         print("\nper second of log, husky_bag1 (gaps) against KITTI (0.1 s keyframes), this run:")
         for name in smoothers:
@@ -358,7 +354,7 @@ def main() -> None:
                   f"{h_fps:.1f} against {k_fps:.1f} ({h_fps / k_fps:.2f}x); us a factor {h_us:.0f} "
                   f"against {k_us:.0f} ({h_us / k_us:.2f}x); keyframes a second "
                   f"{h['keyframes'] / log_seconds:.1f} against {k['keyframes'] / k['log_s']:.1f}")
-        rounds = alternated_speed(smoothers, config, stream.frames, gap_ms)
+        rounds = alternated_speed(smoothers, config, stream.frames, gap_ms, drive)
         results["alternated_speed"] = rounds
         print(f"alternated, {len(rounds[smoothers[0]]['ratio'])} rounds of husky_bag1 then "
               "KITTI (the ratio taken within each round):")

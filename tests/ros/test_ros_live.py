@@ -52,11 +52,12 @@ class Recorder:
         return {}
 
 
-def _config(imu_mount: bool = True) -> Config:
+def _config(imu_mount: bool = True, predict: bool = False) -> Config:
     sensors = (Sensor(name="imu0", kind="imu", topic="/imu"),
                Sensor(name="odom0", kind="odometry", topic="/odom"))
     st = (StaticTransform(parent="base_link", child="imu_link", rpy=(0.0, 0.0, 0.5)),)
-    return Config(sensors=sensors, static_transforms=st if imu_mount else ())
+    return Config(sensors=sensors, static_transforms=st if imu_mount else (),
+                  ekf=EkfConfig(predict_to_current_time=predict))
 
 
 def _imu(t: float, frame: str = "imu_link", cov: float = 0.01) -> Imu:
@@ -236,7 +237,7 @@ def test_predicting_to_the_current_time_publishes_a_late_sample_in_its_own_tick(
     """A late IMU sample (not waited for) changes the newest estimate but not its stamp:
     it reaches a publication with the next message, unless the node publishes the
     estimate carried to the tick's time (predict_to_current_time, as ekf_node does)."""
-    config = _config().model_copy(update={"ekf": EkfConfig(predict_to_current_time=predict)})
+    config = _config(predict=predict)
     clock = iter([])
     live = LiveFilter(config, MovingCompleter, reorder_window=0.3,
                       clock=lambda: next(clock), no_wait_for=("imu0",))
@@ -270,7 +271,7 @@ def test_predicting_to_the_current_time_publishes_a_late_sample_in_its_own_tick(
 def test_predicting_timer_ticks_publish_while_a_sensor_is_live():
     """With nothing new to fuse, a timer tick still publishes the estimate carried to its
     time, as ekf_node does, until every sensor is past its timeout (imu0 and odom0: 1 s)."""
-    config = _config().model_copy(update={"ekf": EkfConfig(predict_to_current_time=True)})
+    config = _config(predict=True)
     live = LiveFilter(config, MovingCompleter, clock=lambda: 0.0)
     live.push(_imu(10.0), arrival=0.0, arrival_ros=10.001)
     live.push(_odom(10.0), arrival=0.0, arrival_ros=10.001)
@@ -296,7 +297,7 @@ class Holding(Recorder):
 
 
 def test_a_predicted_publication_counts_only_what_the_estimate_includes():
-    config = _config().model_copy(update={"ekf": EkfConfig(predict_to_current_time=True)})
+    config = _config(predict=True)
     clock = iter([])
     live = LiveFilter(config, Holding, late="fuse", clock=lambda: next(clock))
     live.push(_imu(9.99), arrival=0.5, arrival_ros=9.991)
