@@ -132,8 +132,8 @@ class Inputs:
         fuse = sensor.fuse[6:12]
         if lin is None and ang is None or not any(fuse):
             return None
-        lin = np.zeros(3) if lin is None else np.asarray(lin, float)
-        ang = np.zeros(3) if ang is None else np.asarray(ang, float)
+        lin = np.zeros(3) if lin is None else np.array(lin, float)
+        ang = np.zeros(3) if ang is None else np.array(ang, float)
         cov = np.eye(6) * 1e-2 if cov is None else np.array(cov, dtype=float)
         free = self.cfg.unfused_twist_sigma**2
         floor = self.cfg.twist_min_sigma**2
