@@ -21,7 +21,7 @@ STATE_FIELDS = (
 
 SensorKind = Literal["imu", "gnss", "odometry", "pose", "twist", "accel", "ackermann"]
 
-_DEFAULT_FUSE: dict[str, tuple[str, ...]] = {
+DEFAULT_FUSE: dict[str, tuple[str, ...]] = {
     "imu": ("roll", "pitch", "yaw", "vroll", "vpitch", "vyaw", "ax", "ay", "az"),
     "gnss": ("x", "y", "z"),
     "odometry": ("vx", "vy", "vz", "vroll", "vpitch", "vyaw"),
@@ -104,7 +104,7 @@ class Sensor(Model):
     @classmethod
     def _fuse(cls, v: Any, info) -> tuple[bool, ...]:  # noqa: ANN001
         if v is None:
-            names = _DEFAULT_FUSE[info.data.get("kind", "odometry")]
+            names = DEFAULT_FUSE[info.data.get("kind", "odometry")]
             return tuple(f in names for f in STATE_FIELDS)
         v = list(v)
         if all(isinstance(x, str) for x in v):

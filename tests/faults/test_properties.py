@@ -1,14 +1,18 @@
 """Property-based: random short streams through every estimator.
 
 Hypothesis draws the sensors (among imu, gnss, odometry, ackermann, twist, pose), their
-rates, gaps and noise, and the vehicle's motion (speed, yaw rate) within physical ranges.
-Whatever it draws, every estimator runs without an exception, its estimates are finite and
-its pose covariances symmetric positive definite. ``EXAMPLES`` counts the examples run
+rates, gaps, noise and the fields each fuses (its kind's default, or any part of them, as a
+robot_localization ``*_config`` mask picks), and the vehicle's motion (speed, yaw rate)
+within physical ranges. Whatever it draws, every estimator runs without an exception and
+without writing into the measurements (their arrays are made read-only: one list feeds
+every estimator), its estimates are finite and its pose covariances symmetric positive
+definite. ``EXAMPLES`` counts the examples run
 (printed at the end of the session).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from graphloc.config import Config, Sensor, StaticTransform
+from graphloc.config.models import DEFAULT_FUSE
 from graphloc.estimator import ESTIMATORS, make_estimator
 from graphloc.measurements import Ackermann, FixStatus, Gnss, Imu, Odometry, Pose, Twist
 from graphloc.pipeline import run_estimator
@@ -36,6 +41,10 @@ sensor_spec = st.fixed_dictionaries({
     "gap": st.one_of(st.none(), st.tuples(st.floats(0.0, 4.0), st.floats(0.1, 3.0))),
     "sigma": st.floats(1e-3, 3.0),  # noise standard deviation (SI units)
 })
+# The fields each kind fuses: None for its default, or a part of them.
+masks = st.fixed_dictionaries({
+    kind: st.one_of(st.none(), st.lists(st.sampled_from(DEFAULT_FUSE[kind]), min_size=1,
+                                        unique=True)) for kind in KINDS})
 
 streams = st.fixed_dictionaries({
     "sensors": st.dictionaries(st.sampled_from(KINDS), sensor_spec, min_size=1, max_size=4),
@@ -45,6 +54,7 @@ streams = st.fixed_dictionaries({
     "imu_yaw": st.floats(-math.pi, math.pi),  # the IMU's mount
     "two_d": st.booleans(),
     "seed": st.integers(0, 2**32 - 1),
+    "fuse": masks,
 })
 
 
@@ -55,7 +65,7 @@ def _make(draw: dict) -> tuple[Config, list]:
     sensors, ms = [], []
     for kind, spec in draw["sensors"].items():
         name = f"{kind}0"
-        sensors.append(Sensor(name=name, kind=kind, topic=f"/{name}"))
+        sensors.append(Sensor(name=name, kind=kind, topic=f"/{name}", fuse=draw["fuse"][kind]))
         sig = spec["sigma"]
         var = sig * sig
         for k in range(int(draw["duration"] * spec["rate"]) + 1):
@@ -130,6 +140,10 @@ def test_random_streams_through_every_estimator(draw):
     config, ms = _make(draw)
     stream = Stream(ListSource(ms, config.static_transforms), config)
     passed = list(stream)
+    for m in passed:
+        for f in dataclasses.fields(m):
+            if isinstance(v := getattr(m, f.name), np.ndarray):
+                v.setflags(write=False)  # a write into a measurement now raises
     problems = []
     for name in ESTIMATORS:
         est = make_estimator(name, config_for(name, config), stream.frames)
