@@ -12,7 +12,9 @@ marginals, the gate's joint marginal, finish(), the rest) is printed after the t
 beside the same smoothers on the KITTI drive timed in the same run (bench_graph.py's 0.1 s
 keyframes): real-time factors, factors a second of log and the time a factor; then both
 logs alternated over three rounds, the ratio taken within each (this machine's speed drifts
-by up to 2x within minutes, so a single pair lands anywhere in that range); and beside
+by up to 2x within minutes, so a single pair lands anywhere in that range); then what a
+GNSS fix costs on each log (its gate, factors, update and read) against what the rest
+costs a second of log (fix_cost); and beside
 the same smoothers without the IMU's yaw (no alignment variables: what those cost) and
 with its orientation fused at every keyframe (``orientation_period`` 0: what that costs).
 The IMU's estimated heading offset per 50 s, every estimator's (smoothed where it has it),
@@ -37,6 +39,8 @@ import json
 import os
 import platform
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -166,15 +170,15 @@ _SOLVER_CALLS = {"update": "solver update", "pose": "reading the newest state",
                  "estimate": "finish: the whole graph re-solved"}
 
 
-def time_split(name: str, config, frames, ms) -> dict[str, float]:
-    """One run of backend ``name`` with its solver's calls timed (wrapped on the class for
-    this run only): seconds per purpose, and the rest (Python: inputs, prediction,
-    factors, bookkeeping)."""
-    backend_class = type(make_estimator(name, config, frames).backend)
-    spent: dict[str, float] = {}
-    saved = {m: vars(backend_class).get(m) for m in _SOLVER_CALLS}  # None: inherited
-    for method, purpose in _SOLVER_CALLS.items():
-        original = getattr(backend_class, method)
+@contextmanager
+def calls_timed(cls: type, purposes: dict[str, str], spent: dict[str, float],
+                calls: dict[str, int] | None = None) -> Iterator[None]:
+    """Inside the block, each method of ``cls`` named in ``purposes`` adds its seconds to
+    ``spent[purpose]`` (and one to ``calls[purpose]``), wrapped on the class and put back
+    after."""
+    saved = {m: vars(cls).get(m) for m in purposes}  # None: inherited
+    for method, purpose in purposes.items():
+        original = getattr(cls, method)
 
         def counted(self, *a, _f=original, _p=purpose):
             t0 = time.perf_counter()
@@ -182,18 +186,43 @@ def time_split(name: str, config, frames, ms) -> dict[str, float]:
                 return _f(self, *a)
             finally:
                 spent[_p] = spent.get(_p, 0.0) + time.perf_counter() - t0
-        setattr(backend_class, method, counted)
+                if calls is not None:
+                    calls[_p] = calls.get(_p, 0) + 1
+        setattr(cls, method, counted)
     try:
-        total, _ = timed(name, config, frames, ms)
+        yield
     finally:
         for method, original in saved.items():
             if original is None:
-                delattr(backend_class, method)
+                delattr(cls, method)
             else:
-                setattr(backend_class, method, original)
+                setattr(cls, method, original)
+
+
+def time_split(name: str, config, frames, ms) -> dict[str, float]:
+    """One run of backend ``name`` with its solver's calls timed: seconds per purpose, and
+    the rest (Python: inputs, prediction, factors, bookkeeping)."""
+    spent: dict[str, float] = {}
+    with calls_timed(type(make_estimator(name, config, frames).backend), _SOLVER_CALLS, spent):
+        total, _ = timed(name, config, frames, ms)
     spent["the rest (Python)"] = total - sum(spent.values())
     spent["total"] = total
     return spent
+
+
+def fix_cost(name: str, config, frames, ms) -> dict[str, float]:
+    """One run of smoother ``name`` with its handling of each GNSS fix timed (the gate, the
+    factors, the update and the read that follow, all in Smoother._gnss): fixes a second
+    of log, ms a fix, and what the fixes and the rest cost a second of log (ms)."""
+    spent: dict[str, float] = {}
+    calls: dict[str, int] = {}
+    with calls_timed(type(make_estimator(name, config, frames)), {"_gnss": "fixes"}, spent,
+                     calls):
+        total, _ = timed(name, config, frames, ms)
+    log_s, fixes = ms[-1].t - ms[0].t, calls["fixes"]
+    return {"fixes_a_second": fixes / log_s, "ms_a_fix": 1e3 * spent["fixes"] / fixes,
+            "fixes_ms_a_second": 1e3 * spent["fixes"] / log_s,
+            "rest_ms_a_second": 1e3 * (total - spent["fixes"]) / log_s}
 
 
 def pinned_dead_reckoning(config, ms, frames, withheld, fixes, gaps, margin: float = 8.0
@@ -362,6 +391,17 @@ def main() -> None:
             print(f"{name:10} husky {min(row['husky']):5.1f}-{max(row['husky']):5.1f}x, KITTI "
                   f"{min(row['kitti']):5.1f}-{max(row['kitti']):5.1f}x; ratio median "
                   f"{row['ratio_median']:.2f} ({min(row['ratio']):.2f}-{max(row['ratio']):.2f})")
+        print("the GNSS fixes' share (their gate, factors, update and read), one run of each "
+              "log:")
+        for name in smoothers:
+            h, k = fix_cost(name, config, stream.frames, gap_ms), fix_cost(name, *drive)
+            results.setdefault("fix_cost", {})[name] = {"husky": h, "kitti": k}
+            print(f"{name:10} fixes {h['fixes_a_second']:.2f} a second of log x "
+                  f"{h['ms_a_fix']:.2f} ms = {h['fixes_ms_a_second']:.2f} ms, against KITTI's "
+                  f"{k['fixes_a_second']:.2f} x {k['ms_a_fix']:.2f} = "
+                  f"{k['fixes_ms_a_second']:.2f} ms; the rest {h['rest_ms_a_second']:.2f} "
+                  f"against {k['rest_ms_a_second']:.2f} ms a second of log "
+                  f"({h['rest_ms_a_second'] / k['rest_ms_a_second']:.2f}x)")
         # The IMU's aligned yaw ties the keyframes it is fused at to a 6-dof alignment
         # variable: its cost, and that of fusing it at every keyframe, timed in this run.
         imu = next(s for s in config.sensors if s.kind == "imu" and "yaw" in s.fused)
