@@ -145,6 +145,8 @@ class PoseModels:
             # the yaw it measures (after _relative's turn, if any), for its offset's start
             # (the mount's yaw turn leaves the yaw and its variance as they are)
             self.source_yaw[s.name] = (t, z15[5], float(cov[-1, -1]))
+        if not any(mask6):  # an IMU fusing its yaw alone, held back until its offset starts
+            return
         part = self._part(s, t, "pose", lay, z15, self._covariance(lay, start, cov, cov_rot),
                           self._threshold(s, "pose"))
         out.append(_through_offset(part, yaw_offset))

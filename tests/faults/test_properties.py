@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 from fault_helpers import EXAMPLES, ListSource, config_for
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from graphloc.config import Config, Sensor, StaticTransform
@@ -132,9 +132,19 @@ def _check(name: str, traj) -> list[str]:
     return bad
 
 
+# Found by this test in a CI clone (its examples differ from checkout to checkout): an IMU
+# fusing its yaw alone, beside a GNSS receiver, left the filters an empty update while the
+# yaw waited for its offset to ENU (ValueError from the EKF, its RTS and the UKF).
+_SPEC = {"rate": 1.0, "gap": None, "sigma": 1.0}
+YAW_ALONE = {"sensors": {k: _SPEC for k in ("imu", "gnss", "odometry", "ackermann")},
+             "duration": 2.0, "speed": 0.0, "yaw_rate": 0.0, "imu_yaw": 0.0, "two_d": False,
+             "seed": 0, "fuse": {k: ["yaw"] if k == "imu" else None for k in KINDS}}
+
+
 @settings(max_examples=40, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(draw=streams)
+@example(draw=YAW_ALONE)
 def test_random_streams_through_every_estimator(draw):
     EXAMPLES["random_streams"] = EXAMPLES.get("random_streams", 0) + 1
     config, ms = _make(draw)
