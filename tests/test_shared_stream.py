@@ -9,23 +9,31 @@ estimator could be tempted to zero in place.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import itertools
 
 import numpy as np
 import pytest
 
+from graphloc.distributed.grid import apply_overrides
 from graphloc.estimator import ESTIMATORS, make_estimator
 from graphloc.measurements import Odometry
 from graphloc.sources import open_stream
 
+# Of the log: the smoothers start from the GNSS track after ~7 s, and it turns in them.
 SECONDS = 15.0
+# batch_fixed_lag inverts its window's dense information at every keyframe: over the
+# default window it takes 18 s for these 15 s; writes are what is tested, not the window.
+BATCH_FIXED_LAG_WINDOW = 2.0
 
 
-def _first_seconds(bag, config):
-    stream = open_stream(bag, config)
+@pytest.fixture(scope="module")
+def log(husky_bag, husky_config):
+    """(frames, the first SECONDS of the log as read); tests take copies."""
+    stream = open_stream(husky_bag, husky_config)
     ms = list(stream)
-    return stream, list(itertools.takewhile(lambda m: m.t <= ms[0].t + SECONDS, ms))
+    return stream.frames, list(itertools.takewhile(lambda m: m.t <= ms[0].t + SECONDS, ms))
 
 
 def _arrays(m):
@@ -34,27 +42,29 @@ def _arrays(m):
 
 
 @pytest.mark.parametrize("name", ESTIMATORS)
-def test_an_estimator_never_writes_into_its_measurements(husky_bag, husky_config, name):
-    stream, ms = _first_seconds(husky_bag, husky_config)
+def test_an_estimator_never_writes_into_its_measurements(log, husky_config, name):
+    frames, read = log
+    ms = copy.deepcopy(read)
     for m in ms:
         for v in _arrays(m).values():
             v.setflags(write=False)  # a write now raises instead of passing unseen
-    est = make_estimator(name, husky_config, stream.frames)
+    config = husky_config if name != "batch_fixed_lag" else apply_overrides(
+        husky_config, {"graph.lag": BATCH_FIXED_LAG_WINDOW})
+    est = make_estimator(name, config, frames)
     for m in ms:
         est.process(m)
     assert len(est.finish()) or name == "fixed_lag"  # (fixed_lag may stream its states)
 
 
-def test_the_next_estimator_sees_the_log_as_read(husky_bag, husky_config):
-    stream, ms = _first_seconds(husky_bag, husky_config)
-    est = make_estimator("isam2", husky_config, stream.frames)
+def test_the_next_estimator_sees_the_log_as_read(log, husky_config):
+    frames, read = log
+    ms = copy.deepcopy(read)
+    est = make_estimator("isam2", husky_config, frames)
     for m in ms:
         est.process(m)
     est.finish()
-    _, fresh = _first_seconds(husky_bag, husky_config)
-    turning = [(a, b) for a, b in zip(ms, fresh, strict=True)
-               if isinstance(a, Odometry) and abs(b.angular_velocity[2]) > 0.05]
-    assert turning, "the first 15 s should hold odometry of a turn"
-    for a, b in zip(ms, fresh, strict=True):
+    turning = [m for m in read if isinstance(m, Odometry) and abs(m.angular_velocity[2]) > 0.05]
+    assert turning, f"the first {SECONDS:g} s should hold odometry of a turn"
+    for a, b in zip(ms, read, strict=True):
         for key, v in _arrays(b).items():
             np.testing.assert_array_equal(getattr(a, key), v, err_msg=f"{a.sensor} {key}")
