@@ -195,6 +195,20 @@ def spoil(m: Measurement, k: int, value: float) -> Measurement:
     return _replace(m, **{name: v})
 
 
+def array_fields(m: Measurement) -> dict[str, np.ndarray]:
+    """A record's array fields, by name."""
+    return {f.name: v for f in dataclasses.fields(m)
+            if isinstance(v := getattr(m, f.name), np.ndarray)}
+
+
+def freeze(ms: Iterable[Measurement]) -> None:
+    """Make every array of ``ms`` read-only: an estimator that writes into the list every
+    estimator shares (Experiment.compare) then raises instead of passing unseen."""
+    for m in ms:
+        for v in array_fields(m).values():
+            v.setflags(write=False)
+
+
 def _covariance_fields(m: Measurement) -> list[str]:
     return [f.name for f in dataclasses.fields(m)
             if "covariance" in f.name and getattr(m, f.name) is not None]

@@ -12,11 +12,10 @@ definite. ``EXAMPLES`` counts the examples run
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
-from fault_helpers import EXAMPLES, ListSource, config_for
+from fault_helpers import EXAMPLES, ListSource, config_for, freeze
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -150,10 +149,7 @@ def test_random_streams_through_every_estimator(draw):
     config, ms = _make(draw)
     stream = Stream(ListSource(ms, config.static_transforms), config)
     passed = list(stream)
-    for m in passed:
-        for f in dataclasses.fields(m):
-            if isinstance(v := getattr(m, f.name), np.ndarray):
-                v.setflags(write=False)  # a write into a measurement now raises
+    freeze(passed)
     problems = []
     for name in ESTIMATORS:
         est = make_estimator(name, config_for(name, config), stream.frames)

@@ -10,22 +10,18 @@ estimator could be tempted to zero in place.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import itertools
 
 import numpy as np
 import pytest
+from fault_helpers import array_fields, config_for, freeze
 
-from graphloc.distributed.grid import apply_overrides
 from graphloc.estimator import ESTIMATORS, make_estimator
 from graphloc.measurements import Odometry
 from graphloc.sources import open_stream
 
 # Of the log: the smoothers start from the GNSS track after ~7 s, and it turns in them.
 SECONDS = 15.0
-# batch_fixed_lag inverts its window's dense information at every keyframe: over the
-# default window it takes 18 s for these 15 s; writes are what is tested, not the window.
-BATCH_FIXED_LAG_WINDOW = 2.0
 
 
 @pytest.fixture(scope="module")
@@ -36,21 +32,13 @@ def log(husky_bag, husky_config):
     return stream.frames, list(itertools.takewhile(lambda m: m.t <= ms[0].t + SECONDS, ms))
 
 
-def _arrays(m):
-    return {f.name: v for f in dataclasses.fields(m)
-            if isinstance(v := getattr(m, f.name), np.ndarray)}
-
-
 @pytest.mark.parametrize("name", ESTIMATORS)
 def test_an_estimator_never_writes_into_its_measurements(log, husky_config, name):
     frames, read = log
     ms = copy.deepcopy(read)
-    for m in ms:
-        for v in _arrays(m).values():
-            v.setflags(write=False)  # a write now raises instead of passing unseen
-    config = husky_config if name != "batch_fixed_lag" else apply_overrides(
-        husky_config, {"graph.lag": BATCH_FIXED_LAG_WINDOW})
-    est = make_estimator(name, config, frames)
+    freeze(ms)
+    # (batch_fixed_lag in the fault suite's window: over the default one it took 18 s here)
+    est = make_estimator(name, config_for(name, husky_config), frames)
     for m in ms:
         est.process(m)
     assert len(est.finish()) or name == "fixed_lag"  # (fixed_lag may stream its states)
@@ -66,5 +54,5 @@ def test_the_next_estimator_sees_the_log_as_read(log, husky_config):
     turning = [m for m in read if isinstance(m, Odometry) and abs(m.angular_velocity[2]) > 0.05]
     assert turning, f"the first {SECONDS:g} s should hold odometry of a turn"
     for a, b in zip(ms, read, strict=True):
-        for key, v in _arrays(b).items():
+        for key, v in array_fields(b).items():
             np.testing.assert_array_equal(getattr(a, key), v, err_msg=f"{a.sensor} {key}")
