@@ -50,7 +50,8 @@ BagsOpt = Annotated[bool, typer.Option(
     "<estimator>.online.csv (with variances): the heavy outputs, at the IMU's rate")]
 HorizontalOpt = Annotated[bool, typer.Option(
     "--horizontal", help="also measure ATE, RPE and NEES in x-y (always so when the "
-    "configuration has two_d_mode: the height is not estimated)")]
+    "configuration has two_d_mode, the height not estimated, or the reference is GNSS "
+    "fixes, whose height is their worst axis)")]
 
 
 def _version(value: bool) -> None:

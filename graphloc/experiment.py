@@ -38,6 +38,7 @@ from graphloc.evaluation.reference import (
     default_reference,
     dropout_windows,
     gnss_lever_arm,
+    gnss_reference,
     load_reference,
 )
 from graphloc.evaluation.result import ComparisonResult
@@ -72,7 +73,7 @@ class Experiment:
     configuration's own) and the reference as ``--reference`` names it (None: ``compare``
     picks the ``default_reference``; ``run`` measures nothing). ``align``: SE(3)-align
     before measuring; ``horizontal``: ATE and RPE in x-y as well (always so when the
-    configuration's ``two_d_mode`` holds the height)."""
+    configuration's ``two_d_mode`` holds the height, or the reference is GNSS fixes)."""
 
     log: str
     config: Config
@@ -153,17 +154,18 @@ class Experiment:
         ref = load_reference(reference, self.log, stream.withheld, measurements)
         if out_dir is not None:  # (a reference that cannot be had has failed first)
             self.save_config(out_dir, stream.drops)
-        kind, _, sensor = reference.partition(":")
-        body = (_antenna(list(stream.withheld) + measurements, stream, self.config,
-                         sensor or None)
-                if kind in ("withheld", "gnss") else None)
+        # Against fixes, x-y too: a receiver's height is its worst axis (husky_bag1's /fix
+        # spans 41.8 m of height while the Husky drives about a 58 x 146 m parking lot).
+        fixes, sensor = gnss_reference(reference)
+        body = (_antenna(list(stream.withheld) + measurements, stream, self.config, sensor)
+                if fixes is not None else None)
         result = compare(
             measurements,
             {n: (lambda n=n: make_estimator(n, self.config, stream.frames)) for n in names},
             ref, dropout_windows(stream.drops, stream.start_time), out_dir,
             progress=None if progress is None else (lambda n, t: progress(n, t - t0)),
             align=self.align, body_point=body, log_start=stream.start_time, bags=bags,
-            horizontal=self.horizontal_metrics, frames=self.frames,
+            horizontal=self.horizontal_metrics or fixes is not None, frames=self.frames,
             stream_report=lambda: stream.report.to_dict(),
         )
         result.reference_spec, result.reference_why = reference, why
@@ -242,9 +244,8 @@ class StreamedReference:
 
     def __init__(self, spec: str | None, log: str):
         self.spec, self.log = spec, log
-        kind, _, sensor = (spec or "").partition(":")
-        self.gnss = kind in ("withheld", "gnss")
-        self.sensor = sensor or None
+        kind, self.sensor = gnss_reference(spec)
+        self.gnss = kind is not None
         self.fixes: list[Gnss] = []
         self.trajectory = load_reference(spec, log) if spec and not self.gnss else None
 
@@ -265,7 +266,7 @@ class StreamedReference:
             body = _antenna(list(stream.withheld) + self.fixes, stream, config, self.sensor)
         result = evaluate_runs({run.name: run}, reference,
                                dropout_windows(stream.drops, stream.start_time), align,
-                               body_point=body, horizontal=horizontal)
+                               body_point=body, horizontal=horizontal or self.gnss)
         result.reference_spec = self.spec
         return result
 

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from rosbags.highlevel import AnyReader
 from typer.testing import CliRunner
 
@@ -60,6 +61,23 @@ def test_run_writes_files_other_tools_read(tmp_path):
     # per damage (the console wraps it).
     assert summary["stream"]["imu"]["dropped"]["interpolated"] == 1257
     assert "warning: KittiEquivBiasedImu.txt: 1257 samples in 8 stretches" in result.output
+
+
+def test_run_against_gnss_fixes_measures_the_plane_without_asking(tmp_path):
+    # A receiver's height is its worst axis, so against fixes the x-y figures come too.
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["run", "kitti", "-e", "ekf", "-o", str(out), "--no-bags",
+                                 "--drop", "gps:100-130", "--reference", "withheld"])
+    assert result.exit_code == 0, result.output
+    m = json.loads((out / "metrics.json").read_text())["trajectories"]["ekf"]["metrics"]
+    assert m["horizontal"] and "ATE xy" in result.output
+    # By hand: the online estimate, interpolated at the 30 withheld fixes, against them in x-y.
+    est, ref = read_tum(out / "ekf.online.tum"), read_tum(out / "reference.tum")
+    assert len(ref) == 30
+    xy = np.stack([np.interp(ref.t, est.t, est.position[:, k]) for k in range(2)], axis=1)
+    rmse = np.sqrt(np.mean(np.sum((xy - ref.position[:, :2]) ** 2, axis=1)))
+    assert m["ate_xy"]["rmse"] == pytest.approx(rmse, rel=1e-3)
+    assert m["ate_xy"]["rmse"] < m["ate"]["rmse"]
 
 
 def test_missing_log_is_one_line_and_exit_2(tmp_path, husky_rl_yaml):

@@ -107,7 +107,7 @@ def run_batch(
     a mapping per log; ``{stem}`` and ``{dir}`` in it are replaced per log (e.g.
     ``{dir}/{stem}.truth.tum``). ``progress(task, result)`` is called as each task finishes.
     ``horizontal``: ATE and RPE in x-y as well (always so for a configuration in
-    two_d_mode); NEES is in the table in 3-D and x-y either way.
+    two_d_mode, or against GNSS fixes); NEES is in the table in 3-D and x-y either way.
     """
     wall = time.perf_counter()
     out = Path(out_dir)

@@ -41,7 +41,7 @@ class Task:
     reference: str | None = None
     drops: tuple[str, ...] = ()
     align: bool = False
-    horizontal: bool = False  # x-y metrics too (always so in two_d_mode)
+    horizontal: bool = False  # x-y metrics too (always so in two_d_mode, or against fixes)
 
     @property
     def label(self) -> str:

@@ -31,6 +31,7 @@ __all__ = [
     "default_reference",
     "dropout_windows",
     "gnss_lever_arm",
+    "gnss_reference",
     "ground_truth_topic",
     "load_reference",
     "reference_from_gnss",
@@ -73,6 +74,13 @@ def reference_from_gnss(fixes: Iterable[object], sensor: str | None = None) -> T
     )
 
 
+def gnss_reference(spec: str | None) -> tuple[str | None, str | None]:
+    """The GNSS fixes ``--reference`` names: ``'withheld'`` or ``'gnss'`` (None: not fixes)
+    and the receiver (None: every one)."""
+    kind, _, sensor = (spec or "").partition(":")
+    return (kind if kind in ("withheld", "gnss") else None), sensor or None
+
+
 def load_reference(
     spec: str,
     log: str | Path | None = None,
@@ -88,10 +96,10 @@ def load_reference(
     - an existing file: a TUM file (a ``.csv`` is read as a graphloc trajectory CSV);
     - ``/a/topic``: that topic of ``log`` (see ``reference_from_topic``).
     """
-    kind, _, sensor = spec.partition(":")
-    if kind in ("withheld", "gnss"):
+    kind, sensor = gnss_reference(spec)
+    if kind is not None:
         fixes = list(withheld) + (list(measurements) if kind == "gnss" else [])
-        reference = reference_from_gnss(fixes, sensor or None)
+        reference = reference_from_gnss(fixes, sensor)
         if not len(reference):
             raise LogError(f"no GNSS fix with a position to serve as reference ('{spec}')",
                            key="--reference")
