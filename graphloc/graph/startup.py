@@ -173,12 +173,20 @@ class Initializer:
             pos_cov = fix_cov + np.eye(3) * (1.0 + float(np.dot(arm, arm)))
         else:
             position, pos_cov = np.zeros(3), np.eye(3) * cfg.init_position_sigma**2
+        z_sigma = None
         if self.config.two_d_mode:  # z = 0, as robot_localization's two_d_mode
             position = np.array([position[0], position[1], 0.0])
+            z_sigma = cfg.planar_z_sigma
+        elif first_fix is not None and not any("z" in s.fused for s in self.config.sensors):
+            # No sensor measures a height (the fixes' left unfused: zero_altitude): it starts
+            # at the first fix's, as an odometry frame's origin does. (Left free, the online
+            # height strayed 141 m in husky_bag1's first 100 s.)
+            z_sigma = cfg.init_position_sigma
+        if z_sigma is not None:
             pos_cov = np.array(pos_cov, dtype=float)
             pos_cov[2, :] = 0.0
             pos_cov[:, 2] = 0.0
-            pos_cov[2, 2] = cfg.planar_z_sigma**2
+            pos_cov[2, 2] = z_sigma**2
         pose = gtsam.Pose3(rot, position)
         z0 = float(position[2])
         # Prior covariance in GTSAM's body tangent (rotation, translation).
