@@ -24,8 +24,8 @@ that needs no estimator is printed first: the gyro and odometry's dead reckoning
 each gap, pinned to the fixes at both ends, and placed on the withheld fixes themselves,
 the best any estimate of that shape could do (pinned_dead_reckoning).
 
-    .venv/bin/python benchmarks/bench_husky_gnss.py [--estimators ekf,isam2,fixed_lag,batch]
-        [--gaps 60-90,200-230,300-330]
+    .venv/bin/python benchmarks/bench_husky_gnss.py
+        [--estimators ekf,ekf_rts,isam2,fixed_lag,batch] [--gaps 60-90,200-230,300-330]
 
 Prints tables and writes benchmarks/results/husky_gnss.json (``--out PATH`` elsewhere; a
 run of some of the estimators writes husky_gnss.<names>.json unless told, so the record of
@@ -57,7 +57,7 @@ from graphloc.sources import open_stream
 ROOT = Path(__file__).resolve().parents[1]
 BAG = ROOT.parent / "shared" / "data" / "robot_localization" / "husky_bag1.bag"
 GAPS = ((60.0, 90.0), (200.0, 230.0), (300.0, 330.0))
-ALL = "ekf,isam2,fixed_lag,batch"
+ALL = "ekf,ekf_rts,isam2,fixed_lag,batch"
 # The GNSS gate's Mahalanobis distances: chi-square with 3 degrees of freedom at 95 % and
 # 99 % (sqrt of 7.815 and 11.345), and the README's example.
 GATES = {"chi2 95 %": 2.7955, "chi2 99 %": 3.3682, "5.0": 5.0}
@@ -281,7 +281,7 @@ def gate_experiment(config, frames, ms, fixes, names) -> dict:
     print("\nhusky_bag1 + /fix, every fix offered to the gate (pose_rejection_threshold): "
           "fixes rejected, online RMSE against all fixes")
     print(f"{'estimator':10}" + "".join(f"{f'gate {k}':>24}" for k in GATES))
-    for name in names:
+    for name in (n for n in names if n != "ekf_rts"):  # (its forward pass is the EKF's)
         row = {}
         for label, threshold in GATES.items():
             gated = apply_overrides(config, {"sensors.gps.pose_rejection_threshold": threshold})
@@ -460,7 +460,7 @@ def main() -> None:
         if smoothed and smoothed[0][0] - t0 > 50.0:  # (fixed_lag's: its last window only)
             smoothed = None
         hist = smoothed or entry.get("history")
-        if not hist:
+        if not hist or name == "ekf_rts" and not smoothed:  # (online, it is the EKF)
             continue
         h = np.array(hist)
         med = stretch_medians(h[:, 0] - t0, h[:, 1], track)
