@@ -49,7 +49,7 @@ from evo.core.geometry import umeyama_alignment
 from graphloc.alignment import stretch_median_intervals, stretch_medians, track_minus_yaw
 from graphloc.config import load_config
 from graphloc.distributed.grid import apply_overrides
-from graphloc.estimator import make_estimator
+from graphloc.estimator import OFFLINE, make_estimator
 from graphloc.frames import Mounts
 from graphloc.measurements import Gnss, Imu, Odometry
 from graphloc.sources import open_stream
@@ -90,7 +90,7 @@ def experiment(name: str, config, frames, ms, withheld, fused, log_seconds: floa
     row = {"wall_s": wall, "real_time_factor": log_seconds / wall,
            "online_withheld": rmse(on[:, 0], on[:, 1:], withheld),
            "online_fused": rmse(on[:, 0], on[:, 1:], fused)}
-    if name != "ekf" and len(smoothed):
+    if name in OFFLINE and len(smoothed):
         row["smoothed_withheld"] = rmse(smoothed.t, smoothed.position, withheld)
         row["smoothed_fused"] = rmse(smoothed.t, smoothed.position, fused)
     for a, b in gaps:
@@ -364,7 +364,7 @@ def main() -> None:
                 print(f"{'':10} per gap: " + ", ".join(
                     f"{k} {v['online']:.2f}" + (f" / {v['smoothed']:.2f}" if "smoothed" in v
                                                 else "") for k, v in row["per_gap"].items())
-                      + " (online" + (" / smoothed)" if name != "ekf" else ")"))
+                      + " (online" + (" / smoothed)" if name in OFFLINE else ")"))
     results["gate"] = gate_experiment(config, stream.frames, every, fixes,
                                       args.estimators.split(","))
     log_seconds = gap_ms[-1].t - gap_ms[0].t

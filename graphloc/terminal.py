@@ -49,8 +49,9 @@ def _nees(n: dict | None) -> str:
 
 def print_comparison(result: Any, output: Path, out: Console, notes: bool = True) -> None:
     """The comparison's table: accuracy, consistency and run time per trajectory; in x-y
-    too where the comparison is horizontal (two_d_mode, or --horizontal). ``notes``: each
-    run's (``print_estimator_notes``; ``print_run`` has printed them already)."""
+    too where the comparison is horizontal (two_d_mode, a GNSS reference, or --horizontal).
+    ``notes``: each run's (``print_estimator_notes``; ``print_run`` has printed them
+    already)."""
     horizontal = getattr(result, "horizontal", False)
     table = Table(title="against the reference" if result.reference is not None else "runs")
     # Narrow enough for 110 columns: no dropout column without dropouts.

@@ -78,7 +78,7 @@ class GraphConfig(Model):
     heading_baseline: float = 5.0  # m
     gravity_window: float = 1.0  # s of IMU averaged for roll/pitch at start-up
     # Priors on the first state.
-    init_position_sigma: float = 1e-3  # m, when no absolute position is configured (odom frame)
+    init_position_sigma: float = 1e-3  # m, when no absolute position (or height) is measured
     init_yaw_sigma: float = 1e-3  # rad, when no heading source is configured (odom frame)
     init_gnss_yaw_sigma: float = 0.2  # rad, heading from GNSS motion
     init_roll_pitch_sigma: float = 0.05  # rad, from the mean specific force

@@ -149,9 +149,10 @@ def plot_consistency(
 
     Rows x, y, z; a column per trajectory kind (``kinds``: "online", "smoothed"): the
     band is each axis's 3 sqrt(var) from the trajectory's covariance, the line its error,
-    red dots the stamps where the error leaves the band. ``horizontal``: the height is not
-    estimated (two_d_mode); its row is drawn all the same, labelled so, as it is what a
-    3-D NEES measures.
+    red dots the stamps where the error leaves the band. ``horizontal``: the comparison's
+    figures are in x-y as well (the height not estimated in two_d_mode, or a GNSS
+    reference's the least accurate axis); the height's row is drawn all the same, labelled
+    so, as it is what a 3-D NEES measures.
     """
     kinds = {k: s for k, s in kinds.items() if len(s.t)}
     cols = max(len(kinds), 1)
@@ -188,7 +189,7 @@ def plot_consistency(
                 title, color = title + ": no covariance", "black"
             ax.plot(t, e, color="0.15", lw=0.8, label="error")
             if horizontal and axis == "z":
-                title += " (height not estimated)"
+                title += " (left out of the x-y figures)"
             if np.isfinite(scale) and scale > 0:
                 ax.set_ylim(-1.25 * scale, 1.25 * scale)
             ax.set_title(title, fontsize="small", color=color)

@@ -78,7 +78,9 @@ def gnss_reference(spec: str | None) -> tuple[str | None, str | None]:
     """The GNSS fixes ``--reference`` names: ``'withheld'`` or ``'gnss'`` (None: not fixes)
     and the receiver (None: every one)."""
     kind, _, sensor = (spec or "").partition(":")
-    return (kind if kind in ("withheld", "gnss") else None), sensor or None
+    if kind not in ("withheld", "gnss"):
+        return None, None
+    return kind, sensor or None
 
 
 def load_reference(

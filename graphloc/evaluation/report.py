@@ -327,8 +327,9 @@ def markdown(result: ComparisonResult) -> str:
         if any(m.horizontal for m in measured.values()):
             parts.append("\n### In the horizontal plane (x, y)\n")
             parts.append(
-                "The height is not estimated (two_d_mode) or x-y was asked for: ATE and RPE "
-                "of the trajectories projected onto the x-y plane (evo's projection: z = 0, "
+                "The height is not estimated (two_d_mode), the reference is GNSS fixes (whose "
+                "height is their least accurate axis) or x-y was asked for: ATE and RPE of "
+                "the trajectories projected onto the x-y plane (evo's projection: z = 0, "
                 "yaw only), the 3-D ATE beside them.\n")
             parts.append(_horizontal_table(measured))
         if result.windows:

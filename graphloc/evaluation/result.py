@@ -39,7 +39,7 @@ class ComparisonResult:
     files: dict[str, str] = field(default_factory=dict)
     reference_spec: str | None = None  # as --reference takes it: "withheld:gps", a file, ...
     reference_why: str | None = None  # why that one, when it was picked for the user
-    horizontal: bool = False  # ATE and RPE also in x-y (two_d_mode, or asked for)
+    horizontal: bool = False  # ATE and RPE also in x-y (two_d_mode, GNSS fixes, or asked for)
 
     def metrics(self) -> dict[str, Metrics]:
         """label -> metrics, for the trajectories that could be measured."""

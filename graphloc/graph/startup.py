@@ -173,16 +173,16 @@ class Initializer:
             pos_cov = fix_cov + np.eye(3) * (1.0 + float(np.dot(arm, arm)))
         else:
             position, pos_cov = np.zeros(3), np.eye(3) * cfg.init_position_sigma**2
-        z_sigma = None
-        if self.config.two_d_mode:  # z = 0, as robot_localization's two_d_mode
-            position = np.array([position[0], position[1], 0.0])
+        z_sigma = None  # the height's prior about z = 0, where it has one
+        if self.config.two_d_mode:  # as robot_localization's two_d_mode
             z_sigma = cfg.planar_z_sigma
-        elif first_fix is not None and not any("z" in s.fused for s in self.config.sensors):
-            # No sensor measures a height (the fixes' left unfused: zero_altitude): it starts
-            # at the first fix's, as an odometry frame's origin does. (Left free, the online
-            # height strayed 141 m in husky_bag1's first 100 s.)
+        elif first_fix is not None and not _measures_height(self.config):
+            # The fixes' height left unfused (zero_altitude), and no other absolute one: it
+            # starts at the world's origin, as the EKF's does, and is dead-reckoned from
+            # there. (Left free, the online height strayed 141 m in husky_bag1's first 100 s.)
             z_sigma = cfg.init_position_sigma
         if z_sigma is not None:
+            position = np.array([position[0], position[1], 0.0])
             pos_cov = np.array(pos_cov, dtype=float)
             pos_cov[2, :] = 0.0
             pos_cov[:, 2] = 0.0
@@ -262,3 +262,10 @@ class Initializer:
             if tw.xi is not None:
                 velocity = rot.matrix() @ tw.xi[3:]
         return imu, measured, velocity
+
+
+def _measures_height(config: Config) -> bool:
+    """Whether a sensor measures an absolute height: a GNSS fix's, a pose's (a differential
+    one only measures its changes)."""
+    return any(s.kind in ("gnss", "pose", "odometry") and not s.differential
+               and "z" in s.fused for s in config.sensors)

@@ -138,10 +138,11 @@ def test_with_gnss_the_imu_heading_is_aligned_and_gaps_are_bridged():
 
 def test_with_the_fixes_height_unfused_the_height_is_dead_reckoned(tmp_path):
     """navsat_transform's zero_altitude, read from its file, leaves the fixes' height unfused.
-    Nothing else measures a height, so the smoother starts it at the first fix's and carries
-    it on the odometry and the IMU's attitude, as the EKF does (0.4 m in these 100 s: the
-    Husky drives about 90 m at a mean pitch of 0.2 deg). Left free, the online height
-    strayed 141 m within these 100 s (and with only the mask set, no navsat file, 8.7 m)."""
+    Nothing else measures a height, so the smoother starts it at the world's origin (z = 0)
+    and carries it on the odometry and the IMU's attitude, as the EKF does: both stay within
+    0.4 m of it in these 100 s, where the Husky drives about 90 m at a mean pitch of 0.2 deg.
+    Left free, the online height strayed 141 m within these 100 s (and with only the mask
+    set, no navsat file, 8.7 m)."""
     navsat = tmp_path / "navsat.yaml"
     navsat.write_text("navsat_transform:\n  ros__parameters:\n    zero_altitude: true\n")
     cfg = tmp_path / "husky_zero_altitude.yaml"
@@ -155,7 +156,9 @@ def test_with_the_fixes_height_unfused_the_height_is_dead_reckoned(tmp_path):
     ms = list(stream)
     ms = [m for m in ms if m.t - ms[0].t < 100.0]
     r = run(GraphSmoother(config, stream.frames, "isam2"), ms)
-    for name, traj in (("online", r.online), ("smoothed", r.smoothed)):
-        drift = np.abs(traj.position[:, 2] - traj.position[0, 2]).max()
-        print(f"\nzero_altitude, first 100 s: isam2 {name} height within {drift:.2f} m")
-        assert drift < 1.0, name
+    ekf = run(make_estimator("ekf", config, stream.frames), ms)
+    for name, traj in (("isam2 online", r.online), ("isam2 smoothed", r.smoothed),
+                       ("ekf", ekf.online)):
+        height = np.abs(traj.position[:, 2]).max()
+        print(f"\nzero_altitude, first 100 s: {name} height within {height:.2f} m of 0")
+        assert height < 1.0, name

@@ -207,3 +207,23 @@ def test_imu_dropout_holds_the_last_sample_loosely(silent, turn_after, cut, fixe
     assert len(spans) == len(final) - 1
     np.testing.assert_allclose(*zip(*spans, strict=True), atol=1e-9)
     assert err.max() < bound
+
+
+def test_only_an_absolute_height_counts_as_measuring_one():
+    # The start-up's rule for holding the height at z = 0 (startup._measures_height): a
+    # robot_localization mask may flag z on an IMU or a twist, which measure none, and a
+    # differential pose measures only its changes.
+    from graphloc.graph.startup import _measures_height
+
+    def cfg(*sensors: Sensor) -> Config:
+        return Config(sensors=(Sensor(name="gps", kind="gnss", topic="/fix", fuse=["x", "y"]),
+                               *sensors))
+
+    flagged = [True] * 15
+    assert not _measures_height(cfg())
+    assert not _measures_height(cfg(Sensor(name="imu", kind="imu", topic="/imu", fuse=flagged),
+                                    Sensor(name="tw", kind="twist", topic="/tw", fuse=flagged)))
+    assert not _measures_height(cfg(Sensor(name="p", kind="pose", topic="/p", fuse=flagged,
+                                           differential=True)))
+    assert _measures_height(cfg(Sensor(name="p", kind="pose", topic="/p", fuse=["x", "z"])))
+    assert _measures_height(Config(sensors=(Sensor(name="gps", kind="gnss", topic="/fix"),)))
