@@ -97,9 +97,13 @@ class Experiment:
         """(world, base_link) frame names of the output odometry."""
         return (self.config.frames.world_frame, self.config.frames.base_link_frame)
 
-    @property
-    def horizontal_metrics(self) -> bool:
-        return self.horizontal or self.config.two_d_mode
+    def horizontal_for(self, reference: str | None) -> bool:
+        """Whether ATE and RPE are measured in x-y too against ``reference``: asked for, the
+        height held (two_d_mode), or GNSS fixes, whose height is their worst axis
+        (husky_bag1's /fix spans 41.8 m of height while the Husky drives about a 58 x 146 m
+        parking lot)."""
+        return (self.horizontal or self.config.two_d_mode
+                or gnss_reference(reference)[0] is not None)
 
     def open_stream(self) -> Stream:
         return open_stream(self.log, self.config, drops=self.drops)
@@ -154,8 +158,6 @@ class Experiment:
         ref = load_reference(reference, self.log, stream.withheld, measurements)
         if out_dir is not None:  # (a reference that cannot be had has failed first)
             self.save_config(out_dir, stream.drops)
-        # Against fixes, x-y too: a receiver's height is its worst axis (husky_bag1's /fix
-        # spans 41.8 m of height while the Husky drives about a 58 x 146 m parking lot).
         fixes, sensor = gnss_reference(reference)
         body = (_antenna(list(stream.withheld) + measurements, stream, self.config, sensor)
                 if fixes is not None else None)
@@ -165,7 +167,7 @@ class Experiment:
             ref, dropout_windows(stream.drops, stream.start_time), out_dir,
             progress=None if progress is None else (lambda n, t: progress(n, t - t0)),
             align=self.align, body_point=body, log_start=stream.start_time, bags=bags,
-            horizontal=self.horizontal_metrics or fixes is not None, frames=self.frames,
+            horizontal=self.horizontal_for(reference), frames=self.frames,
             stream_report=lambda: stream.report.to_dict(),
         )
         result.reference_spec, result.reference_why = reference, why
@@ -207,7 +209,7 @@ class Experiment:
         )
         return Outcome(stream, {run.name: run}, None, _measure=lambda: ref.measure(
             run, stream, self.config, align=self.align,
-            horizontal=self.horizontal_metrics))
+            horizontal=self.horizontal_for(self.reference)))
 
 
 @dataclass
@@ -266,7 +268,7 @@ class StreamedReference:
             body = _antenna(list(stream.withheld) + self.fixes, stream, config, self.sensor)
         result = evaluate_runs({run.name: run}, reference,
                                dropout_windows(stream.drops, stream.start_time), align,
-                               body_point=body, horizontal=horizontal or self.gnss)
+                               body_point=body, horizontal=horizontal)
         result.reference_spec = self.spec
         return result
 
