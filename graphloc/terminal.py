@@ -102,17 +102,22 @@ def print_batch(result: Any, out: Console) -> None:
     """One row per run of the batch that finished, then the files written."""
     table = Table(title=f"{len(result.results)} runs in {result.seconds:.1f} s "
                         f"on {result.scheduler}")
-    for col in ("log", "params", "estimate", "ATE RMSE (m)", "final (m)", "NEES xyz",
-                "in 95%", "RTF"):
+    ok = [row for row in result.rows if row["status"] == "ok"]
+    # The x-y ATE where a run measured it (--horizontal, two_d_mode, against GNSS fixes,
+    # whose height is their worst axis): beside the 3-D one, as compare's table has it.
+    xy = any(row.get("ate_xy_rmse_m") is not None for row in ok)
+    cols = ["log", "params", "estimate", "ATE RMSE (m)"] + (["ATE xy (m)"] if xy else []) \
+        + ["final (m)", "NEES xyz", "in 95%", "RTF"]
+    for col in cols:
         table.add_column(col, justify="left" if col in ("log", "params", "estimate")
                          else "right")
-    for row in result.rows:
-        if row["status"] != "ok":
-            continue
+    for row in ok:
         label = row["estimator"] + (" (smoothed)" if row["trajectory"] == "smoothed" else "")
         nees = row.get("nees_mean")
         table.add_row(Path(row["log"]).name, row["params_id"], label,
-                      _num(row.get("ate_rmse_m")), _num(row.get("final_drift_m")),
+                      _num(row.get("ate_rmse_m")),
+                      *([_num(row.get("ate_xy_rmse_m"))] if xy else []),
+                      _num(row.get("final_drift_m")),
                       "-" if nees is None else f"{nees:.3g}", _num(row.get("nees_in_95"), 2),
                       _rtf(row.get("real_time_factor")))
     out.print(table)

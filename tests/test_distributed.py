@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
+from rich.console import Console
 
 from graphloc.config import load_config
 from graphloc.distributed import (
@@ -22,6 +23,7 @@ from graphloc.distributed import (
 )
 from graphloc.errors import ConfigError
 from graphloc.sim import simulate
+from graphloc.terminal import print_batch
 
 SECONDS = 4.0
 
@@ -86,6 +88,13 @@ def test_batch_on_a_two_worker_cluster(logs: list[Path], tmp_path: Path) -> None
     assert "## Failures" in report and "drive2.mcap" in report
     header = next(line for line in report.splitlines() if line.startswith("| log |"))
     assert "| nees_mean | nees_in_95 |" in header
+    # The terminal table has the x-y ATE beside the 3-D one, each run's own.
+    console = Console(record=True, width=200)
+    print_batch(result, console)
+    text = console.export_text()
+    assert "ATE xy (m)" in text
+    for r in ok:
+        assert f"{r.rows[0]['ate_xy_rmse_m']:.3f}" in text
 
 
 def test_override_syntax(logs: list[Path]) -> None:
