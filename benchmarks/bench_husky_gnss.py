@@ -306,11 +306,21 @@ def gate_experiment(config, frames, ms, fixes, names) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--estimators", default=ALL)
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="the JSON file, or a folder for it (default: benchmarks/results)")
     ap.add_argument("--gaps", default=",".join(f"{a:g}-{b:g}" for a, b in GAPS),
                     help="the windows GNSS is withheld over, s after the first message")
     args = ap.parse_args()
     gaps = tuple(tuple(float(x) for x in g.split("-")) for g in args.gaps.split(","))
+    # Where the results go, settled before minutes of runs rather than after them.
+    part = "" if args.estimators == ALL else "." + args.estimators.replace(",", "_")
+    if gaps != GAPS:
+        part += ".gaps_" + args.gaps.replace(",", "_")
+    out = args.out if args.out is not None else ROOT / "benchmarks" / "results"
+    if out.is_dir():
+        out = out / f"husky_gnss{part}.json"
+    if not out.parent.is_dir():
+        ap.error(f"--out {args.out}: no folder {out.parent}")
     config = load_config(ROOT / "config" / "husky.yaml")
     results: dict = {"machine": platform.machine(), "cpus": os.cpu_count(),
                      "load_avg": os.getloadavg()}
@@ -471,12 +481,6 @@ def main() -> None:
         label = f"{name} ({'smoothed' if smoothed else 'online'})"
         print(f"{label:22}" + "".join(f"{v:7.1f}" for v in med.values())
               + f"  {worst:6.1f}  {outside:11.1f}")
-    out = args.out
-    if out is None:
-        part = "" if args.estimators == ALL else "." + args.estimators.replace(",", "_")
-        if gaps != GAPS:
-            part += ".gaps_" + args.gaps.replace(",", "_")
-        out = ROOT / "benchmarks" / "results" / f"husky_gnss{part}.json"
     out.write_text(json.dumps(results, indent=1, default=float))
     print(f"wrote {out}")
 
