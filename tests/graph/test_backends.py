@@ -1,4 +1,5 @@
-"""FixedLag (our fixed-lag smoother on ISAM2) against GTSAM's IncrementalFixedLagSmoother."""
+"""FixedLag (our fixed-lag smoother on ISAM2) against GTSAM's IncrementalFixedLagSmoother;
+BatchFixedLag's marginals against gtsam.Marginals of its window."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import pytest
 from gtsam.symbol_shorthand import L, X
 
 from graphloc.config.graph import GraphConfig
-from graphloc.graph.backends import FixedLag, isam2_params
+from graphloc.graph.backends import BatchFixedLag, FixedLag, isam2_params
 
 PERIOD = 0.1  # s between keyframes
 NOISE = gtsam.noiseModel.Isotropic.Sigma(6, 0.05)
@@ -90,3 +91,16 @@ def test_factor_on_a_marginalized_key_raises_runtime_error():
     late.add(gtsam.PriorFactorPose3(X(2), gtsam.Pose3(), NOISE))
     with pytest.raises(RuntimeError):
         ours.update(late, gtsam.Values(), {})
+
+
+def test_batch_fixed_lag_marginals_are_gtsams_of_its_window():
+    # graphloc inverts the window's information itself (gtsam.Marginals' Cholesky fails on
+    # some IMU windows); on this well-posed one GTSAM's own marginals are the answer. The
+    # landmark is a Point3 (3 columns) among Pose3s (6): each key's block must be its own.
+    ours = BatchFixedLag(GraphConfig(lag=1.0))
+    for i, graph, values, stamps in _steps(40, True, True):
+        ours.update(graph, values, stamps)
+        theirs = gtsam.Marginals(ours.solver.getFactors(), ours.solver.calculateEstimate())
+        for k in (X(i), L(0), X(max(i - 3, 0))):
+            np.testing.assert_allclose(ours.covariance(k), theirs.marginalCovariance(k),
+                                       rtol=1e-6, atol=1e-12)
