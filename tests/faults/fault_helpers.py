@@ -421,10 +421,11 @@ class Outcome:
     error: BaseException | None
 
 
-# BatchFixedLagSmoother has no marginal covariance in this GTSAM wheel: graphloc inverts its
+# BatchFixedLagSmoother has no marginal covariance in this GTSAM wheel: graphloc solves its
 # window's dense information matrix at every keyframe (graph/backends.py), which costs the
-# cube of the window. Over the default 5 s window it ran the fault suite's 130 s drive in
-# 122 s against fixed_lag's 6.5 s; the suite gives it a 2 s window, as test_graph_husky does
+# cube of the window, and its update re-solves the window. Over the default 5 s window it
+# ran the fault suite's simulated 130 s drive in 12.2 s against fixed_lag's 1.0 s, and in
+# 6.5 s over 2 s (session 21); the suite gives it a 2 s window, as test_graph_husky does
 # (its solver and recovery are what the cells test, not the window's length).
 BATCH_FIXED_LAG_WINDOW = 2.0
 
