@@ -108,6 +108,26 @@ class Experiment:
     def open_stream(self) -> Stream:
         return open_stream(self.log, self.config, drops=self.drops)
 
+    def check_gnss_reference(self, drops: Sequence[Drop]) -> None:
+        """A GNSS reference (``--reference withheld|gnss[:SENSOR]``) that can hold no fix
+        fails before any run does: a receiver the configuration does not have, or withheld
+        fixes with no drop (``drops``, the stream's) withholding any."""
+        kind, sensor = gnss_reference(self.reference)
+        if kind is None:
+            return
+        receivers = [s.name for s in self.config.sensors if s.kind == "gnss"]
+        if sensor is not None and sensor not in receivers:
+            raise GraphlocError(
+                f"'{self.reference}': {sensor!r} is not a GNSS receiver of the configuration "
+                f"(its receivers: {', '.join(receivers) or 'none'})", key="--reference")
+        wanted = [sensor] if sensor is not None else receivers
+        if kind == "withheld" and not any(d.sensor == "*" or d.sensor in wanted
+                                          for d in drops):
+            raise GraphlocError(
+                f"'{self.reference}': no drop withholds {' or '.join(wanted) or 'a receiver'}"
+                f"'s fixes; add --drop {wanted[0] if wanted else 'SENSOR'}:START-END",
+                key="--reference")
+
     def save_config(self, out_dir: str | Path, drops: Sequence[Drop]) -> Path:
         """The configuration as used, beside the outputs: ``config.used.yaml``, graphloc's
         own form (a robot_localization file read, overrides applied), with ``drops``, the
@@ -148,6 +168,7 @@ class Experiment:
             raise GraphlocError(f"unknown estimator(s) {unknown}; choose from "
                                 f"{', '.join(ESTIMATORS)}", key="--estimators")
         stream = self.open_stream()
+        self.check_gnss_reference(stream.drops)
         measurements = list(stream)
         t0 = measurements[0].t if measurements else 0.0
         if on_read is not None:
@@ -193,6 +214,7 @@ class Experiment:
         and the online CSV.
         """
         stream = self.open_stream()
+        self.check_gnss_reference(stream.drops)
         ref = StreamedReference(self.reference, self.log)  # a file or topic is read now
         if out_dir is not None:
             self.save_config(out_dir, stream.drops)

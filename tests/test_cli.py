@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from graphloc.config import load_config
 from graphloc.trajectory import read_csv, read_tum
 
 runner = CliRunner()
+HUSKY_YAML = Path(__file__).resolve().parents[1] / "config" / "husky.yaml"
 
 
 def _graphloc(*args: str) -> subprocess.CompletedProcess:
@@ -184,6 +186,29 @@ def test_compare_with_nothing_to_measure_against_is_one_line_and_exit_2(
     assert "Traceback" not in proc.stderr + proc.stdout
     assert proc.stderr.startswith("error: --reference: nothing to measure against")
     assert not (tmp_path / "cmp").exists()  # said before any estimator ran
+
+
+@pytest.mark.parametrize(("command", "reference", "drop", "said"), [
+    ("run", "withheld:imu0", "gps:10-20",
+     "'withheld:imu0': 'imu0' is not a GNSS receiver of the configuration (its receivers: "
+     "gps)"),
+    ("compare", "gnss:fix", None, "'gnss:fix': 'fix' is not a GNSS receiver"),
+    ("run", "withheld", None, "'withheld': no drop withholds gps's fixes; add --drop gps:"),
+    ("compare", "withheld", "odom0:10-20", "'withheld': no drop withholds gps's fixes"),
+])
+def test_a_gnss_reference_that_can_hold_no_fix_fails_before_the_run(
+        tmp_path, husky_bag, command, reference, drop, said):
+    # husky.yaml's one receiver is 'gps': a reference naming another sensor, or withheld
+    # fixes with none withheld, is one line before any estimator reads the bag (it had run
+    # the whole log, written its files, then said there was no fix to measure against).
+    out = tmp_path / "out"
+    proc = _graphloc(command, str(husky_bag), "-c", str(HUSKY_YAML),
+                     "--reference", reference, *(["--drop", drop] if drop else []),
+                     "-o", str(out))
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert proc.stderr.startswith(f"error: --reference: {said}"), proc.stderr
+    assert not out.exists()
 
 
 def test_run_no_bags_writes_the_tum_and_summary_only(tmp_path):
