@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from graphloc.counts import Reason
+from graphloc.errors import GraphlocError
 from graphloc.frames import Transform
 from graphloc.ros import ensure_ros
 from graphloc.ros.convert import (
@@ -226,6 +227,23 @@ class GraphlocNode:
         }
 
 
+def _init_node(name: str, argv: list[str]) -> None:
+    """rospy.init_node, or one clear error. Without a master rospy warns that it will keep
+    trying, then raises from its clock set-up while its registration thread keeps the
+    process alive: graphloc would print a traceback and hang. So the master is asked first."""
+    import rosgraph
+
+    if not rosgraph.is_master_online():
+        raise GraphlocError(f"no ROS master at {rosgraph.get_master_uri()}: start roscore "
+                            "(or the launch file), or point ROS_MASTER_URI at yours",
+                            key="ROS_MASTER_URI")
+    try:
+        rospy.init_node(name, argv=argv, anonymous=False)
+    except rospy.exceptions.ROSInitException as exc:  # the master went away meanwhile
+        rospy.signal_shutdown(str(exc))
+        raise GraphlocError(f"could not start the node: {exc}", key="ROS_MASTER_URI") from exc
+
+
 def run_node(
     config_path: str | Path | None,
     estimator: str = "ekf",
@@ -254,8 +272,7 @@ def run_node(
     if estimator not in NODE_ESTIMATORS and factory is None:
         raise ValueError(f"unknown live estimator '{estimator}'; choose from "
                          f"{', '.join(NODE_ESTIMATORS)}")
-    rospy.init_node(node_name or "graphloc", argv=argv if argv is not None else sys.argv,
-                    anonymous=False)
+    _init_node(node_name or "graphloc", argv if argv is not None else sys.argv)
     params = rospy.get_param(rospy.get_name(), {}) if node_name else {}
     config = config_from_parameters(params, rospy.get_name(), config_path, static_transforms)
     if params.get("publish_tf") is False:
@@ -275,8 +292,6 @@ def run_node(
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m graphloc.ros.node``: the same options as ``graphloc node``."""
-    from graphloc.errors import GraphlocError
-
     full = list(sys.argv if argv is None else argv)
     ours = rospy.myargv(full)[1:]  # without name:=value remappings
     ap = argparse.ArgumentParser(prog="graphloc.ros.node", description=__doc__.split("\n")[0])

@@ -75,3 +75,23 @@ def test_world_transform_is_odom_to_base_link_or_map_to_odom():
     np.testing.assert_allclose(map_base.rotation, quat_to_matrix(STATE.orientation),
                                atol=1e-12)
     assert world_transform(STATE, frames, lambda: None) is None  # no odom -> base_link yet
+
+
+@pytest.mark.ros
+def test_node_without_a_master_is_one_line_and_exit_2(tmp_path):
+    # rospy without a master warns it will keep trying, raises from its clock set-up and
+    # keeps the process alive with its registration thread: a traceback, then a hang.
+    import os
+    import subprocess
+    import sys
+
+    config = tmp_path / "odom.yaml"
+    config.write_text("sensors:\n  - {name: odom0, kind: odometry, topic: /odom}\n")
+    env = dict(os.environ, ROS_MASTER_URI="http://127.0.0.1:11399")  # nothing listens here
+    done = subprocess.run([sys.executable, "-m", "graphloc.cli", "node", "-c", str(config)],
+                          capture_output=True, text=True, timeout=60, env=env)
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr + done.stdout
+    assert done.stderr.strip() == ("error: ROS_MASTER_URI: no ROS master at "
+                                   "http://127.0.0.1:11399: start roscore (or the launch "
+                                   "file), or point ROS_MASTER_URI at yours")
