@@ -211,6 +211,23 @@ def test_a_gnss_reference_that_can_hold_no_fix_fails_before_the_run(
     assert not out.exists()
 
 
+@pytest.mark.parametrize(("reference", "said"), [
+    ("empty.tum", "empty.tum: --reference: reference trajectory file holds no pose"),
+    ("/ground_truth", "--reference: no topic /ground_truth: the KITTI drive is files, not a bag"),
+])
+def test_a_reference_that_holds_nothing_fails_before_the_run(tmp_path, reference, said):
+    # An empty TUM file had given a table of '-' without a word; a topic of the KITTI drive
+    # had said "kitti: log not found".
+    (tmp_path / "empty.tum").write_text("# timestamp tx ty tz qx qy qz qw\n")
+    spec = str(tmp_path / reference) if reference.endswith(".tum") else reference
+    out = tmp_path / "out"
+    proc = _graphloc("run", "kitti", "--reference", spec, "-o", str(out))
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert said in proc.stderr.replace("\n", ""), proc.stderr
+    assert not out.exists()
+
+
 def test_run_no_bags_writes_the_tum_and_summary_only(tmp_path):
     log, config = _simulated(tmp_path, "10")
     out = tmp_path / "run"

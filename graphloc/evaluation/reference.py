@@ -23,6 +23,7 @@ from graphloc.config import Sensor
 from graphloc.errors import ConfigError, LogError
 from graphloc.frames import Mounts
 from graphloc.measurements import FixStatus, Gnss, Measurement
+from graphloc.sources import KITTI
 from graphloc.sources.reference import REFERENCE_TYPES, ground_truth_topic, reference_from_topic
 from graphloc.trajectory import Trajectory, read_csv, read_tum
 
@@ -108,10 +109,16 @@ def load_reference(
         return reference
     path = Path(spec)
     if path.is_file():
-        return read_csv(path) if path.suffix == ".csv" else read_tum(path)
+        trajectory = read_csv(path) if path.suffix == ".csv" else read_tum(path)
+        if not len(trajectory):  # (else every metric would come out empty, without a word)
+            raise LogError("reference trajectory file holds no pose", path, key="--reference")
+        return trajectory
     if spec.startswith("/") and not path.suffix:
         if log is None:
             raise LogError(f"a reference topic ({spec}) needs a log", key="--reference")
+        if str(log) == KITTI:
+            raise LogError(f"no topic {spec}: the KITTI drive is files, not a bag (take "
+                           "withheld, gnss, or a TUM or CSV file)", key="--reference")
         return reference_from_topic(log, spec)
     raise LogError("reference trajectory file not found", path)
 
