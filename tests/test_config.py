@@ -125,11 +125,38 @@ def test_robot_localization_key_typo(tmp_path, husky_rl_yaml, old, new, key):
     assert "did you mean" in exc.value.message
 
 
+NODE = "test_ekf_localization_node_bag1_ekf.ros__parameters."  # the husky file's block
+
+
 def test_robot_localization_wrong_type(tmp_path, husky_rl_yaml):
+    # Named by the user's own key, not graphloc's (ekf.frequency).
     p = _write(tmp_path, _rl_text(husky_rl_yaml, "frequency: 30.0", "frequency: fast"))
     with pytest.raises(ConfigError) as exc:
         load_config(p)
-    assert exc.value.key == "ekf.frequency"
+    assert exc.value.key == NODE + "frequency"
+    assert exc.value.path == str(p)
+
+
+def test_a_robot_localization_value_is_named_in_its_file_by_its_key(tmp_path, husky_rl_yaml):
+    # odom0's mask one field short, in the robot_localization file a graphloc YAML starts
+    # from: the error names that file and odom0_config (graphloc's name: sensors.1.fuse).
+    rl = tmp_path / "rl" / "ekf.yaml"
+    rl.parent.mkdir()
+    rl.write_text(_rl_text(husky_rl_yaml, "odom0_config: [false,  false,  false,",
+                           "odom0_config: [false,  false,"))
+    p = _write(tmp_path, "robot_localization: rl/ekf.yaml\n"
+               "sensors:\n  - {name: gps, kind: gnss, topic: /fix, fuse: [x, qq]}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    assert (exc.value.path, exc.value.key) == (str(rl.resolve()), NODE + "odom0_config")
+    assert "needs 15 booleans" in exc.value.message
+    # The graphloc file's own values are its own: its receiver's mask, and an ekf value it
+    # sets over the robot_localization file's.
+    rl.write_text(_rl_text(husky_rl_yaml, "frequency: 30.0", "frequency: fast"))
+    with pytest.raises(ConfigError) as exc:
+        load_config(_write(tmp_path, "robot_localization: rl/ekf.yaml\nekf: {frequency: 20}\n"
+                           "sensors:\n  - {name: gps, kind: gnss, topic: /fix, fuse: [x, qq]}\n"))
+    assert (exc.value.path, exc.value.key) == (str(tmp_path / "c.yaml"), "sensors.2.fuse")
 
 
 def test_graphloc_file_on_top_of_robot_localization(tmp_path, husky_rl_yaml):

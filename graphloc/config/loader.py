@@ -14,6 +14,7 @@ from pydantic import ValidationError
 
 from graphloc.config.models import Config, StaticTransform
 from graphloc.config.robot_localization import (
+    ORIGIN,
     is_robot_localization,
     read_navsat_transform,
     read_robot_localization,
@@ -83,6 +84,11 @@ def _graphloc_dict(data: dict[str, Any], path: Path, node: str | None) -> dict[s
     merged["sensors"] = base["sensors"] + list(extra_sensors)
     for section in ("ekf", "frames", "graph"):
         merged[section] = {**base.get(section, {}), **(data.get(section) or {})}
+    # What this file sets over the robot_localization file's values is its own to answer for.
+    mine = set(data) | {f"{section}.{k}" for section in ("ekf", "frames", "graph")
+                        for k in data.get(section) or {}}
+    base_path, origin = base[ORIGIN]
+    merged[ORIGIN] = (base_path, {k: v for k, v in origin.items() if k not in mine})
     return merged
 
 
@@ -109,10 +115,18 @@ def load_config(
         extra += load_static_transforms((path.parent / str(transforms_file)).resolve())
     if static_transforms is not None:
         extra += load_static_transforms(static_transforms)
+    origin = raw.pop(ORIGIN, None)
     try:
         config = Config.model_validate({**raw, "source": path})
     except ValidationError as exc:
-        raise validation_error(exc, path) from None
+        err = validation_error(exc, path)
+        if origin is not None:  # a robot_localization value: its file and its key
+            base_path, keys = origin
+            key = next((k for k in keys if err.key == k or (err.key or "").startswith(k + ".")),
+                       None)
+            if key is not None:
+                raise ConfigError(err.message, base_path, keys[key]) from None
+        raise err from None
     if extra:
         config = config.model_copy(update={"static_transforms": config.static_transforms
                                            + tuple(extra)})

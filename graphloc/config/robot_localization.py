@@ -15,6 +15,10 @@ from typing import Any
 
 from graphloc.errors import ConfigError
 
+# The entry of read_robot_localization's dictionary that says where each value came from:
+# (file, {graphloc key: its robot_localization key}); loader.load_config takes it out.
+ORIGIN = "_robot_localization_keys"
+
 _SENSOR_KINDS = {"odom": "odometry", "imu": "imu", "pose": "pose", "twist": "twist"}
 _SENSOR_KEY = re.compile(r"^(odom|imu|pose|twist)(\d+)(?:_(.+))?$")
 
@@ -152,6 +156,10 @@ def read_robot_localization(
         else:
             out[target[0]][target[1]] = value
 
+    # Where each value came from, so that a value graphloc's validation refuses is named by
+    # the user's own key (imu0_config, not sensors.1.fuse): loader.load_config reads it.
+    origin = {".".join(t): prefix + k for k, t in _FILTER_KEYS.items() if k in params}
+    fields = {v: k for k, v in _SENSOR_SUFFIXES.items() if k != "rejection_threshold"}
     for name, sensor in sorted(sensors.items()):
         if "topic" not in sensor:
             raise ConfigError("sensor parameters without a topic", path, prefix + name)
@@ -160,9 +168,14 @@ def read_robot_localization(
                 sensor[k] = math.inf
         if gravity is not None and sensor["kind"] == "imu":
             sensor["gravity"] = gravity
+        i = len(out["sensors"])
+        origin[f"sensors.{i}.topic"] = prefix + name
+        origin.update({f"sensors.{i}.{f}": f"{prefix}{name}_{suffix}"
+                       for f, suffix in fields.items() if f in sensor})
         out["sensors"].append(sensor)
     if not out["sensors"]:
         raise ConfigError("no sensors (odomN, imuN, poseN, twistN) configured", path)
+    out[ORIGIN] = (path, origin)
     return out
 
 
