@@ -114,9 +114,12 @@ def run(
 
 
 def _warn_damage(stream) -> None:
-    """What the stream could not read of a damaged log (it went on with the rest)."""
-    for error in stream.errors:
-        console.print(f"[yellow]warning:[/] {error}", highlight=False, soft_wrap=True)
+    """What the stream could not read of a damaged log (it went on with the rest), and per
+    sensor what it dropped or repaired (sources.checks.input_notes)."""
+    from graphloc.sources.checks import input_notes
+
+    for line in [*stream.errors, *input_notes(stream.report.to_dict())]:
+        console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
 
 
 @app.command()

@@ -228,6 +228,31 @@ def test_a_reference_that_holds_nothing_fails_before_the_run(tmp_path, reference
     assert not out.exists()
 
 
+def test_run_warns_of_what_the_stream_repaired(tmp_path):
+    # Wheel odometry whose driver reports no covariance (all zeros): the stream floors the
+    # fused variances at 1e-9, as robot_localization does, and the terminal says so.
+    from graphloc.bagwriter import BagWriter
+
+    log = tmp_path / "odom.mcap"
+    with BagWriter(log, "mcap") as w:
+        for k in range(50):
+            t = 100.0 + 0.1 * k
+            w.write("/odom", "nav_msgs/msg/Odometry", w.msg.odometry(
+                t, "odom", "base_link", [t - 100.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],
+                [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]), t)
+    config = tmp_path / "odom.yaml"
+    config.write_text("sensors:\n  - {name: odom0, kind: odometry, topic: /odom, "
+                      "fuse: [vx, vyaw]}\n")
+    result = runner.invoke(app, ["run", str(log), "-c", str(config), "-o",
+                                 str(tmp_path / "run"), "--no-bags"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "run" / "ekf.summary.json").read_text())
+    assert summary["stream"]["odom0"]["issues"] == {"covariance_floored": 50}
+    line = " ".join(result.output.split())  # (rich wraps at the terminal's width)
+    assert ("warning: odom0: of 50 messages, 50 covariance_floored: variances below 1e-9 "
+            "raised to it, as robot_localization does") in line
+
+
 def test_run_no_bags_writes_the_tum_and_summary_only(tmp_path):
     log, config = _simulated(tmp_path, "10")
     out = tmp_path / "run"

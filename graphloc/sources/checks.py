@@ -102,6 +102,41 @@ class StreamReport:
         return {name: dataclasses.asdict(c) for name, c in sorted(self.sensors.items())}
 
 
+# What a finding means to the user, and what to do about it (input_notes).
+_FINDINGS = {
+    "covariance_floored": "variances below 1e-9 raised to it, as robot_localization does "
+                          "(a driver that reports none, e.g. a NavSatFix of covariance type "
+                          "0): set the sensor's covariance",
+    "covariance_negative": "negative variances taken by their absolute value",
+    "covariance_absurd": "variances above 1e9, which weigh nothing (a driver's placeholder?)",
+    "covariance_symmetrized": "an asymmetric covariance made symmetric",
+    "covariance_not_psd": "a covariance not positive semi-definite: that part dropped",
+}
+
+
+def input_notes(report: dict[str, Any]) -> list[str]:
+    """One line per sensor whose messages the stream dropped (other than withheld by a drop
+    window) or repaired, from ``StreamReport.to_dict()``: what the user should hear of
+    their input. Nothing for a clean log. The log's own damage (``LOG``) is the source's
+    to describe (``Stream.errors``)."""
+    out = []
+    for name, c in report.items():
+        if name == StreamReport.LOG:
+            continue
+        dropped = {r: n for r, n in c.get("dropped", {}).items()
+                   if r not in (Reason.WITHHELD, "interpolated")}  # (KITTI's: its own line)
+        parts = [f"{n} dropped ({reason})" for reason, n in dropped.items()]
+        for finding, n in c.get("issues", {}).items():
+            why = _FINDINGS.get(finding) or (
+                "non-finite values: that part dropped" if finding.startswith("nan_") else
+                "an invalid quaternion: the orientation dropped"
+                if finding.startswith("invalid_orientation") else finding)
+            parts.append(f"{n} {finding}: {why}")
+        if parts:
+            out.append(f"{name}: of {c.get('read', 0)} messages, " + "; ".join(parts))
+    return out
+
+
 def _repair_variances(v: np.ndarray, findings: list[str]) -> np.ndarray:
     """Variances the robot_localization way: negative ones by their absolute value, tiny
     ones floored at COVARIANCE_FLOOR (a new array; counts what it changed)."""

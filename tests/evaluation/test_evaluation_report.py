@@ -212,15 +212,21 @@ def test_report_says_what_the_stream_did_not_pass_on(tmp_path):
     run.summary["stream"] = {
         "imu": {"read": 120, "passed": 100, "dropped": {"interpolated": 15, "late": 5},
                 "issues": {}},
-        "gps": {"read": 10, "passed": 4, "dropped": {"withheld": 6}, "issues": {}},
+        "gps": {"read": 10, "passed": 4, "dropped": {"withheld": 6},
+                "issues": {"covariance_floored": 4}},
+        "odom": {"read": 50, "passed": 50, "dropped": {}, "issues": {}},
         "(log)": {"read": 0, "passed": 0, "dropped": {},
                   "issues": {"imu.txt: 15 samples lie on straight lines": 1}},
     }
     write_report(evaluate_runs({"ekf": run}, circle(t)), tmp_path)
     text = (tmp_path / "report.md").read_text()
-    assert "Input not used: imu: 15 interpolated; imu: 5 late.\n" in text
+    # The interpolated samples are the log's own line; a clean sensor has none.
     assert "- imu.txt: 15 samples lie on straight lines\n" in text
+    assert "- imu: of 120 messages, 5 dropped (late)\n" in text
+    assert ("- gps: of 10 messages, 4 covariance_floored: variances below 1e-9 raised to it, "
+            "as robot_localization does") in text
     assert "withheld" not in text  # the drop windows have their own line and table
+    assert "odom:" not in text
 
 
 def test_report_without_reference_still_has_trajectories_and_timing(tmp_path):
@@ -303,7 +309,7 @@ def test_compare_runs_each_estimator_and_writes_the_report(tmp_path):
     assert "| isam2 (smoothed) |" in (tmp_path / "report.md").read_text()
     # The stream's counts reach each run's summary and the report.
     assert result.runs["other"].summary["stream"]["gps"]["dropped"] == {"late": 1}
-    assert "Input not used: gps: 1 late.\n" in (tmp_path / "report.md").read_text()
+    assert "- gps: of 601 messages, 1 dropped (late)\n" in (tmp_path / "report.md").read_text()
 
 
 # --- references --------------------------------------------------------------------------
