@@ -131,7 +131,7 @@ def test_fixed_lag_carries_the_bias_through_an_outage_longer_than_its_window(tmp
     assert np.all(np.abs(ratio - 1.0) < 2e-3)
 
 
-@pytest.mark.parametrize("backend", ["isam2", "fixed_lag", "batch"])  # (batch_fixed_lag: 16 s)
+@pytest.mark.parametrize("backend", ["isam2", "fixed_lag", "batch", "batch_fixed_lag"])
 def test_a_solver_rebuilt_in_an_outage_does_not_reach_for_a_bias_it_lost(tmp_path, backend,
                                                                          solver_fault):
     """A solver rebuilt (recovery) during a GNSS outage longer than the window holds the
