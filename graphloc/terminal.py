@@ -121,6 +121,10 @@ def print_batch(result: Any, out: Console) -> None:
                       "-" if nees is None else f"{nees:.3g}", _num(row.get("nees_in_95"), 2),
                       _rtf(row.get("real_time_factor")))
     out.print(table)
+    from graphloc.distributed.results import input_lines
+
+    for line in input_lines(result):
+        out.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
     if result.failures:
         out.print(f"[red]{len(result.failures)} failed[/] (listed in the report)")
     for key, path in result.files.items():

@@ -10,6 +10,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rich.console import Console
 
@@ -196,3 +197,37 @@ def test_an_override_leaves_what_was_not_set_unset(husky_config, husky_stream) -
     deep = apply_overrides(husky_config, {"sensors.imu0.imu_noise.accel_noise_density": 0.1})
     assert deep.sensor("imu0").imu_noise.accel_noise_density == 0.1
     assert noise(deep) is None  # configured now: nothing is read from the messages
+
+
+def test_batch_says_which_log_had_its_input_repaired(tmp_path: Path) -> None:
+    # One log whose odometry driver reports no covariance (zeros, floored at 1e-9 by the
+    # stream), one whose driver reports it: the first is named, in the table's 'input'
+    # column, the report and on the terminal, the second nowhere.
+    from graphloc.bagwriter import BagWriter
+
+    logs = []
+    for name, cov in (("silent.mcap", None), ("honest.mcap", np.eye(6) * 0.01)):
+        logs.append(tmp_path / name)
+        with BagWriter(logs[-1], "mcap") as w:
+            for k in range(30):
+                t = 100.0 + 0.1 * k
+                w.write("/odom", "nav_msgs/msg/Odometry", w.msg.odometry(
+                    t, "odom", "base_link", [t - 100.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],
+                    [1.0, 0.0, 0.0], [0.0, 0.0, 0.0], twist_covariance=cov), t)
+    config = tmp_path / "odom.yaml"
+    config.write_text("sensors:\n  - {name: odom0, kind: odometry, topic: /odom, "
+                      "fuse: [vx, vyaw]}\n")
+    result = run_batch(logs, config, ["ekf"], out_dir=tmp_path / "out", workers=0)
+    assert not result.failures
+    by_log = {Path(r["log"]).name: r.get("input") for r in result.rows}
+    assert by_log["silent.mcap"] == ("odom0: of 30 messages, 30 covariance_floored: variances "
+                                    "below 1e-9 raised to it, as robot_localization does (a "
+                                    "driver that reports none, e.g. a NavSatFix of covariance "
+                                    "type 0): set the sensor's covariance")
+    assert by_log["honest.mcap"] is None
+    report = Path(result.files["report"]).read_text()
+    assert "## Input dropped or repaired\n\n- silent.mcap (default): odom0: of 30" in report
+    assert "honest.mcap (" not in report
+    console = Console(record=True, width=400)
+    print_batch(result, console)
+    assert "warning: silent.mcap (default): odom0: of 30 messages" in console.export_text()

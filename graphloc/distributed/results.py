@@ -82,6 +82,15 @@ def _cell(v: Any) -> str:
     return str(v).replace("|", "\\|").replace("\n", " ")
 
 
+def input_lines(batch: BatchResult) -> list[str]:
+    """Each log's input notes (its rows' ``input``), once per log and parameter set."""
+    seen: dict[tuple[str, str], str] = {}
+    for r in batch.rows:
+        if r.get("input"):
+            seen.setdefault((Path(r["log"]).name, r["params_id"]), r["input"])
+    return [f"{log} ({params}): {text}" for (log, params), text in seen.items()]
+
+
 def report_markdown(batch: BatchResult, columns: Sequence[str] | None = None) -> str:
     rows = batch.rows
     ok = [r for r in batch.results if r.ok]
@@ -93,7 +102,8 @@ def report_markdown(batch: BatchResult, columns: Sequence[str] | None = None) ->
         f"{len(batch.failures)} failed, in {batch.seconds:.1f} s on {batch.scheduler}.",
         "",
     ]
-    shown = [c for c in (columns or FIRST_COLUMNS) if c not in ("error", "status", "out_dir")
+    shown = [c for c in (columns or FIRST_COLUMNS)
+             if c not in ("error", "status", "out_dir", "input")
              and any(r.get(c) not in (None, "") for r in rows if r.get("status") == "ok")]
     if ok:
         lines += ["## Results", "", "| " + " | ".join(shown) + " |",
@@ -103,6 +113,9 @@ def report_markdown(batch: BatchResult, columns: Sequence[str] | None = None) ->
                 cells = [_cell(Path(r[c]).name if c == "log" else r.get(c)) for c in shown]
                 lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+    inputs = input_lines(batch)
+    if inputs:
+        lines += ["## Input dropped or repaired", "", *(f"- {line}" for line in inputs), ""]
     if batch.failures:
         lines += ["## Failures", "", "| log | params | estimator | error |", "|---|---|---|---|"]
         for f in batch.failures:

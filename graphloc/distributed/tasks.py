@@ -92,6 +92,7 @@ def _worker_name() -> str:
 
 def _run(task: Task) -> list[dict[str, Any]]:
     from graphloc.experiment import Experiment
+    from graphloc.sources.checks import input_notes
 
     config = apply_overrides(load_config(task.config), task.params)
     out = Path(task.out_dir)
@@ -103,6 +104,8 @@ def _run(task: Task) -> list[dict[str, Any]]:
     outcome = Experiment(task.log, config, task.drops, task.reference, task.align,
                          task.horizontal).run(task.estimator, out)
     run, compared = outcome.run, outcome.measure()
+    # What the stream dropped or repaired of this log (a fleet's bad drivers show here).
+    notes = input_notes(outcome.stream.report.to_dict())
     rows = []
     for ev in compared.evaluated:
         row = _base_row(task)
@@ -110,6 +113,8 @@ def _run(task: Task) -> list[dict[str, Any]]:
         row.update(_metric_columns(ev.metrics))
         if ev.error:
             row["note"] = ev.error
+        if notes:
+            row["input"] = "; ".join(notes)
         rows.append(row)
         if ev.metrics is not None:
             path = out / f"{task.estimator}.{ev.kind}.metrics.json"
