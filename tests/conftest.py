@@ -157,3 +157,27 @@ def faulty_at_fixes():
 def solver_fault():
     """``inject = solver_fault(smoother)``: each ``inject()`` faults the next update."""
     return fault_hook
+
+
+def _write_odometry_log(path: Path, n: int, twist_covariance=None) -> Path:
+    from graphloc.bagwriter import BagWriter
+
+    with BagWriter(path, "mcap") as w:
+        for k in range(n):
+            t = 100.0 + 0.1 * k
+            w.write("/odom", "nav_msgs/msg/Odometry", w.msg.odometry(
+                t, "odom", "base_link", [t - 100.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],
+                [1.0, 0.0, 0.0], [0.0, 0.0, 0.0], twist_covariance=twist_covariance), t)
+    config = path.with_suffix(".yaml")
+    config.write_text("sensors:\n  - {name: odom0, kind: odometry, topic: /odom, "
+                      "fuse: [vx, vyaw]}\n")
+    return config
+
+
+@pytest.fixture(scope="session")
+def odometry_log():
+    """``config = odometry_log(path, n, twist_covariance=None)``: ``n`` messages of wheel
+    odometry (/odom, 10 Hz, 1 m/s straight ahead from t = 100 s) written to the MCAP
+    ``path``, and its configuration (odom0 fusing vx and vyaw) beside it. No covariance:
+    a driver that reports none (zeros)."""
+    return _write_odometry_log

@@ -228,21 +228,11 @@ def test_a_reference_that_holds_nothing_fails_before_the_run(tmp_path, reference
     assert not out.exists()
 
 
-def test_run_warns_of_what_the_stream_repaired(tmp_path):
+def test_run_warns_of_what_the_stream_repaired(tmp_path, odometry_log):
     # Wheel odometry whose driver reports no covariance (all zeros): the stream floors the
     # fused variances at 1e-9, as robot_localization does, and the terminal says so.
-    from graphloc.bagwriter import BagWriter
-
     log = tmp_path / "odom.mcap"
-    with BagWriter(log, "mcap") as w:
-        for k in range(50):
-            t = 100.0 + 0.1 * k
-            w.write("/odom", "nav_msgs/msg/Odometry", w.msg.odometry(
-                t, "odom", "base_link", [t - 100.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],
-                [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]), t)
-    config = tmp_path / "odom.yaml"
-    config.write_text("sensors:\n  - {name: odom0, kind: odometry, topic: /odom, "
-                      "fuse: [vx, vyaw]}\n")
+    config = odometry_log(log, 50)
     result = runner.invoke(app, ["run", str(log), "-c", str(config), "-o",
                                  str(tmp_path / "run"), "--no-bags"])
     assert result.exit_code == 0, result.output

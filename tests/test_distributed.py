@@ -199,24 +199,13 @@ def test_an_override_leaves_what_was_not_set_unset(husky_config, husky_stream) -
     assert noise(deep) is None  # configured now: nothing is read from the messages
 
 
-def test_batch_says_which_log_had_its_input_repaired(tmp_path: Path) -> None:
+def test_batch_says_which_log_had_its_input_repaired(tmp_path: Path, odometry_log) -> None:
     # One log whose odometry driver reports no covariance (zeros, floored at 1e-9 by the
     # stream), one whose driver reports it: the first is named, in the table's 'input'
     # column, the report and on the terminal, the second nowhere.
-    from graphloc.bagwriter import BagWriter
-
-    logs = []
-    for name, cov in (("silent.mcap", None), ("honest.mcap", np.eye(6) * 0.01)):
-        logs.append(tmp_path / name)
-        with BagWriter(logs[-1], "mcap") as w:
-            for k in range(30):
-                t = 100.0 + 0.1 * k
-                w.write("/odom", "nav_msgs/msg/Odometry", w.msg.odometry(
-                    t, "odom", "base_link", [t - 100.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0],
-                    [1.0, 0.0, 0.0], [0.0, 0.0, 0.0], twist_covariance=cov), t)
-    config = tmp_path / "odom.yaml"
-    config.write_text("sensors:\n  - {name: odom0, kind: odometry, topic: /odom, "
-                      "fuse: [vx, vyaw]}\n")
+    logs = [tmp_path / "silent.mcap", tmp_path / "honest.mcap"]
+    config = odometry_log(logs[0], 30)
+    odometry_log(logs[1], 30, np.eye(6) * 0.01)
     result = run_batch(logs, config, ["ekf"], out_dir=tmp_path / "out", workers=0)
     assert not result.failures
     by_log = {Path(r["log"]).name: r.get("input") for r in result.rows}
