@@ -118,7 +118,7 @@ def _warn_damage(stream) -> None:
     sensor what it dropped or repaired (sources.checks.input_notes)."""
     from graphloc.sources.checks import input_notes
 
-    for line in [*stream.errors, *input_notes(stream.report.to_dict())]:
+    for line in input_notes(stream.report.to_dict()):
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
 
 

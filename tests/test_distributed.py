@@ -201,14 +201,23 @@ def test_an_override_leaves_what_was_not_set_unset(husky_config, husky_stream) -
 
 def test_batch_says_which_log_had_its_input_repaired(tmp_path: Path, odometry_log) -> None:
     # One log whose odometry driver reports no covariance (zeros, floored at 1e-9 by the
-    # stream), one whose driver reports it: the first is named, in the table's 'input'
-    # column, the report and on the terminal, the second nowhere.
-    logs = [tmp_path / "silent.mcap", tmp_path / "honest.mcap"]
+    # stream), one whose driver reports it, and one cut off halfway (its index lost): the
+    # first and the last are named, in the table's 'input' column, the report and on the
+    # terminal, the second nowhere.
+    logs = [tmp_path / "silent.mcap", tmp_path / "honest.mcap", tmp_path / "cut.mcap"]
     config = odometry_log(logs[0], 30)
     odometry_log(logs[1], 30, np.eye(6) * 0.01)
+    odometry_log(logs[2], 3000, np.eye(6) * 0.01)
+    data = logs[2].read_bytes()
+    logs[2].write_bytes(data[: len(data) // 2])
     result = run_batch(logs, config, ["ekf"], out_dir=tmp_path / "out", workers=0)
     assert not result.failures
     by_log = {Path(r["log"]).name: r.get("input") for r in result.rows}
+    cut = by_log["cut.mcap"]
+    read = int(cut.split("record by record, ")[1].split()[0])
+    assert cut == (f"the log's index is lost (a truncated recording?): read record by "
+                   f"record, {read} messages up to where its data breaks off")
+    assert 0.3 * 3000 < read < 0.6 * 3000
     assert by_log["silent.mcap"] == ("odom0: of 30 messages, 30 covariance_floored: variances "
                                     "below 1e-9 raised to it, as robot_localization does (a "
                                     "driver that reports none, e.g. a NavSatFix of covariance "
@@ -217,6 +226,9 @@ def test_batch_says_which_log_had_its_input_repaired(tmp_path: Path, odometry_lo
     report = Path(result.files["report"]).read_text()
     assert "## Input dropped or repaired\n\n- silent.mcap (default): odom0: of 30" in report
     assert "honest.mcap (" not in report
+    assert f"- cut.mcap (default): {cut}" in report
     console = Console(record=True, width=400)
     print_batch(result, console)
-    assert "warning: silent.mcap (default): odom0: of 30 messages" in console.export_text()
+    shown = console.export_text()
+    assert "warning: silent.mcap (default): odom0: of 30 messages" in shown
+    assert "warning: cut.mcap (default): the log's index is lost" in shown

@@ -104,7 +104,8 @@ def _run(task: Task) -> list[dict[str, Any]]:
     outcome = Experiment(task.log, config, task.drops, task.reference, task.align,
                          task.horizontal).run(task.estimator, out)
     run, compared = outcome.run, outcome.measure()
-    # What the stream dropped or repaired of this log (a fleet's bad drivers show here).
+    # The log's damage and what the stream dropped or repaired of it (a fleet's bad drivers
+    # and broken recordings show here).
     notes = input_notes(outcome.stream.report.to_dict())
     rows = []
     for ev in compared.evaluated:

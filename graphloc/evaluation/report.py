@@ -24,7 +24,7 @@ from graphloc.evaluation import plots
 from graphloc.evaluation.metrics import Metrics, has_orientation, mean_band
 from graphloc.evaluation.result import ComparisonResult
 from graphloc.jsonfile import write_json
-from graphloc.sources.checks import StreamReport, input_notes
+from graphloc.sources.checks import input_notes
 from graphloc.trajectory import Trajectory, write_tum
 
 
@@ -254,8 +254,7 @@ def _input_notes(result: ComparisonResult) -> list[str]:
     every run, which all read one stream."""
     stream: dict[str, Any] = next((r.summary["stream"] for r in result.runs.values()
                    if r.summary.get("stream")), {})
-    damage = list(stream.get(StreamReport.LOG, {}).get("issues", {}))
-    return [f"- {line}\n" for line in damage + input_notes(stream)]
+    return [f"- {line}\n" for line in input_notes(stream)]
 
 
 def _alignment_section(result: ComparisonResult) -> list[str]:

@@ -115,11 +115,11 @@ _FINDINGS = {
 
 
 def input_notes(report: dict[str, Any]) -> list[str]:
-    """One line per sensor whose messages the stream dropped (other than withheld by a drop
-    window) or repaired, from ``StreamReport.to_dict()``: what the user should hear of
-    their input. Nothing for a clean log. The log's own damage (``LOG``) is the source's
-    to describe (``Stream.errors``)."""
-    out = []
+    """What the user should hear of their input, from ``StreamReport.to_dict()``: first the
+    log's own damage as the source described it (``LOG``: a truncated bag read up to its
+    cut), then one line per sensor whose messages the stream dropped (other than withheld
+    by a drop window) or repaired. Nothing for a clean log."""
+    out = list(report.get(StreamReport.LOG, {}).get("issues", {}))
     for name, c in report.items():
         if name == StreamReport.LOG:
             continue
