@@ -104,13 +104,15 @@ def run(
         outcome = exp.run(estimator, output, bags=bags, on_start=started,
                           progress=lambda s: bar.update(task[0], completed=s))
     print_run(outcome.run, out)
-    if reference is not None:
-        from graphloc.evaluation.report import write_report
+    try:
+        if reference is not None:
+            from graphloc.evaluation.report import write_report
 
-        measured = outcome.measure()
-        write_report(measured, output)
-        print_comparison(measured, output, out, notes=False)
-    _warn_damage(outcome.stream)
+            measured = outcome.measure()
+            write_report(measured, output)
+            print_comparison(measured, output, out, notes=False)
+    finally:  # (also before a reference's error: a warning may say why)
+        _warn_damage(outcome.stream)
 
 
 def _warn_damage(stream) -> None:

@@ -104,8 +104,10 @@ def load_reference(
         fixes = list(withheld) + (list(measurements) if kind == "gnss" else [])
         reference = reference_from_gnss(fixes, sensor)
         if not len(reference):
-            raise LogError(f"no GNSS fix with a position to serve as reference ('{spec}')",
-                           key="--reference")
+            why = ": the drop windows withheld none (one outside the receiver's fixes?)" \
+                if kind == "withheld" else ""
+            raise LogError(f"no GNSS fix with a position to serve as reference ('{spec}')"
+                           f"{why}", key="--reference")
         return reference
     path = Path(spec)
     if path.is_file():

@@ -86,6 +86,7 @@ class StreamReport:
     sensors: dict[str, SensorCounts] = field(default_factory=dict)
 
     LOG = "(log)"  # pseudo-sensor: damage of the log itself, one issue per description
+    DROPS = "(drops)"  # pseudo-sensor: a drop window that withheld nothing, described
 
     def __getitem__(self, sensor: str) -> SensorCounts:
         return self.sensors.setdefault(sensor, SensorCounts())
@@ -117,11 +118,13 @@ _FINDINGS = {
 def input_notes(report: dict[str, Any]) -> list[str]:
     """What the user should hear of their input, from ``StreamReport.to_dict()``: first the
     log's own damage as the source described it (``LOG``: a truncated bag read up to its
-    cut), then one line per sensor whose messages the stream dropped (other than withheld
-    by a drop window) or repaired. Nothing for a clean log."""
-    out = list(report.get(StreamReport.LOG, {}).get("issues", {}))
+    cut), then each drop window that withheld nothing (``DROPS``), then one line per sensor
+    whose messages the stream dropped (other than withheld by a drop window) or repaired.
+    Nothing for a clean log."""
+    pseudo = (StreamReport.LOG, StreamReport.DROPS)
+    out = [line for name in pseudo for line in report.get(name, {}).get("issues", {})]
     for name, c in report.items():
-        if name == StreamReport.LOG:
+        if name in pseudo:
             continue
         dropped = {r: n for r, n in c.get("dropped", {}).items()
                    if r not in (Reason.WITHHELD, "interpolated")}  # (KITTI's: its own line)

@@ -17,7 +17,8 @@ groups validated, covariances repaired as robot_localization repairs them, a sen
 covariance override, the fix status, GNSS positions in local ENU about the datum).
 
 Finally the configured drop windows withhold measurements (``withheld``), which are kept in
-``stream.withheld`` for evaluation.
+``stream.withheld`` for evaluation; a window that withheld nothing (past the log's end, say)
+is described in the report under the pseudo-sensor ``(drops)``.
 
 A damaged log does not end the run: what the source could read is delivered, the messages it
 lost are counted per sensor and reason (a source that knows says, from ``skipped()``:
@@ -212,6 +213,8 @@ class Stream:
         seq = 0
 
         checks = MessageChecks(self.config, self.report)
+        spans = _Spans()
+        withheld_by = [0] * len(self.drops)
 
         def release(m: Measurement) -> Measurement | None:
             out = checks(m)
@@ -219,7 +222,12 @@ class Stream:
             if out is None:
                 return None
             rel = out.t - start
-            if any(d.start <= rel < d.end and d.sensor in ("*", out.sensor) for d in self.drops):
+            spans.add(out.sensor, rel)
+            hits = [i for i, d in enumerate(self.drops)
+                    if d.start <= rel < d.end and d.sensor in ("*", out.sensor)]
+            if hits:
+                for i in hits:
+                    withheld_by[i] += 1
                 self.withheld.append(out)
                 self.report.drop(out.sensor, Reason.WITHHELD)
                 return None
@@ -258,3 +266,32 @@ class Stream:
             out = release(m0)
             if out is not None:
                 yield out
+        for d, n in zip(self.drops, withheld_by, strict=True):
+            if n == 0:  # it simulated no outage: say so
+                self.report.issue(StreamReport.DROPS, spans.describe(d))
+
+
+class _Spans:
+    """Per sensor, the first and last time (s after the stream's start) of a measurement
+    that passed the checks: where a drop window could have withheld some."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, tuple[float, float]] = {}
+
+    def add(self, sensor: str, rel: float) -> None:
+        first, _ = self.times.get(sensor, (rel, rel))
+        self.times[sensor] = (first, rel)
+
+    def _of(self, sensor: str) -> list[tuple[float, float]]:
+        return list(self.times.values()) if sensor == "*" else (
+            [self.times[sensor]] if sensor in self.times else [])
+
+    def describe(self, d: Drop) -> str:
+        window = f"drop window {d.sensor}:{d.start:g}-{d.end:g}"
+        spans = self._of(d.sensor)
+        who = "the log's measurements" if d.sensor == "*" else f"{d.sensor}'s measurements"
+        if not spans:
+            return f"{window} withheld nothing: the log has no {d.sensor} measurement" \
+                if d.sensor != "*" else f"{window} withheld nothing: the log has none"
+        a, b = min(a for a, _ in spans), max(b for _, b in spans)
+        return f"{window} withheld nothing: {who} span {a:.1f}-{b:.1f} s after the log's start"

@@ -13,6 +13,7 @@ from graphloc.config.models import Drop
 from graphloc.errors import ConfigError
 from graphloc.measurements import Ackermann, FixStatus, Gnss, Imu, Odometry
 from graphloc.sources import Stream, open_stream, parse_drop
+from graphloc.sources.checks import input_notes
 
 SENSORS = (
     Sensor(name="imu", kind="imu", topic="/imu"),
@@ -196,6 +197,23 @@ def test_drops_withhold_exactly_the_window():
     assert rel == [1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9, 4.0, 4.1, 4.2]
     assert len(out) == 50 - 13
     assert s.report["imu"].dropped == {"withheld": 13}
+
+
+def test_a_drop_window_that_withholds_nothing_is_said():
+    # 5 s of IMU from t = 10 s: a window after its end and one over a sensor with no
+    # messages simulate no outage, and the report says so (input_notes: the terminal and
+    # report.md); the window that withholds is not named.
+    ms = [make_imu(10.0 + 0.1 * k) for k in range(50)]
+    s = Stream(FakeSource(ms), Config(sensors=SENSORS),
+               drops=["imu:1-2", "imu:60-90", "wheel:0-10"])
+    assert len(list(s)) == 40
+    assert s.report["imu"].dropped == {"withheld": 10}
+    notes = input_notes(s.report.to_dict())
+    assert notes == [
+        "drop window imu:60-90 withheld nothing: imu's measurements span 0.0-4.9 s after "
+        "the log's start",
+        "drop window wheel:0-10 withheld nothing: the log has no wheel measurement",
+    ]
 
 
 def test_drops_on_husky_gps(husky_bag, husky_config, husky_stream):
