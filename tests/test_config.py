@@ -137,6 +137,19 @@ def test_robot_localization_wrong_type(tmp_path, husky_rl_yaml):
     assert exc.value.path == str(p)
 
 
+@pytest.mark.parametrize("line", ["odom0_rejection_threshold: fast",
+                                  "odom0_pose_rejection_threshold: [3, 4]",
+                                  "gravitational_acceleration: heavy"])
+def test_a_robot_localization_value_that_is_no_number_names_its_key(tmp_path, husky_rl_yaml, line):
+    # Read before graphloc's validation (a threshold sets two of graphloc's values): this was
+    # a ValueError traceback from the CLI.
+    p = _write(tmp_path, _rl_text(husky_rl_yaml, "odom0_config:", line + "\n        odom0_config:"))
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    assert (exc.value.path, exc.value.key) == (str(p), NODE + line.split(":")[0])
+    assert exc.value.message.startswith("must be a number, not ")
+
+
 def test_a_robot_localization_value_is_named_in_its_file_by_its_key(tmp_path, husky_rl_yaml):
     # odom0's mask one field short, in the robot_localization file a graphloc YAML starts
     # from: the error names that file and odom0_config (graphloc's name: sensors.1.fuse).

@@ -46,3 +46,17 @@ def test_unknown_navsat_key_names_file_and_key(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_config(_config(tmp_path, NAVSAT.replace("zero_altitude", "zero_altitud")))
     assert "zero_altitud" in str(err.value) and "navsat.yaml" in str(err.value)
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ("yaw_offset: 1.570796327", "yaw_offset: east", "yaw_offset"),
+    ("magnetic_declination_radians: -0.2530", "magnetic_declination_radians: [1]",
+     "magnetic_declination_radians"),
+    ("wait_for_datum: false", "wait_for_datum: true\n    datum: [north, 1.0, 0.0]", "datum"),
+])
+def test_a_navsat_value_that_is_no_number_names_its_key(tmp_path, old, new, key):
+    assert old in NAVSAT
+    with pytest.raises(ConfigError) as err:
+        load_config(_config(tmp_path, NAVSAT.replace(old, new)))
+    assert err.value.key == "navsat_transform.ros__parameters." + key
+    assert err.value.path.endswith("navsat.yaml") and "must be a number" in err.value.message

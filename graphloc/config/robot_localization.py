@@ -138,8 +138,11 @@ def read_robot_localization(
                 hint = _suggest(suffix, list(_SENSOR_SUFFIXES) + list(_IGNORED_SENSOR_SUFFIXES))
                 raise ConfigError(f"unknown sensor parameter{hint}", path, prefix + key)
             elif suffix == "rejection_threshold":
-                sensor.setdefault("pose_rejection_threshold", float(value))
-                sensor.setdefault("twist_rejection_threshold", float(value))
+                value = _number(value, path, prefix + key)
+                sensor.setdefault("pose_rejection_threshold", value)
+                sensor.setdefault("twist_rejection_threshold", value)
+            elif suffix.endswith("rejection_threshold"):
+                sensor[_SENSOR_SUFFIXES[suffix]] = _number(value, path, prefix + key)
             else:
                 sensor[_SENSOR_SUFFIXES[suffix]] = value
             continue
@@ -150,7 +153,7 @@ def read_robot_localization(
                               path, prefix + key)
         target = _FILTER_KEYS[key]
         if target == ("gravity",):
-            gravity = float(value)
+            gravity = _number(value, path, prefix + key)
         elif len(target) == 1:
             out[target[0]] = value
         else:
@@ -164,7 +167,7 @@ def read_robot_localization(
         if "topic" not in sensor:
             raise ConfigError("sensor parameters without a topic", path, prefix + name)
         for k, v in list(sensor.items()):
-            if k.endswith("rejection_threshold") and not math.isfinite(float(v)):
+            if k.endswith("rejection_threshold") and not math.isfinite(v):
                 sensor[k] = math.inf
         if gravity is not None and sensor["kind"] == "imu":
             sensor["gravity"] = gravity
@@ -177,6 +180,16 @@ def read_robot_localization(
         raise ConfigError("no sensors (odomN, imuN, poseN, twistN) configured", path)
     out[ORIGIN] = (path, origin)
     return out
+
+
+def _number(value: Any, path: Path, key: str, unit: str = "") -> float:
+    """A number of the user's file, or an error naming the file and the key."""
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise ConfigError(f"must be a number{unit}, not {value!r}", path, key)
+    try:
+        return float(value)
+    except ValueError:
+        raise ConfigError(f"must be a number{unit}, not {value!r}", path, key) from None
 
 
 # navsat_transform_node's parameters: those that decide how a fix and a heading meet the
@@ -215,17 +228,14 @@ def read_navsat_transform(data: dict[str, Any], path: Path) -> dict[str, Any]:
         if key not in _NAVSAT_KEYS and key not in _NAVSAT_IGNORED:
             raise ConfigError(f"unknown navsat_transform parameter{_suggest(key, known)}",
                               path, prefix + key)
-    try:
-        out["yaw_offset"] = float(params.get("magnetic_declination_radians", 0.0)) + float(
-            params.get("yaw_offset", 0.0))
-    except (TypeError, ValueError):
-        raise ConfigError("must be a number (radians)", path,
-                          prefix + "magnetic_declination_radians") from None
+    out["yaw_offset"] = sum(_number(params.get(k, 0.0), path, prefix + k, " (radians)")
+                            for k in ("magnetic_declination_radians", "yaw_offset"))
     out["zero_altitude"] = bool(params.get("zero_altitude", False))
     datum = params.get("datum")
     if params.get("wait_for_datum", False) and datum is not None:
         if not (isinstance(datum, list) and len(datum) >= 2):
             raise ConfigError("datum must list latitude, longitude[, heading]", path,
                               prefix + "datum")
-        out["datum"] = {"latitude": float(datum[0]), "longitude": float(datum[1])}
+        out["datum"] = {"latitude": _number(datum[0], path, prefix + "datum", " (degrees)"),
+                        "longitude": _number(datum[1], path, prefix + "datum", " (degrees)")}
     return out
