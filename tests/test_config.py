@@ -107,6 +107,46 @@ def test_graphloc_wrong_type(tmp_path, text, key):
     assert exc.value.key == key
 
 
+# Values of the right type that mean nothing: each one had run (NaN states, a diverged
+# filter, a crash in GTSAM, a run that never ends) where now the file and key are named.
+MEANINGLESS = [
+    (GOOD + "graph: {keyframe_period: 0}\n", "graph.keyframe_period"),
+    (GOOD + "graph: {relinearize_skip: 0}\n", "graph.relinearize_skip"),  # SIGFPE in GTSAM
+    (GOOD + "graph: {lag: -1}\n", "graph.lag"),
+    (GOOD + "stream: {reorder_window: -1}\n", "stream.reorder_window"),
+    (GOOD + "datum: {latitude: .nan, longitude: 8.0}\n", "datum.latitude"),
+    (GOOD + "datum: {latitude: 200, longitude: 8.0}\n", "datum.latitude"),
+    (GOOD + "static_transforms:\n  - {parent: base_link, child: imu_link, "
+            "translation: [.nan, 0, 0]}\n", "static_transforms.0.translation.0"),
+    (GOOD + "static_transforms:\n  - {parent: base_link, child: imu_link, "
+            "quaternion: [0, 0, 0, 0]}\n", "static_transforms.0"),
+    (GOOD + "    yaw_offset: .nan\n", "sensors.0.yaw_offset"),
+    (GOOD + "    robust_kernel_width: 0\n", "sensors.0.robust_kernel_width"),
+    (GOOD + "    pose_rejection_threshold: .nan\n", "sensors.0.pose_rejection_threshold"),
+    (GOOD + "ekf: {frequency: .inf}\n", "ekf.frequency"),
+    (GOOD + "ekf: {process_noise_covariance: [-0.05, 0.05, 0.06, 0.03, 0.03, 0.06, 0.025, "
+            "0.025, 0.04, 0.01, 0.01, 0.02, 0.01, 0.01, 0.015]}\n",
+     "ekf.process_noise_covariance"),
+]
+
+
+@pytest.mark.parametrize("text,key", MEANINGLESS, ids=[k for _, k in MEANINGLESS])
+def test_graphloc_value_that_means_nothing(tmp_path, text, key):
+    with pytest.raises(ConfigError) as exc:
+        load_config(_write(tmp_path, text))
+    assert exc.value.key == key
+
+
+def test_graphloc_values_at_their_limits_are_taken(tmp_path):
+    # No gate is an infinite threshold (robot_localization's default); one field's name
+    # alone is a mask of that field.
+    config = load_config(_write(tmp_path, GOOD + "    pose_rejection_threshold: .inf\n"
+                                "    fuse: yaw\ngraph: {gnss_gate_reacquire: .inf}\n"))
+    assert config.sensors[0].pose_rejection_threshold == float("inf")
+    assert config.sensors[0].fused == ("yaw",)
+    assert config.graph.gnss_gate_reacquire == float("inf")
+
+
 def _rl_text(husky_rl_yaml, old: str, new: str) -> str:
     text = husky_rl_yaml.read_text()
     assert old in text
@@ -135,6 +175,15 @@ def test_robot_localization_wrong_type(tmp_path, husky_rl_yaml):
         load_config(p)
     assert exc.value.key == NODE + "frequency"
     assert exc.value.path == str(p)
+
+
+def test_a_robot_localization_topic_that_is_no_name_names_its_key(tmp_path, husky_rl_yaml):
+    # It had been looked for in the bag as topic 'None', and the bag was blamed.
+    p = _write(tmp_path, _rl_text(husky_rl_yaml, "odom0: /husky_velocity_controller/odom",
+                                  "odom0: null"))
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    assert (exc.value.path, exc.value.key) == (str(p), NODE + "odom0")
 
 
 @pytest.mark.parametrize("line", ["odom0_rejection_threshold: fast",

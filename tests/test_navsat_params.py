@@ -60,3 +60,15 @@ def test_a_navsat_value_that_is_no_number_names_its_key(tmp_path, old, new, key)
         load_config(_config(tmp_path, NAVSAT.replace(old, new)))
     assert err.value.key == "navsat_transform.ros__parameters." + key
     assert err.value.path.endswith("navsat.yaml") and "must be a number" in err.value.message
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ("zero_altitude: true", 'zero_altitude: "false"', "zero_altitude"),
+    ("wait_for_datum: false", "wait_for_datum: 'no'", "wait_for_datum"),
+])
+def test_a_navsat_flag_that_is_a_string_names_its_key(tmp_path, old, new, key):
+    # A string flag had read as true (bool("false")): the height unfused, a datum waited for.
+    with pytest.raises(ConfigError) as err:
+        load_config(_config(tmp_path, NAVSAT.replace(old, new)))
+    assert err.value.key == "navsat_transform.ros__parameters." + key
+    assert "must be true or false" in err.value.message

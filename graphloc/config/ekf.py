@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import field_validator
 
-from graphloc.config.base import Model
+from graphloc.config.base import Duration, Model, Positive
 
 # robot_localization's default process noise (ekf.yaml / filter_base defaults), diagonal.
 DEFAULT_PROCESS_NOISE = (
@@ -23,6 +23,10 @@ def _square15(value: object, name: str) -> tuple[tuple[float, ...], ...]:
         raise ValueError(f"{name} needs 15 diagonal values or 225 (15x15) values, got {a.size}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} has non-finite values")
+    if (a.diagonal() < 0).any():
+        raise ValueError(f"{name} has negative variances (its diagonal)")
+    if np.abs(a - a.T).max() > 1e-9 * max(1.0, float(np.abs(a).max())):
+        raise ValueError(f"{name} is not symmetric")
     return tuple(tuple(float(v) for v in row) for row in a)
 
 
@@ -30,8 +34,8 @@ class EkfConfig(Model):
     """robot_localization's filter parameters, under its names: frequency (Hz) of the timer,
     sensor_timeout (s), the 15x15 process noise and initial covariance, initial_state."""
 
-    frequency: float = 30.0
-    sensor_timeout: float | None = None  # None: 1 / frequency, as robot_localization
+    frequency: Positive = 30.0
+    sensor_timeout: Positive | None = None  # None: 1 / frequency, as robot_localization
     process_noise_covariance: tuple[tuple[float, ...], ...] = _square15(
         DEFAULT_PROCESS_NOISE, "process_noise_covariance"
     )
@@ -47,7 +51,7 @@ class EkfConfig(Model):
     # graphloc, not ekf_node: a GNSS gate that has rejected every fix for this long (s)
     # lets the next one in, as the smoother's does (a drifted filter must not lock GNSS
     # out for good; ekf_node would). None: never.
-    gnss_gate_reacquire: float | None = 10.0
+    gnss_gate_reacquire: Duration | None = 10.0
     # ukf_node's sigma-point spread and weights (robot_localization's names and defaults;
     # the ekf ignores them): lambda = alpha^2 (15 + kappa) - 15, beta 2 for a Gaussian.
     alpha: float = 0.001
@@ -91,13 +95,6 @@ class EkfConfig(Model):
     def _beta(cls, v: float) -> float:
         if not np.isfinite(v):
             raise ValueError("beta must be finite")
-        return v
-
-    @field_validator("frequency")
-    @classmethod
-    def _positive(cls, v: float) -> float:
-        if not v > 0:
-            raise ValueError("must be > 0")
         return v
 
     @property

@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from graphloc.config.base import Model
+from graphloc.config.base import Model, NonNegative, Positive, Threshold
 from graphloc.config.ekf import EkfConfig
 from graphloc.config.graph import GraphConfig
 
@@ -46,10 +46,10 @@ COVARIANCE_SIZES = {
 class ImuNoise(Model):
     """Continuous-time IMU noise for preintegration (defaults: the KITTI metadata file)."""
 
-    accel_noise_density: float = 0.01  # m/s^2/sqrt(Hz)
-    gyro_noise_density: float = 0.000175  # rad/s/sqrt(Hz)
-    accel_bias_random_walk: float = 0.000167  # m/s^3/sqrt(Hz)
-    gyro_bias_random_walk: float = 2.91e-6  # rad/s^2/sqrt(Hz)
+    accel_noise_density: Positive = 0.01  # m/s^2/sqrt(Hz)
+    gyro_noise_density: Positive = 0.000175  # rad/s/sqrt(Hz)
+    accel_bias_random_walk: Positive = 0.000167  # m/s^3/sqrt(Hz)
+    gyro_bias_random_walk: Positive = 2.91e-6  # rad/s^2/sqrt(Hz)
 
 
 class Sensor(Model):
@@ -61,24 +61,24 @@ class Sensor(Model):
     fuse: tuple[bool, ...] = Field(default=None, validate_default=True)
     covariance: tuple[float, ...] | None = None  # variances overriding the message's
     frame: str | None = None  # overrides the messages' frame_id
-    timeout: float | None = None  # s of silence before the sensor counts as timed out
+    timeout: Positive | None = None  # s of silence before the sensor counts as timed out
     differential: bool = False
     relative: bool = False
-    pose_rejection_threshold: float = math.inf  # Mahalanobis distance, not squared
-    twist_rejection_threshold: float = math.inf
-    angular_velocity_rejection_threshold: float = math.inf
-    linear_acceleration_rejection_threshold: float = math.inf
+    pose_rejection_threshold: Threshold = math.inf  # Mahalanobis distance, not squared
+    twist_rejection_threshold: Threshold = math.inf
+    angular_velocity_rejection_threshold: Threshold = math.inf
+    linear_acceleration_rejection_threshold: Threshold = math.inf
     remove_gravitational_acceleration: bool = False
-    gravity: float = 9.80665
+    gravity: Positive = 9.80665
     imu_noise: ImuNoise = ImuNoise()
     # Ackermann chassis report: the message has no covariance.
-    speed_stddev: float = 0.1  # m/s
-    steering_stddev: float = 0.02  # rad
-    lateral_stddev: float = 0.05  # m/s, side slip the no-slip constraint admits
+    speed_stddev: Positive = 0.1  # m/s
+    steering_stddev: Positive = 0.02  # rad
+    lateral_stddev: Positive = 0.05  # m/s, side slip the no-slip constraint admits
     # GNSS
     min_fix_status: int = 0  # NavSatStatus: fixes below this are not fused
     robust_kernel: Literal["none", "huber", "cauchy"] = "none"
-    robust_kernel_width: float = 1.345
+    robust_kernel_width: Positive = 1.345
     # The receiver's error: white plus a Gauss-Markov bias, a share of the reported
     # variance, by receiver class (graphloc.gnss_error: auto, white, code, rtk); the two
     # numbers override the class's.
@@ -91,14 +91,14 @@ class Sensor(Model):
     # navsat_transform's magnetic_declination_radians + yaw_offset give its prior mean;
     # without one it is found from the direction of travel the fixes trace.
     yaw_offset: float | None = None  # rad; None: unknown
-    yaw_offset_sigma: float = 0.05  # rad, the prior's sigma when yaw_offset is given
+    yaw_offset_sigma: Positive = 0.05  # rad, the prior's sigma when yaw_offset is given
     # How far the offset wanders (rad/sqrt(s); 0: constant). A magnetometer's reference
     # moves by tens of degrees near steel and motors (husky_bag1's IMU: ~25 deg within
     # 50 s); an odometry frame's heading drifts with wheel slip.
-    yaw_offset_random_walk: float = 0.02
+    yaw_offset_random_walk: NonNegative = 0.02
     # The same for an odometry or pose source's position: its frame's origin drifts from
     # the world (m/sqrt(s)); the offset starts where the first measurement puts it.
-    position_offset_random_walk: float = 0.05
+    position_offset_random_walk: NonNegative = 0.05
 
     @field_validator("fuse", mode="before")
     @classmethod
@@ -106,7 +106,7 @@ class Sensor(Model):
         if v is None:
             names = DEFAULT_FUSE[info.data.get("kind", "odometry")]
             return tuple(f in names for f in STATE_FIELDS)
-        v = list(v)
+        v = [v] if isinstance(v, str) else list(v)  # (a single field name, not its letters)
         if all(isinstance(x, str) for x in v):
             unknown = [x for x in v if x not in STATE_FIELDS]
             if unknown:
@@ -145,6 +145,8 @@ class StaticTransform(Model):
     def _one_rotation(self) -> StaticTransform:
         if self.rpy is not None and self.quaternion is not None:
             raise ValueError("give rpy or quaternion, not both")
+        if self.quaternion is not None and math.hypot(*self.quaternion) < 1e-6:
+            raise ValueError("quaternion [x, y, z, w] of zero length: no rotation")
         return self
 
 
@@ -160,8 +162,8 @@ class Frames(Model):
 class Datum(Model):
     """Origin of the local ENU world frame (WGS84 degrees, ellipsoidal metres)."""
 
-    latitude: float
-    longitude: float
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
     altitude: float = 0.0
 
 
@@ -185,7 +187,7 @@ class Drop(Model):
 
 
 class StreamConfig(Model):
-    reorder_window: float = 0.5  # s: messages up to this late are put back in stamp order
+    reorder_window: NonNegative = 0.5  # s: messages up to this late are put back in stamp order
     drops: tuple[Drop, ...] = ()
 
 

@@ -131,7 +131,9 @@ def read_robot_localization(
             name = f"{kind}{index}"
             sensor = sensors.setdefault(name, {"name": name, "kind": _SENSOR_KINDS[kind]})
             if suffix is None:
-                sensor["topic"] = str(value)
+                if not isinstance(value, str) or not value:
+                    raise ConfigError(f"must be a topic name, not {value!r}", path, prefix + key)
+                sensor["topic"] = value
             elif suffix in _IGNORED_SENSOR_SUFFIXES:
                 continue
             elif suffix not in _SENSOR_SUFFIXES:
@@ -182,6 +184,14 @@ def read_robot_localization(
     return out
 
 
+def _flag(params: dict[str, Any], key: str, path: Path, prefix: str) -> bool:
+    """A true/false parameter (a ROS bool: the string "false" would read as true)."""
+    value = params.get(key, False)
+    if not isinstance(value, bool):
+        raise ConfigError(f"must be true or false, not {value!r}", path, prefix + key)
+    return value
+
+
 def _number(value: Any, path: Path, key: str, unit: str = "") -> float:
     """A number of the user's file, or an error naming the file and the key."""
     if isinstance(value, bool) or not isinstance(value, int | float | str):
@@ -230,9 +240,9 @@ def read_navsat_transform(data: dict[str, Any], path: Path) -> dict[str, Any]:
                               path, prefix + key)
     out["yaw_offset"] = sum(_number(params.get(k, 0.0), path, prefix + k, " (radians)")
                             for k in ("magnetic_declination_radians", "yaw_offset"))
-    out["zero_altitude"] = bool(params.get("zero_altitude", False))
+    out["zero_altitude"] = _flag(params, "zero_altitude", path, prefix)
     datum = params.get("datum")
-    if params.get("wait_for_datum", False) and datum is not None:
+    if _flag(params, "wait_for_datum", path, prefix) and datum is not None:
         if not (isinstance(datum, list) and len(datum) >= 2):
             raise ConfigError("datum must list latitude, longitude[, heading]", path,
                               prefix + "datum")
