@@ -8,6 +8,7 @@ nothing of it in a pipe or a file.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -153,6 +154,9 @@ def simulate(
         return
     if fmt not in ("mcap", "ros1", "sqlite3"):
         raise GraphlocError("choose mcap, ros1 or sqlite3", key="--format")
+    if duration is not None and not (0 < duration < math.inf):
+        raise GraphlocError(f"must be a positive number of seconds, not {duration}",
+                            key="--duration")
     with progress_bar(console) as bar:
         task = bar.add_task(f"simulate {scenario}", total=1.0)
         result = simulate_log(
@@ -167,6 +171,15 @@ def simulate(
 
 
 DEFAULT_COMPARE = "ekf,ekf_rts,ukf,isam2,fixed_lag,batch"
+
+
+def _estimator_names(text: str) -> list[str]:
+    """``--estimators``' comma-separated names (spaces trimmed); none is an error."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise GraphlocError(f"names no estimator; choose from {', '.join(ESTIMATORS)}",
+                            key="--estimators")
+    return names
 
 
 def _compare(exp, names: list[str], output: Path, bags: bool):
@@ -188,6 +201,11 @@ def _compare(exp, names: list[str], output: Path, bags: bool):
     print_comparison(result, output, out)
     _warn_damage(outcome.stream)
     return result
+
+
+def _check_speed(speed: float) -> None:
+    if not (0 < speed < math.inf):
+        raise GraphlocError(f"must be a positive speed-up, not {speed}", key="--speed")
 
 
 def _animate(replay, output: Path, speed: float, span: str | None, gif: bool = True) -> None:
@@ -234,10 +252,11 @@ def compare(
     """Run several estimators on the same stream; metrics, plots and report.md."""
     exp = _experiment(log, config, static_transforms, node, None, reference=reference,
                       align=align, horizontal=horizontal)
-    names = [n.strip() for n in estimators.split(",") if n.strip()]
+    names = _estimator_names(estimators)
     if animate:
         from graphloc.evaluation.animate import ffmpeg_exe
 
+        _check_speed(speed)
         ffmpeg_exe()  # missing: say so now, not after the runs
     exp.drops = _drops(drop)
     _compare(exp, names, output, bags)
@@ -261,6 +280,7 @@ def animate_(
     ellipse, the error panel filling in, the dropouts on a time bar (MP4 and GIF)."""
     from graphloc.evaluation.replay import Replay
 
+    _check_speed(speed)
     _animate(Replay.load(folder / "replay.npz"), folder, speed, span, gif)
 
 
@@ -380,7 +400,9 @@ def batch(
     """Many logs x estimators x parameter sets as Dask tasks: one table and one report."""
     from graphloc.distributed import expand_grid, parse_grid_option, run_batch
 
-    names = [n.strip() for n in estimators.split(",") if n.strip()]
+    names = _estimator_names(estimators)
+    if workers is not None and workers < 0:
+        raise GraphlocError(f"must be 0 (serial) or more, not {workers}", key="--workers")
     grid_map = dict(parse_grid_option(g) for g in grid or [])
     total = len(logs) * len(expand_grid(grid_map)) * len(names)
     failed = 0

@@ -6,11 +6,13 @@ wrapper that turns our errors into one line and exit code 2.
 from __future__ import annotations
 
 import functools
+import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
+import click
 import typer
 from rich.console import Console
 
@@ -71,18 +73,38 @@ def _main(
 
 
 def _cli_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn our errors into one line and exit code 2; unexpected ones into one line too."""
+    """Turn our errors and the file system's (an ``-o`` that is a file, no permission) into
+    one line and exit code 2; unexpected ones, a bug of ours, into one line and exit code 1
+    (``GRAPHLOC_TRACEBACK=1`` shows the traceback instead)."""
+
+    def say(message: str) -> None:
+        # soft_wrap: a path stays in one piece, to copy, whatever the terminal's width
+        console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
         except GraphlocError as exc:
-            # soft_wrap: a path stays in one piece, to copy, whatever the terminal's width
-            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            say(str(exc))
             raise typer.Exit(2) from None
         except KeyboardInterrupt:
             console.print("[yellow]interrupted[/]")
             raise typer.Exit(130) from None
+        except click.exceptions.Exit:
+            raise
+        except FileExistsError as exc:  # (mkdir of an output folder that is a file)
+            say(f"{exc.filename}: exists and is not a folder")
+            raise typer.Exit(2) from None
+        except OSError as exc:
+            say(f"{exc.filename}: {exc.strerror}" if exc.filename and exc.strerror else
+                str(exc))
+            raise typer.Exit(2) from None
+        except Exception as exc:
+            if os.environ.get("GRAPHLOC_TRACEBACK"):
+                raise
+            say(f"graphloc failed unexpectedly ({type(exc).__name__}: {exc}): a bug, please "
+                "report it with the command; GRAPHLOC_TRACEBACK=1 shows where")
+            raise typer.Exit(1) from None
 
     return wrapper

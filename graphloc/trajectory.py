@@ -252,7 +252,8 @@ def read_tum(path: str | Path) -> Trajectory:
 
 
 def read_csv(path: str | Path) -> Trajectory:
-    """Read a trajectory CSV written by graphloc (pose covariance: diagonal only)."""
+    """Read a trajectory CSV written by graphloc (pose covariance: diagonal only), or one
+    of its first 8 columns alone (t,x,y,z,qx,qy,qz,qw: poses, velocities unknown, zero)."""
     path = Path(path)
     if path.is_file() and not _has_rows(path, "t,"):
         return Trajectory.empty()
@@ -262,6 +263,13 @@ def read_csv(path: str | Path) -> Trajectory:
         raise LogError(f"cannot read trajectory CSV: {exc}", path) from None
     if data.size == 0:
         return Trajectory.empty()
+    if data.shape[1] == 8:  # t,x,y,z,qx,qy,qz,qw: the TUM columns, comma-separated
+        z3 = np.zeros((len(data), 3))
+        return Trajectory(data[:, 0], data[:, 1:4], data[:, 4:8], z3, z3.copy(), None)
+    if data.shape[1] != len(CSV_COLUMNS):
+        raise LogError(f"a trajectory CSV has the {len(CSV_COLUMNS)} columns graphloc writes "
+                       f"({','.join(CSV_COLUMNS[:8])},...) or the first 8 of them, this one "
+                       f"{data.shape[1]}", path)
     variances = data[:, 14:20]
     cov = None
     if np.all(np.isfinite(variances)):

@@ -19,6 +19,7 @@ from graphloc.trajectory import read_csv, read_tum
 
 runner = CliRunner()
 HUSKY_YAML = Path(__file__).resolve().parents[1] / "config" / "husky.yaml"
+KITTI_YAML = HUSKY_YAML.with_name("kitti.yaml")
 
 
 def _graphloc(*args: str) -> subprocess.CompletedProcess:
@@ -106,6 +107,56 @@ def test_unknown_estimator_and_bad_drop_are_usage_errors(husky_bag, husky_rl_yam
         app, ["run", str(husky_bag), "-c", str(husky_rl_yaml), "--drop", "imu0:50"]
     )
     assert result.exit_code == 2 and "--drop" in result.output
+
+
+@pytest.mark.parametrize("args,key", [
+    (["animate", ".", "--speed", "nan"], "--speed"),
+    (["simulate", "01_basic_motion", "--duration", "-5"], "--duration"),
+    (["compare", "kitti", "--estimators", ","], "--estimators"),
+    (["batch", "kitti", "--workers", "-1"], "--workers"),
+    (["batch", "kitti", "-c", str(KITTI_YAML), "--workers", "0", "--reference", "{nope}/x.tum"],
+     "--reference"),
+])
+def test_an_option_that_means_nothing_is_one_line_and_exit_2(tmp_path, args, key):
+    # Each had been a traceback, a hang (--workers -1) or an empty run.
+    out = [] if args[0] == "animate" else ["-o", str(tmp_path / "out")]
+    result = runner.invoke(app, [*args, *out])
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith(f"error: {key}: ") and len(result.output.splitlines()) == 1
+
+
+def test_an_output_folder_that_is_a_file_and_a_scenario_written_over(tmp_path):
+    (tmp_path / "afile").write_text("mine")
+    result = runner.invoke(app, ["run", "kitti", "-e", "ekf", "-o", str(tmp_path / "afile")])
+    assert result.exit_code == 2 and result.output == (
+        f"error: {tmp_path / 'afile'}: exists and is not a folder\n")
+    # The log's configuration goes beside it as <log>.yaml: over the user's scenario file.
+    scenario = tmp_path / "mine.yaml"
+    scenario.write_text((Path(__file__).resolve().parents[1] / "config" / "scenarios"
+                         / "01_basic_motion.yaml").read_text())
+    before = scenario.read_text()
+    result = runner.invoke(app, ["simulate", str(scenario), "-o", str(tmp_path / "mine.mcap"),
+                                 "--overwrite", "--duration", "2"])
+    assert result.exit_code == 2 and "would write over the scenario" in result.output
+    assert scenario.read_text() == before
+
+
+def test_an_unexpected_error_is_one_line_and_exit_1(monkeypatch, tmp_path):
+    # A bug of ours (here: a run that raises ValueError) is named in one line, not a
+    # traceback; GRAPHLOC_TRACEBACK=1 lets it through for the one who debugs it.
+    import graphloc.cli as cli
+
+    def broken(*args, **kwargs):
+        raise ValueError("something inside")
+
+    monkeypatch.setattr(cli, "_experiment", broken)
+    result = runner.invoke(app, ["run", "kitti", "-o", str(tmp_path)])
+    assert result.exit_code == 1 and result.output.startswith(
+        "error: graphloc failed unexpectedly (ValueError: something inside): a bug")
+    assert len(result.output.splitlines()) == 1
+    monkeypatch.setenv("GRAPHLOC_TRACEBACK", "1")
+    result = runner.invoke(app, ["run", "kitti", "-o", str(tmp_path)])
+    assert isinstance(result.exception, ValueError)
 
 
 def test_version_is_the_installed_distributions():

@@ -7,6 +7,7 @@ import pytest
 from evo.tools import file_interface
 
 from graphloc.config import StaticTransform
+from graphloc.errors import LogError
 from graphloc.frames import (
     FrameTree,
     matrix_to_quat,
@@ -15,7 +16,14 @@ from graphloc.frames import (
     rpy_to_matrix,
     rpy_to_quat,
 )
-from graphloc.trajectory import State, Trajectory, extrapolated, read_tum, write_tum
+from graphloc.trajectory import (
+    State,
+    Trajectory,
+    extrapolated,
+    read_csv,
+    read_tum,
+    write_tum,
+)
 
 
 def test_rpy_is_zyx_as_robot_localization():
@@ -67,6 +75,25 @@ def test_tum_file_reads_back_in_evo(tmp_path):
     np.testing.assert_allclose(traj.orientations_quat_wxyz[:, [1, 2, 3, 0]],
                                [s.orientation for s in states], atol=1e-6)
     np.testing.assert_allclose(ours.position, traj.positions_xyz, atol=1e-9)
+
+
+def test_a_csv_of_the_tum_columns_reads_as_the_tum_file(tmp_path):
+    # t,x,y,z,qx,qy,qz,qw comma-separated, a header first (a reference users export): the
+    # same poses as the TUM file of those rows; a CSV of other columns is named.
+    rows = np.array([[10.0 + i, i, 2.0 * i, 0.5, *rpy_to_quat(0, 0, 0.1 * i)]
+                     for i in range(5)])
+    lines = [[f"{v!r}" for v in r.tolist()] for r in rows]
+    (tmp_path / "a.tum").write_text("".join(" ".join(v) + "\n" for v in lines))
+    (tmp_path / "a.csv").write_text("t,x,y,z,qx,qy,qz,qw\n"
+                                    + "".join(",".join(v) + "\n" for v in lines))
+    tum, csv = read_tum(tmp_path / "a.tum"), read_csv(tmp_path / "a.csv")
+    np.testing.assert_array_equal(csv.t, tum.t)
+    np.testing.assert_array_equal(csv.position, rows[:, 1:4])
+    np.testing.assert_array_equal(csv.orientation, tum.orientation)
+    (tmp_path / "b.csv").write_text("t,x,y\n1.0,2.0,3.0\n")
+    with pytest.raises(LogError) as exc:
+        read_csv(tmp_path / "b.csv")
+    assert exc.value.path == str(tmp_path / "b.csv") and "this one 3" in exc.value.message
 
 
 def test_a_state_extrapolated_at_its_twist_matches_the_arc_by_hand():

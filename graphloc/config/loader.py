@@ -83,7 +83,11 @@ def _graphloc_dict(data: dict[str, Any], path: Path, node: str | None) -> dict[s
     merged = {**base, **{k: v for k, v in data.items() if k not in ("ekf", "frames", "graph")}}
     merged["sensors"] = base["sensors"] + list(extra_sensors)
     for section in ("ekf", "frames", "graph"):
-        merged[section] = {**base.get(section, {}), **(data.get(section) or {})}
+        own = data.get(section) or {}
+        if not isinstance(own, dict):
+            raise ConfigError(f"must be a mapping of {section} settings, not {own!r}", path,
+                              section)
+        merged[section] = {**base.get(section, {}), **own}
     # What this file sets over the robot_localization file's values is its own to answer for.
     mine = set(data) | {f"{section}.{k}" for section in ("ekf", "frames", "graph")
                         for k in data.get(section) or {}}

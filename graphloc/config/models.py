@@ -205,6 +205,8 @@ class Config(Model):
 
     @model_validator(mode="after")
     def _unique_names(self) -> Config:
+        if not self.sensors:
+            raise ValueError("no sensors configured: nothing to fuse")
         names = [s.name for s in self.sensors]
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:

@@ -171,9 +171,10 @@ def read_robot_localization(
         for k, v in list(sensor.items()):
             if k.endswith("rejection_threshold") and not math.isfinite(v):
                 sensor[k] = math.inf
+        i = len(out["sensors"])
         if gravity is not None and sensor["kind"] == "imu":
             sensor["gravity"] = gravity
-        i = len(out["sensors"])
+            origin[f"sensors.{i}.gravity"] = prefix + "gravitational_acceleration"
         origin[f"sensors.{i}.topic"] = prefix + name
         origin.update({f"sensors.{i}.{f}": f"{prefix}{name}_{suffix}"
                        for f, suffix in fields.items() if f in sensor})

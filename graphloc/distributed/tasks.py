@@ -249,7 +249,12 @@ def make_tasks(
         ref = reference.get(log, reference.get(Path(log).name)) if isinstance(
             reference, Mapping) else reference
         if ref is not None:
-            ref = ref.format(stem=stem, dir=str(Path(log).parent), log=log)
+            try:
+                ref = ref.format(stem=stem, dir=str(Path(log).parent), log=log)
+            except (KeyError, IndexError, ValueError) as exc:
+                raise ConfigError(f"'{ref}': {exc!r} is no placeholder of a log's "
+                                  "reference (known: {stem}, {dir}, {log})",
+                                  key="--reference") from None
         for pid, p in zip(ids, params, strict=True):
             for est in estimators:
                 tasks.append(Task(log, str(cfg_path), est, pid, dict(p),

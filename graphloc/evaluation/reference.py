@@ -96,7 +96,8 @@ def load_reference(
       (``stream.withheld``): a reference inside the windows only;
     - ``gnss[:SENSOR]``: every GNSS fix, fused (from ``measurements``) and withheld: a
       reference along the whole log, the fused part of it not independent of the estimates;
-    - an existing file: a TUM file (a ``.csv`` is read as a graphloc trajectory CSV);
+    - an existing file: a TUM file (a ``.csv`` is read as a graphloc trajectory CSV, or
+      its first 8 columns, t,x,y,z,qx,qy,qz,qw);
     - ``/a/topic``: that topic of ``log`` (see ``reference_from_topic``).
     """
     kind, sensor = gnss_reference(spec)

@@ -124,6 +124,10 @@ def simulate(
         raise ValueError(f"unknown log format '{fmt}'; choose from {', '.join(FORMATS)}")
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     log, config_path, truth_path = _log_paths(Path(out), fmt)
+    if not isinstance(scenario, Scenario) and Path(scenario).is_file() and (
+            Path(scenario).resolve() in (p.resolve() for p in (log, config_path, truth_path))):
+        raise LogError(f"would write over the scenario {scenario} (the log's configuration "
+                       f"goes to {config_path.name}); choose another path", out)
     for p in (log, config_path, truth_path):
         if p.exists():
             if not overwrite:
