@@ -49,7 +49,8 @@ def validation_error(exc: ValidationError, path: Path) -> ConfigError:
     err = errors[0]
     key = ".".join(str(p) for p in err["loc"]) or None
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return ConfigError(f"{err['msg']}{more}", path, key)
+    message = err["msg"].removeprefix("Value error, ")  # (pydantic's wrapping of ours)
+    return ConfigError(f"{message}{more}", path, key)
 
 
 def load_static_transforms(path: str | Path) -> list[StaticTransform]:

@@ -50,7 +50,8 @@ def apply_overrides(config: Config, overrides: Overrides) -> Config:
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err["loc"])
         key = _key_for(loc, full, overrides)
-        raise ConfigError(f"{err['msg']} (override {key}={overrides.get(key)!r})",
+        message = err["msg"].removeprefix("Value error, ")
+        raise ConfigError(f"{message} (override {key}={overrides.get(key)!r})",
                           config.source, key) from None
 
 

@@ -84,6 +84,26 @@ def gnss_reference(spec: str | None) -> tuple[str | None, str | None]:
     return kind, sensor or None
 
 
+def _in_time_order(trajectory: Trajectory, path: Path) -> Trajectory:
+    """A reference file's poses sorted by stamp (a file merged from several is not; the
+    evaluation interpolates between neighbours), a pose written twice once; two different
+    poses at one stamp are an error."""
+    order = np.argsort(trajectory.t, kind="stable")
+    ordered = trajectory if (np.diff(order) > 0).all() else trajectory.slice(order)
+    same = np.flatnonzero(np.diff(ordered.t) == 0)
+    if not len(same):
+        return ordered
+    pose = np.hstack([ordered.position, ordered.orientation])
+    differ = same[(pose[same] != pose[same + 1]).any(axis=1)]
+    if len(differ):
+        raise LogError(f"two different poses at one stamp, {len(differ)} times (the first "
+                       f"at {float(ordered.t[differ[0]])!r} s): which is the reference?", path,
+                       key="--reference")
+    keep = np.ones(len(ordered), dtype=bool)
+    keep[same + 1] = False
+    return ordered.slice(keep)
+
+
 def load_reference(
     spec: str,
     log: str | Path | None = None,
@@ -115,7 +135,7 @@ def load_reference(
         trajectory = read_csv(path) if path.suffix == ".csv" else read_tum(path)
         if not len(trajectory):  # (else every metric would come out empty, without a word)
             raise LogError("reference trajectory file holds no pose", path, key="--reference")
-        return trajectory
+        return _in_time_order(trajectory, path)
     if spec.startswith("/") and not path.suffix:
         if log is None:
             raise LogError(f"a reference topic ({spec}) needs a log", key="--reference")

@@ -76,17 +76,21 @@ def parse_drop(text: str) -> Drop:
     return Drop(sensor=m.group(1), start=start, end=end)
 
 
-def check_drops(drops: Iterable[Drop], config: Config) -> tuple[Drop, ...]:
+def check_drops(drops: Iterable[Drop], config: Config, given: bool = False
+                ) -> tuple[Drop, ...]:
+    """``drops`` that name configured sensors, each ending after it starts; an error names
+    the configuration's stream.drops, or ``--drop`` for drops ``given`` on the command line
+    (or by the caller)."""
     names = {s.name for s in config.sensors}
+    path, key = (None, "--drop") if given else (config.source, "stream.drops")
     out = tuple(drops)
     for d in out:
         if d.sensor != "*" and d.sensor not in names:
             raise ConfigError(f"drop names sensor '{d.sensor}', which is not configured "
-                              f"(sensors: {', '.join(sorted(names))})", config.source,
-                              "stream.drops")
+                              f"(sensors: {', '.join(sorted(names))})", path, key)
         if not d.end > d.start:
             raise ConfigError(f"drop of '{d.sensor}': end {d.end} must be after start "
-                              f"{d.start}", config.source, "stream.drops")
+                              f"{d.start}", path, key)
     return out
 
 
@@ -101,11 +105,8 @@ class Stream:
         self.source = source
         self.config = config
         self.window = float(config.stream.reorder_window)
-        self.drops = check_drops(
-            tuple(config.stream.drops)
-            + tuple(parse_drop(d) if isinstance(d, str) else d for d in drops),
-            config,
-        )
+        self.drops = check_drops(config.stream.drops, config) + check_drops(
+            (parse_drop(d) if isinstance(d, str) else d for d in drops), config, given=True)
         self._sensors = {s.name: s for s in config.sensors}
         # Log transforms first, then the configuration's: the user's word wins.
         self.frames = FrameTree()

@@ -334,6 +334,28 @@ def test_load_reference_from_a_tum_file_and_from_withheld_fixes(tmp_path):
         load_reference(str(tmp_path / "missing.tum"))
 
 
+def test_a_reference_file_out_of_order_is_sorted_and_a_stamp_of_two_poses_refused(tmp_path):
+    # Rows shuffled and one written twice (files merged by hand): the same reference as the
+    # file in order (its final error had changed with the order). Two poses at one stamp:
+    # the file and the stamp named.
+    truth = circle(np.arange(6.0))
+    write_tum(tmp_path / "gt.tum", truth)
+    rows = [r for r in (tmp_path / "gt.tum").read_text().splitlines() if not r.startswith("#")]
+    (tmp_path / "mixed.tum").write_text("\n".join([rows[i] for i in (3, 0, 5, 1, 4, 2, 4)]))
+    back, mixed = (load_reference(str(tmp_path / f)) for f in ("gt.tum", "mixed.tum"))
+    np.testing.assert_array_equal(mixed.t, back.t)
+    np.testing.assert_array_equal(mixed.position, back.position)
+    np.testing.assert_array_equal(mixed.orientation, back.orientation)
+    other = rows[2].split()
+    other[1] = "99.0"
+    (tmp_path / "two.tum").write_text("\n".join([*rows, " ".join(other)]))
+    with pytest.raises(LogError) as exc:
+        load_reference(str(tmp_path / "two.tum"))
+    assert exc.value.path == str(tmp_path / "two.tum")
+    assert exc.value.message.startswith("two different poses at one stamp, 1 times (the first "
+                                        "at 2.0 s)")
+
+
 def test_reference_from_a_log_topic():
     ref = reference_from_topic(HUSKY, "/husky_velocity_controller/odom")
     assert len(ref) == 3952  # the bag's message count for the topic

@@ -247,8 +247,14 @@ def test_parse_drop_accepts():
     assert parse_drop(" *:0.5-1.25 ") == Drop(sensor="*", start=0.5, end=1.25)
 
 
-def test_drop_of_unknown_sensor_is_a_config_error():
+def test_drop_of_unknown_sensor_is_a_config_error(tmp_path):
+    # Named where it was written: --drop (the caller's), or the configuration's stream.drops.
     with pytest.raises(ConfigError) as exc:
         Stream(FakeSource([]), Config(sensors=SENSORS), drops=["gnss:1-2"])
-    assert "gnss" in str(exc.value)
+    assert "gnss" in str(exc.value) and (exc.value.path, exc.value.key) == (None, "--drop")
+    config = Config(sensors=SENSORS, source=tmp_path / "c.yaml",
+                    stream=StreamConfig(drops=(Drop(sensor="gnss", start=1, end=2),)))
+    with pytest.raises(ConfigError) as exc:
+        Stream(FakeSource([]), config)
+    assert (exc.value.path, exc.value.key) == (str(tmp_path / "c.yaml"), "stream.drops")
 
