@@ -136,6 +136,9 @@ def load_reference(
         if not len(trajectory):  # (else every metric would come out empty, without a word)
             raise LogError("reference trajectory file holds no pose", path, key="--reference")
         return _in_time_order(trajectory, path)
+    if path.is_dir():
+        raise LogError("is a folder; a reference is a TUM or CSV file, a topic of the log, "
+                       "'withheld' or 'gnss'", path, key="--reference")
     if spec.startswith("/") and not path.suffix:
         if log is None:
             raise LogError(f"a reference topic ({spec}) needs a log", key="--reference")

@@ -332,6 +332,8 @@ def test_load_reference_from_a_tum_file_and_from_withheld_fixes(tmp_path):
         load_reference("withheld", withheld=[])
     with pytest.raises(LogError, match="not found"):
         load_reference(str(tmp_path / "missing.tum"))
+    with pytest.raises(LogError, match="is a folder"):
+        load_reference(str(tmp_path))
 
 
 def test_a_reference_file_out_of_order_is_sorted_and_a_stamp_of_two_poses_refused(tmp_path):
