@@ -122,6 +122,8 @@ MEANINGLESS = [
             "quaternion: [0, 0, 0, 0]}\n", "static_transforms.0"),
     (GOOD + "    yaw_offset: .nan\n", "sensors.0.yaw_offset"),
     (GOOD + "    robust_kernel_width: 0\n", "sensors.0.robust_kernel_width"),
+    # Below robot_localization's floor: it had been floored and blamed on the driver.
+    (GOOD + "    covariance: [1e-300, 1, 1, 1, 1, 1, 1, 1, 1]\n", "sensors.0"),
     (GOOD + "    pose_rejection_threshold: .nan\n", "sensors.0.pose_rejection_threshold"),
     (GOOD + "ekf: {frequency: .inf}\n", "ekf.frequency"),
     (GOOD + "ekf: {process_noise_covariance: [-0.05, 0.05, 0.06, 0.03, 0.03, 0.06, 0.025, "

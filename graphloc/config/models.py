@@ -31,6 +31,10 @@ DEFAULT_FUSE: dict[str, tuple[str, ...]] = {
     "ackermann": ("vx", "vy", "vyaw"),
 }
 
+# robot_localization's floor for a covariance diagonal: smaller variances are raised to it
+# (sources.checks), and a covariance override below it is refused.
+COVARIANCE_FLOOR = 1e-9
+
 # How many variances a covariance override lists, per kind (the message's diagonal).
 COVARIANCE_SIZES = {
     "imu": 9,  # orientation (3), angular velocity (3), linear acceleration (3)
@@ -123,8 +127,9 @@ class Sensor(Model):
         if self.covariance is not None:
             if len(self.covariance) != n:
                 raise ValueError(f"covariance of a {self.kind} sensor lists {n} variances")
-            if not all(math.isfinite(c) and c > 0 for c in self.covariance):
-                raise ValueError("covariance variances must be finite and > 0")
+            if not all(math.isfinite(c) and c >= COVARIANCE_FLOOR for c in self.covariance):
+                raise ValueError(f"covariance variances must be finite and >= "
+                                 f"{COVARIANCE_FLOOR:g} (robot_localization's floor)")
         return self
 
     @property

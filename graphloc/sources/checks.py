@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from graphloc.config import Config, Datum, Sensor
+from graphloc.config.models import COVARIANCE_FLOOR
 from graphloc.counts import Reason
 from graphloc.geodetic import LocalTangentPlane
 from graphloc.measurements import (
@@ -37,7 +38,6 @@ from graphloc.measurements import (
     Twist,
 )
 
-COVARIANCE_FLOOR = 1e-9  # robot_localization's floor for a covariance diagonal
 # A variance above this (m^2, rad^2, ...) says "do not trust me": it passes (it weighs
 # nothing) but is counted, since it usually marks a driver's placeholder or a corrupt field.
 COVARIANCE_ABSURD = 1e9
