@@ -37,6 +37,7 @@ class Reason(StrEnum):
     WRONG_TYPE = "wrong_type"
     NO_TRANSFORM = "no_transform"  # its frame is not (yet) connected to base_link
     ESTIMATOR_ERROR = "estimator_error"
+    OFF_CLOCK = "off_ros_clock"  # stamped hours from ROS time (a bag played without sim time)
     # An estimator's
     UNKNOWN_SENSOR = "unknown_sensor"  # no sensor of that name is configured
     UNSUPPORTED_KIND = "unsupported_kind"  # the estimator has no model for this kind

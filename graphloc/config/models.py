@@ -61,7 +61,7 @@ class Sensor(Model):
 
     name: str
     kind: SensorKind
-    topic: str
+    topic: str = Field(pattern=r"^\S+$")  # a topic, or a file of the KITTI drive
     fuse: tuple[bool, ...] = Field(default=None, validate_default=True)
     covariance: tuple[float, ...] | None = None  # variances overriding the message's
     frame: str | None = None  # overrides the messages' frame_id

@@ -47,8 +47,10 @@ from cyclonedds.qos import Policy, Qos
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from graphloc.errors import GraphlocError
+from graphloc.errors import ConfigError, GraphlocError
 from graphloc.ros.dds_types import dds_topic_name, dds_type, type_hash_user_data
+
+MAX_DOMAIN_ID = 232  # Cyclone's (and the ROS 2 port formula's) largest domain
 
 LOOPBACK_CONFIG = (
     '<CycloneDDS><Domain Id="any"><General><Interfaces><NetworkInterface name="lo"/>'
@@ -75,8 +77,13 @@ def localhost_requested(env: Mapping[str, str] | None = None) -> bool:
 
 
 def domain_id(env: Mapping[str, str] | None = None) -> int:
+    """``ROS_DOMAIN_ID`` (0 when unset), 0 to 232 as Cyclone takes it, or a ConfigError."""
     env = os.environ if env is None else env
-    return int(env.get("ROS_DOMAIN_ID", "0") or 0)
+    text = env.get("ROS_DOMAIN_ID", "0") or "0"
+    if not (text.strip().isdigit() and int(text) <= MAX_DOMAIN_ID):
+        raise ConfigError(f"must be a whole number from 0 to {MAX_DOMAIN_ID}, not {text!r}",
+                          key="ROS_DOMAIN_ID")
+    return int(text)
 
 
 def participant(domain: int, localhost: bool) -> tuple[DomainParticipant, str]:

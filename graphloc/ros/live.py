@@ -60,6 +60,7 @@ import dataclasses
 import heapq
 import json
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -96,6 +97,8 @@ SMOOTHER_REORDER_WINDOW = 0.3
 DELAY_HISTORY = 60.0  # s of ROS time
 DELAY_MARGIN = 0.002  # s
 TICK_HISTORY = 50
+# A stamp further than this from ROS time at its arrival is on another clock (s).
+CLOCK_TOLERANCE = 3600.0
 
 
 class LongestDelay:
@@ -209,6 +212,15 @@ class LiveFilter:
                 self._first_arrival_ros = arrival_ros
             if not math.isfinite(m.t):
                 self.report.drop(m.sensor, Reason.NAN_STAMP)
+                return
+            if abs(arrival_ros - m.t) > CLOCK_TOLERANCE:  # (NaN: ROS time unknown, passes)
+                # The estimator would predict across the gap: an EKF's covariance overflows.
+                if not self.report[m.sensor].dropped.get(Reason.OFF_CLOCK):
+                    self.errors.append(
+                        f"{m.sensor}: stamped {arrival_ros - m.t:.0f} s from ROS time, "
+                        "dropped: a bag played without --clock and use_sim_time, or a "
+                        "sensor's clock not synchronised?")
+                self.report.drop(m.sensor, Reason.OFF_CLOCK)
                 return
             if self._last_stamp.get(m.sensor) == m.t:
                 self.report.drop(m.sensor, Reason.DUPLICATE)
@@ -473,6 +485,9 @@ def sensor_names(option: str) -> tuple[str, ...]:
     return tuple(n.strip() for n in option.split(",") if n.strip())
 
 
+_ROS_NAME = re.compile(r"^(~/|[~/])?[A-Za-z_][A-Za-z0-9_/]*$")  # ROS 1 and 2 names alike
+
+
 def live_filter_for(config: Config, estimator: str, reorder_window: float | None = None,
                     tf_wait: float = 1.0, factory: EstimatorFactory | None = None,
                     no_wait_for: Iterable[str] = ()) -> LiveFilter:
@@ -482,6 +497,16 @@ def live_filter_for(config: Config, estimator: str, reorder_window: float | None
     if estimator not in NODE_ESTIMATORS and factory is None:
         raise ValueError(f"unknown live estimator '{estimator}'; choose from "
                          f"{', '.join(NODE_ESTIMATORS)}")
+    if reorder_window is not None and not 0 <= reorder_window < math.inf:
+        # (NaN held every message for good: nothing was ever fused, without a word)
+        raise ConfigError(f"must be a number of seconds >= 0, not {reorder_window}",
+                          key="--reorder-window")
+    for i, sensor in enumerate(config.sensors):
+        if not _ROS_NAME.match(sensor.topic) or "//" in sensor.topic:
+            # (rospy logged FATAL and ran on without the sensor; Cyclone raised)
+            raise ConfigError(f"'{sensor.topic}' is no ROS topic name (letters, digits, _ "
+                              "and /, not starting with a digit)", config.source,
+                              f"sensors.{i}.topic")
     late = "fuse" if estimator in FUSES_LATE else "drop"
     if factory is None:
         def factory(cfg: Config, frames: FrameTree) -> Estimator:

@@ -233,7 +233,12 @@ def _init_node(name: str, argv: list[str]) -> None:
     process alive: graphloc would print a traceback and hang. So the master is asked first."""
     import rosgraph
 
-    if not rosgraph.is_master_online():
+    try:
+        online = rosgraph.is_master_online()
+    except ValueError as exc:  # (rosgraph's word for a URI it cannot parse)
+        raise GraphlocError(f"{exc}: give http://HOST:PORT/ (roscore's is "
+                            "http://localhost:11311/)", key="ROS_MASTER_URI") from None
+    if not online:
         raise GraphlocError(f"no ROS master at {rosgraph.get_master_uri()}: start roscore "
                             "(or the launch file), or point ROS_MASTER_URI at yours",
                             key="ROS_MASTER_URI")
@@ -270,8 +275,8 @@ def run_node(
     ``make_estimator(estimator, ...)`` (tests).
     """
     if estimator not in NODE_ESTIMATORS and factory is None:
-        raise ValueError(f"unknown live estimator '{estimator}'; choose from "
-                         f"{', '.join(NODE_ESTIMATORS)}")
+        raise GraphlocError(f"unknown live estimator '{estimator}'; choose from "
+                            f"{', '.join(NODE_ESTIMATORS)}", key="--estimator")
     _init_node(node_name or "graphloc", argv if argv is not None else sys.argv)
     params = rospy.get_param(rospy.get_name(), {}) if node_name else {}
     config = config_from_parameters(params, rospy.get_name(), config_path, static_transforms)

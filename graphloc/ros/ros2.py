@@ -308,6 +308,15 @@ class Ros2Node:
                 "alerts": dict(self.alerts), **self.live.summary(now)}
 
 
+def _flag(params: dict[str, Any], key: str, default: bool) -> bool:
+    """A boolean node parameter (``-p use_sim_time:=true``); a string such as 'maybe' or
+    "'false'" would read as true."""
+    value = params.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(f"must be true or false, not {value!r}", Path("--ros-args"), key)
+    return value
+
+
 def run_node2(
     config_path: str | Path | None,
     estimator: str = "ekf",
@@ -332,8 +341,8 @@ def run_node2(
         args.params_files.insert(0, Path(params_file))
     params = node_parameters(args)
     config = config_from_parameters(params, args.fq_name, config_path, static_transforms)
-    sim_time = bool(params.get("use_sim_time", False))
-    if params.get("publish_tf") is False:
+    sim_time = _flag(params, "use_sim_time", False)
+    if not _flag(params, "publish_tf", True):
         publish_tf = False
     live = live_filter_for(config, estimator, reorder_window, tf_wait,
                            no_wait_for=no_wait_for)

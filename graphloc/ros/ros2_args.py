@@ -78,7 +78,11 @@ def parse_ros_args(argv: list[str], node: str | None = None) -> RosArgs:
             raise ConfigError(f"{flag} {value}: expected NAME:=VALUE", Path("--ros-args"))
         key, val = value.split(":=", 1)
         if flag in ("-p", "--param"):
-            args.params[key] = yaml.safe_load(val)
+            try:
+                args.params[key] = yaml.safe_load(val)
+            except yaml.YAMLError as exc:
+                problem = getattr(exc, "problem", None) or "not a YAML value"
+                raise ConfigError(f"{flag} {value}: {problem}", Path("--ros-args"), key) from None
         elif key == "__node":
             args.node = val
         elif key == "__ns":

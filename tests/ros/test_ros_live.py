@@ -96,6 +96,49 @@ def test_a_tick_fuses_the_queue_in_stamp_order():
     assert live.tick(now_ros=0.2) is None  # nothing new, nothing to publish
 
 
+def test_a_message_stamped_hours_from_ros_time_is_dropped_and_said_once():
+    # husky_bag1 (2015) played without --clock: ROS time is the wall clock's, 2026. The
+    # EKF had predicted across the years and its covariance overflowed (numpy warnings).
+    live, made = _live()
+    wall = 1.79e9
+    for k in range(3):
+        live.push(_imu(1.43e9 + 0.01 * k), arrival_ros=wall + 0.01 * k)
+    live.push(_odom(wall - 0.02), arrival_ros=wall + 0.03)  # its own clock: fused
+    live.tick(now_ros=wall + 2.0)  # (past tf_wait: the IMU never came in)
+    assert [m.sensor for m in made[0].seen] == ["odom0"]
+    assert live.report["imu0"].dropped == {"off_ros_clock": 3}
+    assert len(live.errors) == 1 and live.errors[0].startswith(
+        "imu0: stamped 360000000 s from ROS time, dropped: a bag played without --clock")
+
+
+@pytest.mark.parametrize("window", [math.nan, math.inf, -1.0])
+def test_a_reorder_window_that_means_nothing_is_refused(window):
+    # NaN had held every message for good: the node ran and fused nothing, without a word.
+    with pytest.raises(ConfigError) as exc:
+        live_filter_for(_config(), "isam2", reorder_window=window)
+    assert exc.value.key == "--reorder-window"
+
+
+def _with_imu_topic(topic: str) -> Config:
+    return _config().model_copy(update={"sensors": (Sensor(name="imu0", kind="imu",
+                                                           topic=topic),)})
+
+
+@pytest.mark.parametrize("topic", ["bad_topic!", "/imu//data", "9imu", "/imu-data"])
+def test_a_topic_that_is_no_ros_name_is_refused_before_the_node_subscribes(topic):
+    # rospy had logged FATAL and run on without the sensor; Cyclone had raised.
+    with pytest.raises(ConfigError) as exc:
+        live_filter_for(_with_imu_topic(topic), "ekf")
+    assert exc.value.key == "sensors.0.topic"
+
+
+def test_ros_names_are_taken_and_a_topic_with_a_space_refused_by_the_configuration():
+    for good in ("/imu/data", "imu", "~imu", "~/imu", "/robot_1/imu"):
+        live_filter_for(_with_imu_topic(good), "ekf")
+    with pytest.raises(ValueError, match="should match pattern"):
+        Sensor(name="imu0", kind="imu", topic="bad topic")
+
+
 def test_late_messages_are_dropped_or_fused_and_counted():
     for policy, fused in (("drop", [10.0, 10.1]), ("fuse", [10.0, 10.1, 10.05])):
         live, made = _live(late=policy)

@@ -95,3 +95,11 @@ def test_node_without_a_master_is_one_line_and_exit_2(tmp_path):
     assert done.stderr.strip() == ("error: ROS_MASTER_URI: no ROS master at "
                                    "http://127.0.0.1:11399: start roscore (or the launch "
                                    "file), or point ROS_MASTER_URI at yours")
+    # A URI rosgraph cannot parse, and an estimator the node does not run: their keys, not
+    # "a bug" (exit 1).
+    for args, uri, key in ((["-e", "ekf"], "notaurl", "ROS_MASTER_URI"),
+                           (["-e", "foo"], "http://127.0.0.1:11399", "--estimator")):
+        done = subprocess.run([sys.executable, "-m", "graphloc.cli", "node", "-c", str(config),
+                               *args], capture_output=True, text=True, timeout=60,
+                              env=dict(os.environ, ROS_MASTER_URI=uri))
+        assert done.returncode == 2 and done.stderr.startswith(f"error: {key}: "), done.stderr
