@@ -355,6 +355,12 @@ def node(
                   publish_tf=publish_tf, reorder_window=reorder_window, ros_args=ctx.args,
                   localhost=localhost or None, no_wait_for=sensor_names(no_wait_for))
         return
+    ros2_only = [name for name, given in (("--params-file", params_file is not None),
+                                          ("--localhost", localhost),
+                                          ("--ros-args", "--ros-args" in ctx.args)) if given]
+    if ros2_only:  # (a ROS 1 node would run on without them, the user's parameters unread)
+        also = f" (also {', '.join(ros2_only[1:])})" if ros2_only[1:] else ""
+        raise GraphlocError(f"ROS 2 only; add --ros2{also}", key=ros2_only[0])
     from graphloc.ros.node import run_node  # raises GraphlocError when ROS is missing
 
     run_node(config, estimator, static_transforms, node_name, publish_tf=publish_tf,

@@ -141,6 +141,18 @@ def test_an_output_folder_that_is_a_file_and_a_scenario_written_over(tmp_path):
     assert scenario.read_text() == before
 
 
+def test_ros2_options_on_a_ros1_node_and_a_log_as_its_configuration(husky_bag):
+    # A ROS 1 node had run on without them (the user's parameters unread), before any ROS
+    # import: no ROS needed here.
+    result = runner.invoke(app, ["node", "-c", str(HUSKY_YAML), "--params-file", "p.yaml",
+                                 "--ros-args", "-p", "frequency:=50"])
+    assert result.exit_code == 2
+    assert result.output == "error: --params-file: ROS 2 only; add --ros2 (also --ros-args)\n"
+    result = runner.invoke(app, ["run", str(husky_bag), "-c", str(husky_bag)])
+    assert result.exit_code == 2 and result.output.startswith(
+        f"error: {husky_bag}: not a YAML text file (a log?")
+
+
 def test_an_unexpected_error_is_one_line_and_exit_1(monkeypatch, tmp_path):
     # A bug of ours (here: a run that raises ValueError) is named in one line, not a
     # traceback; GRAPHLOC_TRACEBACK=1 lets it through for the one who debugs it.

@@ -122,6 +122,7 @@ MEANINGLESS = [
             "quaternion: [0, 0, 0, 0]}\n", "static_transforms.0"),
     (GOOD + "    yaw_offset: .nan\n", "sensors.0.yaw_offset"),
     (GOOD + "    robust_kernel_width: 0\n", "sensors.0.robust_kernel_width"),
+    (GOOD + "frames: {world_frame: ''}\n", "frames.world_frame"),
     # Below robot_localization's floor: it had been floored and blamed on the driver.
     (GOOD + "    covariance: [1e-300, 1, 1, 1, 1, 1, 1, 1, 1]\n", "sensors.0"),
     (GOOD + "    pose_rejection_threshold: .nan\n", "sensors.0.pose_rejection_threshold"),

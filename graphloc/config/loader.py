@@ -28,7 +28,10 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError("file not found", path) from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError:
+        raise ConfigError("not a YAML text file (a log? a log is the command's LOG argument, "
+                          "its configuration a YAML file)", path) from None
+    except OSError as exc:
         raise ConfigError(f"cannot read: {exc}", path) from None
     try:
         data = yaml.safe_load(text)

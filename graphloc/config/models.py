@@ -158,10 +158,10 @@ class StaticTransform(Model):
 class Frames(Model):
     """REP-105 frame names, as robot_localization names them."""
 
-    map_frame: str = "map"
-    odom_frame: str = "odom"
-    base_link_frame: str = "base_link"
-    world_frame: str = "odom"
+    map_frame: str = Field("map", min_length=1)
+    odom_frame: str = Field("odom", min_length=1)
+    base_link_frame: str = Field("base_link", min_length=1)
+    world_frame: str = Field("odom", min_length=1)
 
 
 class Datum(Model):
