@@ -95,11 +95,23 @@ def test_node_without_a_master_is_one_line_and_exit_2(tmp_path):
     assert done.stderr.strip() == ("error: ROS_MASTER_URI: no ROS master at "
                                    "http://127.0.0.1:11399: start roscore (or the launch "
                                    "file), or point ROS_MASTER_URI at yours")
-    # A URI rosgraph cannot parse, and an estimator the node does not run: their keys, not
-    # "a bug" (exit 1).
-    for args, uri, key in ((["-e", "ekf"], "notaurl", "ROS_MASTER_URI"),
-                           (["-e", "foo"], "http://127.0.0.1:11399", "--estimator")):
-        done = subprocess.run([sys.executable, "-m", "graphloc.cli", "node", "-c", str(config),
-                               *args], capture_output=True, text=True, timeout=60,
-                              env=dict(os.environ, ROS_MASTER_URI=uri))
-        assert done.returncode == 2 and done.stderr.startswith(f"error: {key}: "), done.stderr
+
+
+
+@pytest.mark.ros
+def test_a_master_uri_rosgraph_cannot_parse_and_an_unknown_estimator_name_their_key(
+        tmp_path, monkeypatch):
+    # Both had been "a bug" (exit 1). In this process, not a node's: a subprocess costs a
+    # core for seconds while the husky scenario needs both.
+    from graphloc.errors import GraphlocError
+    from graphloc.ros.node import _init_node, run_node
+
+    monkeypatch.setenv("ROS_MASTER_URI", "notaurl")
+    with pytest.raises(GraphlocError) as exc:
+        _init_node("graphloc", ["graphloc"])
+    assert exc.value.key == "ROS_MASTER_URI" and "http://HOST:PORT/" in exc.value.message
+    config = tmp_path / "odom.yaml"
+    config.write_text("sensors:\n  - {name: odom0, kind: odometry, topic: /odom}\n")
+    with pytest.raises(GraphlocError) as exc:
+        run_node(config, "foo")
+    assert exc.value.key == "--estimator"
