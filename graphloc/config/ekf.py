@@ -66,8 +66,8 @@ class EkfConfig(Model):
     @field_validator("initial_state")
     @classmethod
     def _state15(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
-        if v is not None and (len(v) != 15 or not all(np.isfinite(v))):
-            raise ValueError("initial_state needs 15 finite values (x y z roll pitch yaw vx "
+        if v is not None and len(v) != 15:  # (finite: the Model's rule)
+            raise ValueError("initial_state needs 15 values (x y z roll pitch yaw vx "
                              "vy vz vroll vpitch vyaw ax ay az)")
         return v
 
@@ -79,22 +79,15 @@ class EkfConfig(Model):
     @field_validator("alpha")
     @classmethod
     def _alpha(cls, v: float) -> float:
-        if not (v > 0 and np.isfinite(v)):
+        if not v > 0:
             raise ValueError("alpha must be > 0 (the sigma points' spread)")
         return v
 
     @field_validator("kappa")
     @classmethod
     def _kappa(cls, v: float) -> float:
-        if not (v > -15 and np.isfinite(v)):
+        if not v > -15:
             raise ValueError("kappa must be > -15 (15 + kappa scales the covariance)")
-        return v
-
-    @field_validator("beta")
-    @classmethod
-    def _beta(cls, v: float) -> float:
-        if not np.isfinite(v):
-            raise ValueError("beta must be finite")
         return v
 
     @property

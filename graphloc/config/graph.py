@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, NonNegativeFloat, NonNegativeInt, PositiveInt
+from pydantic import Field, NonNegativeInt, PositiveInt
 
 from graphloc.config.base import Duration, Model, NonNegative, Positive
 
@@ -100,7 +100,7 @@ class GraphConfig(Model):
     # fixed_lag 1.20-1.35x faster (alternated runs), every RMSE within 0.04 m. The
     # simulator's AHRS errs white, sample by sample: there the offset 30 s on came within
     # 0.44 deg at 0, 0.59 at 0.5, 1.20 at 1.0.
-    orientation_period: NonNegativeFloat = 0.5
+    orientation_period: NonNegative = 0.5
     # Odometry between-factors: directions a twist sensor does not fuse, and the
     # out-of-plane directions of the Ackermann increment (z, roll, pitch), get these rates.
     unfused_twist_sigma: Positive = 10.0  # m/s or rad/s
@@ -119,8 +119,8 @@ class GraphConfig(Model):
     # leaves its position while it dead-reckons: what reading a robot_localization file sets,
     # so its user's smoother weighs odometry as their filter does. (0, 0, 0): the messages'
     # covariance alone, for odometry whose reported errors are white and honest (the simulator's).
-    odometry_random_walk: Literal["process_noise"] | tuple[NonNegativeFloat, NonNegativeFloat,
-                                                           NonNegativeFloat] = (0.0, 0.0, 0.0)
+    odometry_random_walk: Literal["process_noise"] | tuple[NonNegative, NonNegative,
+                                                           NonNegative] = (0.0, 0.0, 0.0)
     # Wheeled vehicles: base_link moves along the chord of its path, neither sideways
     # (nonholonomic_sigma) nor vertically: a factor between consecutive keyframes (IMU
     # only). Densities of white side-slip and vertical velocity, m/s per sqrt(Hz): the

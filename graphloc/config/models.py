@@ -127,7 +127,7 @@ class Sensor(Model):
         if self.covariance is not None:
             if len(self.covariance) != n:
                 raise ValueError(f"covariance of a {self.kind} sensor lists {n} variances")
-            if not all(math.isfinite(c) and c >= COVARIANCE_FLOOR for c in self.covariance):
+            if not all(c >= COVARIANCE_FLOOR for c in self.covariance):  # (and finite)
                 raise ValueError(f"covariance variances must be finite and >= "
                                  f"{COVARIANCE_FLOOR:g} (robot_localization's floor)")
         return self
@@ -173,14 +173,7 @@ class Datum(Model):
 
 
 class Vehicle(Model):
-    wheelbase: float = 2.7  # m, rear axle to front axle
-
-    @field_validator("wheelbase")
-    @classmethod
-    def _positive(cls, v: float) -> float:
-        if not v > 0:
-            raise ValueError("must be > 0")
-        return v
+    wheelbase: Positive = 2.7  # m, rear axle to front axle
 
 
 class Drop(Model):
