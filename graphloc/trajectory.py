@@ -247,6 +247,11 @@ def read_tum(path: str | Path) -> Trajectory:
         return Trajectory.empty()
     if data.shape[1] != 8:
         raise LogError(f"a TUM row has 8 columns, found {data.shape[1]}", path)
+    return _poses(data)
+
+
+def _poses(data: np.ndarray) -> Trajectory:
+    """Rows of t x y z qx qy qz qw: poses, their velocities unknown (zero)."""
     z3 = np.zeros((len(data), 3))
     return Trajectory(data[:, 0], data[:, 1:4], data[:, 4:8], z3, z3.copy(), None)
 
@@ -264,8 +269,7 @@ def read_csv(path: str | Path) -> Trajectory:
     if data.size == 0:
         return Trajectory.empty()
     if data.shape[1] == 8:  # t,x,y,z,qx,qy,qz,qw: the TUM columns, comma-separated
-        z3 = np.zeros((len(data), 3))
-        return Trajectory(data[:, 0], data[:, 1:4], data[:, 4:8], z3, z3.copy(), None)
+        return _poses(data)
     if data.shape[1] != len(CSV_COLUMNS):
         raise LogError(f"a trajectory CSV has the {len(CSV_COLUMNS)} columns graphloc writes "
                        f"({','.join(CSV_COLUMNS[:8])},...) or the first 8 of them, this one "

@@ -11,6 +11,7 @@ from typing import Any
 
 import yaml
 from pydantic import ValidationError
+from pydantic_core import ErrorDetails
 
 from graphloc.config.models import Config, StaticTransform
 from graphloc.config.robot_localization import (
@@ -52,8 +53,12 @@ def validation_error(exc: ValidationError, path: Path) -> ConfigError:
     err = errors[0]
     key = ".".join(str(p) for p in err["loc"]) or None
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    message = err["msg"].removeprefix("Value error, ")  # (pydantic's wrapping of ours)
-    return ConfigError(f"{message}{more}", path, key)
+    return ConfigError(f"{error_message(err)}{more}", path, key)
+
+
+def error_message(err: ErrorDetails) -> str:
+    """One pydantic error's message, without the "Value error, " it wraps ours in."""
+    return str(err["msg"]).removeprefix("Value error, ")
 
 
 def load_static_transforms(path: str | Path) -> list[StaticTransform]:

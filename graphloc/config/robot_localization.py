@@ -185,11 +185,11 @@ def read_robot_localization(
     return out
 
 
-def _flag(params: dict[str, Any], key: str, path: Path, prefix: str) -> bool:
-    """A true/false parameter (a ROS bool: the string "false" would read as true)."""
-    value = params.get(key, False)
+def ros_bool(value: Any, path: Path, key: str) -> bool:
+    """A ROS boolean parameter's value, or an error naming the file and the key (bool() of
+    the string "false" or 'maybe' would be true)."""
     if not isinstance(value, bool):
-        raise ConfigError(f"must be true or false, not {value!r}", path, prefix + key)
+        raise ConfigError(f"must be true or false, not {value!r}", path, key)
     return value
 
 
@@ -241,9 +241,11 @@ def read_navsat_transform(data: dict[str, Any], path: Path) -> dict[str, Any]:
                               path, prefix + key)
     out["yaw_offset"] = sum(_number(params.get(k, 0.0), path, prefix + k, " (radians)")
                             for k in ("magnetic_declination_radians", "yaw_offset"))
-    out["zero_altitude"] = _flag(params, "zero_altitude", path, prefix)
+    out["zero_altitude"] = ros_bool(params.get("zero_altitude", False), path,
+                                    prefix + "zero_altitude")
     datum = params.get("datum")
-    if _flag(params, "wait_for_datum", path, prefix) and datum is not None:
+    if ros_bool(params.get("wait_for_datum", False), path, prefix + "wait_for_datum") \
+            and datum is not None:
         if not (isinstance(datum, list) and len(datum) >= 2):
             raise ConfigError("datum must list latitude, longitude[, heading]", path,
                               prefix + "datum")

@@ -17,6 +17,7 @@ import yaml
 from pydantic import ValidationError
 
 from graphloc.config import Config
+from graphloc.config.loader import error_message
 from graphloc.errors import ConfigError
 
 Overrides = Mapping[str, Any]
@@ -50,8 +51,7 @@ def apply_overrides(config: Config, overrides: Overrides) -> Config:
         err = exc.errors()[0]
         loc = ".".join(str(p) for p in err["loc"])
         key = _key_for(loc, full, overrides)
-        message = err["msg"].removeprefix("Value error, ")
-        raise ConfigError(f"{message} (override {key}={overrides.get(key)!r})",
+        raise ConfigError(f"{error_message(err)} (override {key}={overrides.get(key)!r})",
                           config.source, key) from None
 
 

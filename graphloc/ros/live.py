@@ -485,6 +485,13 @@ def sensor_names(option: str) -> tuple[str, ...]:
     return tuple(n.strip() for n in option.split(",") if n.strip())
 
 
+def check_live_estimator(name: str) -> None:
+    """A node runs one of NODE_ESTIMATORS (checked before it joins ROS), or a ConfigError."""
+    if name not in NODE_ESTIMATORS:
+        raise ConfigError(f"unknown live estimator '{name}'; choose from "
+                          f"{', '.join(NODE_ESTIMATORS)}", key="--estimator")
+
+
 _ROS_NAME = re.compile(r"^(~/|[~/])?[A-Za-z_][A-Za-z0-9_/]*$")  # ROS 1 and 2 names alike
 
 
@@ -494,9 +501,8 @@ def live_filter_for(config: Config, estimator: str, reorder_window: float | None
     """The LiveFilter a node runs for ``estimator``: late measurements fused (EKF) or held
     ``SMOOTHER_REORDER_WINDOW`` and dropped when still late (smoothers); ``no_wait_for``:
     sensors the smoothers' stamp order does not wait for (the module docstring)."""
-    if estimator not in NODE_ESTIMATORS and factory is None:
-        raise ValueError(f"unknown live estimator '{estimator}'; choose from "
-                         f"{', '.join(NODE_ESTIMATORS)}")
+    if factory is None:
+        check_live_estimator(estimator)
     if reorder_window is not None and not 0 <= reorder_window < math.inf:
         # (NaN held every message for good: nothing was ever fused, without a word)
         raise ConfigError(f"must be a number of seconds >= 0, not {reorder_window}",

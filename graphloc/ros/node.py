@@ -53,6 +53,7 @@ from graphloc.ros.live import (
     NODE_ESTIMATORS,
     EstimatorFactory,
     LiveFilter,
+    check_live_estimator,
     live_filter_for,
     print_node_summary,
     sensor_names,
@@ -274,9 +275,8 @@ def run_node(
     ``factory`` replaces
     ``make_estimator(estimator, ...)`` (tests).
     """
-    if estimator not in NODE_ESTIMATORS and factory is None:
-        raise GraphlocError(f"unknown live estimator '{estimator}'; choose from "
-                            f"{', '.join(NODE_ESTIMATORS)}", key="--estimator")
+    if factory is None:
+        check_live_estimator(estimator)
     _init_node(node_name or "graphloc", argv if argv is not None else sys.argv)
     params = rospy.get_param(rospy.get_name(), {}) if node_name else {}
     config = config_from_parameters(params, rospy.get_name(), config_path, static_transforms)

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from graphloc.config import Sensor
+from graphloc.config.robot_localization import ros_bool
 from graphloc.counts import Reason
 from graphloc.errors import ConfigError
 from graphloc.ros import dds
@@ -40,12 +41,13 @@ from graphloc.ros.dds_types import dds_type, dds_type_name, deserialize, ros_typ
 from graphloc.ros.live import (
     NODE_ESTIMATORS,
     LiveFilter,
+    check_live_estimator,
     live_filter_for,
     print_node_summary,
     sensor_names,
 )
 from graphloc.ros.params import config_from_parameters
-from graphloc.ros.ros2_args import RosArgs, node_parameters, parse_ros_args
+from graphloc.ros.ros2_args import ROS_ARGS, RosArgs, node_parameters, parse_ros_args
 from graphloc.ros.ros2_clock import RosClock, TfBuffer
 from graphloc.sources.decode import CONVERTERS, MSGTYPES
 from graphloc.sources.rosbag import TF_MSGTYPE
@@ -308,15 +310,6 @@ class Ros2Node:
                 "alerts": dict(self.alerts), **self.live.summary(now)}
 
 
-def _flag(params: dict[str, Any], key: str, default: bool) -> bool:
-    """A boolean node parameter (``-p use_sim_time:=true``); a string such as 'maybe' or
-    "'false'" would read as true."""
-    value = params.get(key, default)
-    if not isinstance(value, bool):
-        raise ConfigError(f"must be true or false, not {value!r}", Path("--ros-args"), key)
-    return value
-
-
 def run_node2(
     config_path: str | Path | None,
     estimator: str = "ekf",
@@ -333,16 +326,14 @@ def run_node2(
     """Run until SIGINT/SIGTERM; returns the summary it printed (as the ROS 1 node)."""
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(created).3f] "
                         "[graphloc]: %(message)s")
-    if estimator not in NODE_ESTIMATORS:
-        raise ConfigError(f"unknown live estimator '{estimator}'; choose from "
-                          f"{', '.join(NODE_ESTIMATORS)}", key="--estimator")
+    check_live_estimator(estimator)
     args = parse_ros_args(ros_args or [], node_name)
     if params_file is not None:
         args.params_files.insert(0, Path(params_file))
     params = node_parameters(args)
     config = config_from_parameters(params, args.fq_name, config_path, static_transforms)
-    sim_time = _flag(params, "use_sim_time", False)
-    if not _flag(params, "publish_tf", True):
+    sim_time = ros_bool(params.get("use_sim_time", False), ROS_ARGS, "use_sim_time")
+    if not ros_bool(params.get("publish_tf", True), ROS_ARGS, "publish_tf"):
         publish_tf = False
     live = live_filter_for(config, estimator, reorder_window, tf_wait,
                            no_wait_for=no_wait_for)

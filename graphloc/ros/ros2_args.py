@@ -21,6 +21,8 @@ import yaml
 from graphloc.config.loader import read_yaml
 from graphloc.errors import ConfigError
 
+ROS_ARGS = Path("--ros-args")  # what an error of the node's ROS 2 arguments is named by
+
 
 @dataclasses.dataclass
 class RosArgs:
@@ -64,25 +66,25 @@ def parse_ros_args(argv: list[str], node: str | None = None) -> RosArgs:
         flag = items[i]
         if flag in ("-r", "--remap", "-p", "--param", "--params-file"):
             if i + 1 == len(items):
-                raise ConfigError(f"{flag} needs a value", Path("--ros-args"))
+                raise ConfigError(f"{flag} needs a value", ROS_ARGS)
             value, i = items[i + 1], i + 2
         elif ":=" in flag:
             flag, value, i = "-r", flag, i + 1
         else:
             raise ConfigError(f"unknown ROS 2 argument '{flag}' (supported: -r FROM:=TO, "
-                              "-p NAME:=VALUE, --params-file FILE)", Path("--ros-args"))
+                              "-p NAME:=VALUE, --params-file FILE)", ROS_ARGS)
         if flag == "--params-file":
             args.params_files.append(Path(value))
             continue
         if ":=" not in value:
-            raise ConfigError(f"{flag} {value}: expected NAME:=VALUE", Path("--ros-args"))
+            raise ConfigError(f"{flag} {value}: expected NAME:=VALUE", ROS_ARGS)
         key, val = value.split(":=", 1)
         if flag in ("-p", "--param"):
             try:
                 args.params[key] = yaml.safe_load(val)
             except yaml.YAMLError as exc:
                 problem = getattr(exc, "problem", None) or "not a YAML value"
-                raise ConfigError(f"{flag} {value}: {problem}", Path("--ros-args"), key) from None
+                raise ConfigError(f"{flag} {value}: {problem}", ROS_ARGS, key) from None
         elif key == "__node":
             args.node = val
         elif key == "__ns":

@@ -102,9 +102,9 @@ def test_ros_args_resolve_and_remap_as_rcl():
 def test_node_arguments_that_mean_nothing_name_their_key():
     # Each had been the "a bug" line (YAML, int()) or silently taken ('maybe' as true,
     # domain -1).
+    from graphloc.config.robot_localization import ros_bool
     from graphloc.errors import ConfigError
     from graphloc.ros import dds
-    from graphloc.ros.ros2 import _flag
     from graphloc.ros.ros2_args import parse_ros_args
 
     with pytest.raises(ConfigError) as exc:
@@ -112,9 +112,8 @@ def test_node_arguments_that_mean_nothing_name_their_key():
     assert exc.value.key == "frequency" and "-p frequency:=[1,2" in exc.value.message
     for text in ("maybe", "'false'", 1):
         with pytest.raises(ConfigError, match="must be true or false"):
-            _flag({"use_sim_time": text}, "use_sim_time", False)
-    assert _flag({"use_sim_time": True}, "use_sim_time", False) is True
-    assert _flag({}, "publish_tf", True) is True
+            ros_bool(text, Path("--ros-args"), "use_sim_time")
+    assert ros_bool(True, Path("--ros-args"), "use_sim_time") is True
     for text in ("abc", "1e3", "-1", "233"):
         with pytest.raises(ConfigError) as exc:
             dds.domain_id({"ROS_DOMAIN_ID": text})
